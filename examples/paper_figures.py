@@ -21,12 +21,17 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from mpic_drake.pipeline import RunOptions, first_demonstrated_mp, print_summary, run_trained
-from mpic_drake.scenario_demos import SCENARIOS, demo_trace
-from mpic_drake.skills import scenario_path
-from mpic_drake.station import Scenario
-from mpic_drake.task import load_task
-from mpic_drake.teaching.cli import choose_segments, num_segments, train_task
+from mpic_drake.cli.teach import choose_segments, num_segments, train_task
+from mpic_drake.execution.closed_loop import (
+    RunOptions,
+    first_demonstrated_mp,
+    print_summary,
+    run_trained,
+)
+from mpic_drake.execution.showcases import SCENARIOS, demo_trace
+from mpic_drake.station.build import Scenario
+from mpic_drake.task.schema import load_task
+from mpic_drake.task.skills import scenario_path
 from mpic_drake.teaching.session import teach
 
 

@@ -24,8 +24,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from mpic_drake.station import load_scenario, make_station, solve_tcp_ik
-from mpic_drake.visualization import export_html, start_meshcat, start_recording
+from mpic_drake.station.build import load_scenario, make_station, solve_tcp_ik
+from mpic_drake.station.visualization import export_html, start_meshcat, start_recording
 
 SCENARIO = """
 tool: rj45

@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mpic_drake.teaching.demo_file import save_npz
 from mpic_drake.teaching.plotting import plot_demonstration
-from mpic_drake.teaching.scenarios import PLANS, get_plan
+from mpic_drake.teaching.recording import save_npz
 from mpic_drake.teaching.session import teach
+from mpic_drake.teaching.worker_scripts import PLANS, get_plan
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mpic_drake.teaching.cli import train_main
-from mpic_drake.teaching.demo_file import Demonstration, read_csv, save_csv
+from mpic_drake.cli.teach import train_main
+from mpic_drake.teaching.recording import Demonstration, read_csv, save_csv
 from mpic_drake.teaching.segmentation import detect_events, suggest_boundaries
 
 
@@ -50,7 +50,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("log", type=Path, nargs="?", default=None, help="CSV log")
     parser.add_argument("--task", type=Path,
-                        default=Path(str(resources.files("mpic_drake.scenarios")))
+                        default=Path(str(resources.files("mpic_drake.task.tasks")))
                         / "snap_ethernet.yaml")
     parser.add_argument("--out", type=Path, default=Path("trained_from_csv"))
     parser.add_argument("--wrench-sign", type=float, default=1.0, choices=(1.0, -1.0))

@@ -14,7 +14,7 @@ from pydrake.systems.primitives import LogVectorOutput  # noqa: E402
 @pytest.fixture
 def peg_station():
     """A fresh default station (peg, F/T estimator); a diagram can be embedded only once."""
-    from mpic_drake.station import make_station
+    from mpic_drake.station.build import make_station
 
     return make_station()
 

@@ -16,7 +16,7 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from mpic_drake.station import make_station, solve_tcp_ik
+from mpic_drake.station.build import make_station, solve_tcp_ik
 
 PRESS_DEPTH = 0.0033  # q_d below the board top: ~5 N through the PD's Cartesian stiffness
 SLIDE, SPEED = 0.03, 0.02  # 3 cm at 2 cm/s

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from mpic_drake.dmp import (
+from mpic_drake.dmp.dmp import (
     Dmp,
     MpDmps,
     PoseDmp,

@@ -5,9 +5,9 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from mpic_drake.dmp import MpDmps, TaskDmps
-from mpic_drake.dmp_reference import DmpPathReference, DmpReference
-from mpic_drake.interfaces import (
+from mpic_drake.dmp.dmp import MpDmps, TaskDmps
+from mpic_drake.dmp.reference import DmpPathReference, DmpReference
+from mpic_drake.messages import (
     PORT_GOAL,
     PORT_PATH_REFERENCE,
     GoalOffset,

@@ -12,8 +12,8 @@ import json
 import numpy as np
 import pytest
 
-from mpic_drake.pipeline import RunOptions
-from mpic_drake.scenario_demos import SCENARIOS, run_scenario
+from mpic_drake.execution.closed_loop import RunOptions
+from mpic_drake.execution.showcases import SCENARIOS, run_scenario
 
 REPORT_KEYS = {"scenario", "success", "sim_time_s", "wall_time_s", "realtime_factor",
                "goal_offset_m", "mpc", "mps", "max_contact_force_N", "insertion_depth_m",

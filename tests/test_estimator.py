@@ -6,8 +6,8 @@ from conftest import run_station
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 
-from mpic_drake.estimator import ContactForceEstimator
-from mpic_drake.station import Q0_ABOVE_BOARD, load_scenario, make_station, solve_tcp_ik
+from mpic_drake.station.build import Q0_ABOVE_BOARD, load_scenario, make_station, solve_tcp_ik
+from mpic_drake.station.estimator import ContactForceEstimator
 
 Q0 = np.array(Q0_ABOVE_BOARD)
 # The environment's wrench on the tool at the TCP, world axes: [f (N), m (N m)].

@@ -4,7 +4,7 @@ MP windows."""
 import numpy as np
 import pytest
 
-from mpic_drake.interfaces import (
+from mpic_drake.messages import (
     MpSpec,
     MpTable,
     MpWindow,

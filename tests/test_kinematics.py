@@ -1,12 +1,12 @@
-"""The bundled model's MultibodyPlant against the numpy DH chain of mpic_drake.kinematics."""
+"""The bundled model's MultibodyPlant against the numpy DH chain of mpic_drake.robot.kinematics."""
 
 import numpy as np
 import pytest
 from pydrake.multibody.tree import JacobianWrtVariable
 
-from mpic_drake import panda_params as pp
-from mpic_drake.kinematics import PandaKinematics
-from mpic_drake.station import TOOLS, make_controller_plant, solve_tcp_ik
+from mpic_drake.robot import panda_params as pp
+from mpic_drake.robot.kinematics import PandaKinematics
+from mpic_drake.station.build import TOOLS, make_controller_plant, solve_tcp_ik
 
 RNG = np.random.default_rng(20190401)
 Q_RANDOM = RNG.uniform(pp.Q_MIN, pp.Q_MAX, size=(25, 7))

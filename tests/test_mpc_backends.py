@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from mpic_drake import panda_params as pp
-from mpic_drake.interfaces import INF, MpWindow
-from mpic_drake.kinematics import PandaKinematics
+from mpic_drake.messages import INF, MpWindow
 from mpic_drake.mpc.backends import BACKENDS, make_solver
 from mpic_drake.mpc.drake_qp import DrakeQpSolver
 from mpic_drake.mpc.ocp import NU, NX, MpicModel, Trajectory
 from mpic_drake.mpc.problems import single_line
-from mpic_drake.mpc.rti import MpcProblem, OsqpQpSolver, OsqpSettings, SqpSolver
+from mpic_drake.mpc.sqp import MpcProblem, OsqpQpSolver, OsqpSettings, SqpSolver
+from mpic_drake.robot import panda_params as pp
+from mpic_drake.robot.kinematics import PandaKinematics
 
 TIGHT = OsqpSettings(eps_abs=1e-9, eps_rel=1e-9, max_iter=50000, polish=True)
 

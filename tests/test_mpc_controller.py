@@ -8,12 +8,12 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from mpic_drake import panda_params as pp
-from mpic_drake.interfaces import INF, MpWindow, SolverStatus, TabulatedPathReference
-from mpic_drake.kinematics import PandaKinematics
+from mpic_drake.messages import INF, MpWindow, SolverStatus, TabulatedPathReference
 from mpic_drake.mpc.controller import MpicPfController, fixed_reference_loop
 from mpic_drake.mpc.model_plant import ModelPlant, PlaneContact
 from mpic_drake.mpc.problems import hybrid_mp, line_table, single_line, tcp_pose
+from mpic_drake.robot import panda_params as pp
+from mpic_drake.robot.kinematics import PandaKinematics
 
 # A configuration with the TCP above the board like the station's default q0, with the elbow
 # turned 3 cm down its self-motion circle: from the default q0 the elbow sits at the top of
@@ -50,7 +50,7 @@ def _run(sim, read, t_end, dt=0.01):
 
 @pytest.fixture(scope="module")
 def station_module():
-    return pytest.importorskip("mpic_drake.station")
+    return pytest.importorskip("mpic_drake.station.build")
 
 
 def _station(station_module, q0=None):

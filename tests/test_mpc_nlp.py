@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 from pydrake.solvers import SnoptSolver
 
-from mpic_drake import panda_params as pp
-from mpic_drake.interfaces import INF
-from mpic_drake.kinematics import PandaKinematics
+from mpic_drake.messages import INF
 from mpic_drake.mpc.backends import make_solver
 from mpic_drake.mpc.ocp import IS, NU, NX, MpicModel, Trajectory, plan_cost
 from mpic_drake.mpc.problems import single_line
-from mpic_drake.mpc.rti import MpcProblem, OsqpQpSolver, OsqpSettings, SqpSolver
+from mpic_drake.mpc.sqp import MpcProblem, OsqpQpSolver, OsqpSettings, SqpSolver
+from mpic_drake.robot import panda_params as pp
+from mpic_drake.robot.kinematics import PandaKinematics
 
 
 @pytest.fixture(scope="module")

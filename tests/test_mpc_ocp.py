@@ -4,10 +4,8 @@ inside the horizon (eqs. (9)-(10)) and the RTI closed loop on the MPC's own mode
 import numpy as np
 import pytest
 
-from mpic_drake import panda_params as pp
-from mpic_drake.dmp import quat_multiply
-from mpic_drake.interfaces import MpSpec, MpTable, MpWindow, TabulatedPathReference
-from mpic_drake.kinematics import PandaKinematics
+from mpic_drake.dmp.dmp import quat_multiply
+from mpic_drake.messages import MpSpec, MpTable, MpWindow, TabulatedPathReference
 from mpic_drake.mpc.model_plant import ModelStepper
 from mpic_drake.mpc.ocp import (
     IF,
@@ -21,7 +19,9 @@ from mpic_drake.mpc.ocp import (
     tracking_cost,
 )
 from mpic_drake.mpc.problems import line_table, single_line, tcp_pose
-from mpic_drake.mpc.rti import HorizonLinearizer, MpcProblem, SqpSolver
+from mpic_drake.mpc.sqp import HorizonLinearizer, MpcProblem, SqpSolver
+from mpic_drake.robot import panda_params as pp
+from mpic_drake.robot.kinematics import PandaKinematics
 
 X_FT = np.eye(4)
 X_FT[2, 3] = 0.1

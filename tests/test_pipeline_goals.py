@@ -6,8 +6,7 @@ Budget: about 2 s (inverse kinematics on the station's kinematics, no simulation
 import numpy as np
 import pytest
 
-from mpic_drake import skills
-from mpic_drake.pipeline import (
+from mpic_drake.execution.closed_loop import (
     ELBOW_IK_MARGIN,
     elbow_down_ik,
     elbow_z_upper,
@@ -16,8 +15,9 @@ from mpic_drake.pipeline import (
     straight_tcp_joint_path,
     with_elbow_bound,
 )
-from mpic_drake.scenario_demos import SCENARIOS
-from mpic_drake.station import Scenario, make_station, solve_tcp_ik
+from mpic_drake.execution.showcases import SCENARIOS
+from mpic_drake.station.build import Scenario, make_station, solve_tcp_ik
+from mpic_drake.task import skills
 
 
 @pytest.fixture(scope="module")

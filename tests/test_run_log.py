@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from mpic_drake.run_log import RunLog
+from mpic_drake.execution.run_log import RunLog
 
 
 def _log(reaction, task_state):

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from mpic_drake import skills
-from mpic_drake.interfaces import (
+from mpic_drake.messages import (
     PORT_MP_WINDOW,
     PORT_PATH_REFERENCE,
     PORT_PROGRESS,
@@ -19,8 +18,9 @@ from mpic_drake.interfaces import (
     TabulatedPathReference,
     TaskState,
 )
-from mpic_drake.sequencer import PORT_TCP_POSE, Mode, TaskSequencer
-from mpic_drake.task import (
+from mpic_drake.sequencer.system import PORT_TCP_POSE, Mode, TaskSequencer
+from mpic_drake.task import skills
+from mpic_drake.task.schema import (
     MP,
     Conditions,
     ControlStrategy,

@@ -19,8 +19,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from mpic_drake.resources import package_url, register_package
-from mpic_drake.snap_fit import (
+from mpic_drake.station.resources import package_url, register_package
+from mpic_drake.station.snap_fit import (
     AUDIO_PROFILE,
     FEATURES,
     RJ45_PROFILE,
@@ -347,7 +347,7 @@ def test_latch_state_is_reset_by_a_new_context_and_runs_reproduce():
 
 @pytest.mark.parametrize("tool", ["rj45", "peg"])
 def test_station_exports_the_socket_force_and_latch(tool):
-    from mpic_drake.station import Scenario, make_station
+    from mpic_drake.station.build import Scenario, make_station
 
     station = make_station(Scenario(tool=tool))
     context = station.diagram.CreateDefaultContext()

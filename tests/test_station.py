@@ -11,8 +11,8 @@ from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.systems.analysis import Simulator
 
-from mpic_drake import panda_params as pp
-from mpic_drake.station import (
+from mpic_drake.robot import panda_params as pp
+from mpic_drake.station.build import (
     Q0_ABOVE_BOARD,
     Scenario,
     load_scenario,
@@ -117,7 +117,7 @@ def test_teaching_mode_holds_still_and_follows_a_hand_on_the_handle():
 def test_meshcat_recording_exports_an_html_with_the_animation(tmp_path):
     from pydrake.geometry import Meshcat, MeshcatParams
 
-    from mpic_drake.visualization import export_html, start_recording
+    from mpic_drake.station.visualization import export_html, start_recording
 
     meshcat = Meshcat(MeshcatParams(host="localhost", port=0))
     station = make_station(meshcat=meshcat)
@@ -178,12 +178,12 @@ def test_unknown_tool_lists_the_valid_names():
 
 
 def test_station_demo_presses_on_the_board_and_writes_its_recording(tmp_path):
-    from mpic_drake.demo import main
+    from mpic_drake.cli.demo import main
 
     path = tmp_path / "station.html"
     assert main(["station", "--duration", "1.5", "--html", str(path)]) == 0
     assert path.stat().st_size > 100_000
-    from mpic_drake.demo import run_station_demo
+    from mpic_drake.cli.demo import run_station_demo
 
     figures = run_station_demo(duration=1.5)
     assert figures["wrench_estimate"][2] < -0.5  # pressing down reads f_z < 0

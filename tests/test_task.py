@@ -8,8 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mpic_drake import cli, skills
-from mpic_drake.task import (
+from mpic_drake.cli import main as cli
+from mpic_drake.task import skills
+from mpic_drake.task.schema import (
     MP,
     AxisMap,
     CartesianBox,

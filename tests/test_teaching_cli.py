@@ -9,10 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mpic_drake.teaching import cli, session
-from mpic_drake.teaching.demo_file import Demonstration, load, load_npz, save_csv, save_npz
+from mpic_drake.cli import teach as cli
+from mpic_drake.teaching import session
+from mpic_drake.teaching.recording import Demonstration, load, load_npz, save_csv, save_npz
 
-TASKS = Path(str(resources.files("mpic_drake.scenarios")))
+TASKS = Path(str(resources.files("mpic_drake.task.tasks")))
 SNAP_TASK = TASKS / "snap_ethernet.yaml"
 
 
@@ -69,8 +70,8 @@ def test_train_fits_every_mp_and_writes_a_runnable_task(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "segments recorded with the demonstration" in text
     assert "segment 1 'insert' [2.000, 3.995] s; pose, wrench" in text
-    from mpic_drake.dmp import TaskDmps
-    from mpic_drake.task import load_task
+    from mpic_drake.dmp.dmp import TaskDmps
+    from mpic_drake.task.schema import load_task
 
     task = load_task(out / "snap_ethernet.yaml")
     assert task.dmp_file == "snap_ethernet_dmps.json"

@@ -8,8 +8,8 @@ import os
 import numpy as np
 import pytest
 
-from mpic_drake.teaching import demo_file
-from mpic_drake.teaching.demo_file import (
+from mpic_drake.teaching import recording as demo_file
+from mpic_drake.teaching.recording import (
     CSV_COLUMNS,
     Demonstration,
     DemonstrationError,

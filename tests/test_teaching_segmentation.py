@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mpic_drake.teaching.demo_file import Demonstration
+from mpic_drake.teaching.recording import Demonstration
 from mpic_drake.teaching.segmentation import (
     detect_events,
     segment,

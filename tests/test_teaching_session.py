@@ -9,12 +9,12 @@ from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.systems.analysis import Simulator
 
-from mpic_drake.snap_fit import FEATURES
-from mpic_drake.station import make_station
-from mpic_drake.teaching.demo_file import load_npz, save_npz
-from mpic_drake.teaching.scenarios import get_plan
+from mpic_drake.station.build import make_station
+from mpic_drake.station.snap_fit import FEATURES
+from mpic_drake.teaching.recording import load_npz, save_npz
 from mpic_drake.teaching.segmentation import detect_events
 from mpic_drake.teaching.session import build_teaching_diagram, run_teaching, teaching_scenario
+from mpic_drake.teaching.worker_scripts import get_plan
 
 
 @pytest.fixture(scope="module")

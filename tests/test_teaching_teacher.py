@@ -7,8 +7,8 @@ import pytest
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.tree import BodyIndex
 
-from mpic_drake import panda_params
-from mpic_drake.kinematics import PandaKinematics
+from mpic_drake.robot import panda_params
+from mpic_drake.robot.kinematics import PandaKinematics
 from mpic_drake.teaching.teacher import (
     RETURN_HOLD,
     Guard,

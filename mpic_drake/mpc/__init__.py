@@ -1,13 +1,13 @@
 """MPIC-PF: model predictive interaction control for path following (paper §II-A, §II-D, §II-E).
 
 * :mod:`~mpic_drake.mpc.ocp`: the §4.3 model, stage cost (11) and per-knot MP data (9)-(10).
-* :mod:`~mpic_drake.mpc.rti`: Gauss-Newton real-time iteration on a persistent OSQP QP.
+* :mod:`~mpic_drake.mpc.sqp`: Gauss-Newton real-time iteration on a persistent OSQP QP.
 * :mod:`~mpic_drake.mpc.drake_qp`: the same QP through Drake's OsqpSolver / ClarabelSolver.
 * :mod:`~mpic_drake.mpc.nlp`: the exact multiple-shooting NLP through SNOPT / IPOPT.
 * :mod:`~mpic_drake.mpc.backends`: ``make_solver(backend, model)``, one interface for all.
 * :mod:`~mpic_drake.mpc.controller`: the :class:`MpicPfController` LeafSystem.
 * :mod:`~mpic_drake.mpc.model_plant`, :mod:`~mpic_drake.mpc.problems`: the model as a plant and
-  hand-made MP sequences for tests and ``mpic-drake bench mpc`` (:mod:`~mpic_drake.mpc.bench`).
+  hand-made MP sequences for tests and ``mpic-drake bench mpc`` (:mod:`~mpic_drake.cli.bench_mpc`).
 """
 
 from mpic_drake.mpc.backends import BACKENDS, make_solver

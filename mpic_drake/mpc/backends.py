@@ -4,7 +4,7 @@ Every backend has ``solve(problem: MpcProblem, guess: Trajectory) -> SolveResult
 ``name``:
 
 * ``rti`` (default): one Gauss-Newton SQP step per cycle on the persistent OSQP workspace
-  (:mod:`mpic_drake.mpc.rti`).
+  (:mod:`mpic_drake.mpc.sqp`).
 * ``drake-osqp``, ``drake-clarabel``: the same QP as a Drake ``MathematicalProgram``, updated in
   place and solved by Drake's OsqpSolver / ClarabelSolver (:mod:`mpic_drake.mpc.drake_qp`).
 * ``snopt``, ``ipopt``: the full multiple-shooting NLP through Drake (:mod:`mpic_drake.mpc.nlp`),
@@ -19,7 +19,7 @@ BACKENDS = ("rti", "drake-osqp", "drake-clarabel", "snopt", "ipopt")
 
 
 class RtiBackend:
-    """Adapter: a :class:`~mpic_drake.mpc.rti.SqpSolver` with a fixed number of SQP steps."""
+    """Adapter: a :class:`~mpic_drake.mpc.sqp.SqpSolver` with a fixed number of SQP steps."""
 
     def __init__(self, sqp, sqp_iterations: int = 1):
         self.sqp = sqp
@@ -46,7 +46,7 @@ def make_solver(backend: str, model: MpicModel, sqp_iterations: int = 1, **optio
     Raises:
         ValueError: for an unknown backend name.
     """
-    from mpic_drake.mpc.rti import OsqpQpSolver, SqpSolver
+    from mpic_drake.mpc.sqp import OsqpQpSolver, SqpSolver
 
     if backend == "rti":
         settings = options.get("osqp_settings")

@@ -34,8 +34,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from mpic_drake import panda_params
-from mpic_drake.interfaces import (
+from mpic_drake.messages import (
     NQ,
     PORT_DESIRED_STATE,
     PORT_MP_WINDOW,
@@ -50,10 +49,11 @@ from mpic_drake.interfaces import (
     SolverStats,
     SolverStatus,
 )
-from mpic_drake.kinematics import PandaKinematics
 from mpic_drake.mpc.backends import make_solver
 from mpic_drake.mpc.ocp import NU, MpicModel, OcpConfig, Trajectory
-from mpic_drake.mpc.rti import MpcProblem
+from mpic_drake.mpc.sqp import MpcProblem
+from mpic_drake.robot import panda_params
+from mpic_drake.robot.kinematics import PandaKinematics
 
 # Layout of the discrete state vector.
 _QD = slice(0, 7)

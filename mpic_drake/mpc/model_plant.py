@@ -14,9 +14,9 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from mpic_drake import panda_params as pp
-from mpic_drake.interfaces import NQ, PORT_DESIRED_STATE, PORT_ROBOT_STATE, PORT_WRENCH_ESTIMATE
-from mpic_drake.kinematics import PandaKinematics
+from mpic_drake.messages import NQ, PORT_DESIRED_STATE, PORT_ROBOT_STATE, PORT_WRENCH_ESTIMATE
+from mpic_drake.robot import panda_params as pp
+from mpic_drake.robot.kinematics import PandaKinematics
 
 
 class PlaneContact:

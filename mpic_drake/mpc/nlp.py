@@ -1,6 +1,6 @@
 """The exact multiple-shooting NLP of MPIC-PF as a Drake ``MathematicalProgram`` (SNOPT / IPOPT).
 
-The same OCP as the real-time QP of :mod:`mpic_drake.mpc.rti` (same variables, soft-constraint
+The same OCP as the real-time QP of :mod:`mpic_drake.mpc.sqp` (same variables, soft-constraint
 groups, slack penalties and per-knot MP choice), but with the nonlinear model, kinematics and
 references instead of their linearisation: the reference the RTI solution is checked against.
 
@@ -45,7 +45,7 @@ from mpic_drake.mpc.ocp import (
     _slice_knots,
     tracking_cost,
 )
-from mpic_drake.mpc.rti import (
+from mpic_drake.mpc.sqp import (
     GROUP_ELBOW,
     GROUP_FORCE,
     GROUP_PROGRESS,

@@ -46,9 +46,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mpic_drake import panda_params as pp
-from mpic_drake.interfaces import MpWindow, PathReference
-from mpic_drake.kinematics import ChainKinematics, PandaKinematics
+from mpic_drake.messages import MpWindow, PathReference
+from mpic_drake.robot import panda_params as pp
+from mpic_drake.robot.kinematics import ChainKinematics, PandaKinematics
 
 NQ = 7
 NX = 22

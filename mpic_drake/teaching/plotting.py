@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mpic_drake.teaching.demo_file import Demonstration
+from mpic_drake.teaching.recording import Demonstration
 
 _SEGMENT_COLOURS = ("#dde8f5", "#f5e6d6", "#e0f0dc", "#efe0f2", "#f2f0d8")
 

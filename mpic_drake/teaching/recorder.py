@@ -4,7 +4,7 @@
 further vector ports (the hand's wrench, the contact truth, the insertion depth) at a fixed rate
 (>= 100 Hz; 200 Hz by default) with Drake's ``VectorLogSink``; after the simulation
 :meth:`DemonstrationRecorder.demonstration` turns the logs into a
-:class:`~mpic_drake.teaching.demo_file.Demonstration` (DESIGN §5).
+:class:`~mpic_drake.teaching.recording.Demonstration` (DESIGN §5).
 
 :class:`ToolContactForce` reads the plant's contact results and sums the contact forces on the
 tool bodies (the bodies beyond the F/T sensor) as the force the robot exerts on the environment
@@ -21,7 +21,7 @@ from pydrake.multibody.tree import JointIndex
 from pydrake.systems.framework import BasicVector, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 
-from mpic_drake.teaching.demo_file import Demonstration
+from mpic_drake.teaching.recording import Demonstration
 
 DEFAULT_RATE_HZ = 200.0
 MIN_RATE_HZ = 100.0

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import find_peaks
 
-from mpic_drake.teaching.demo_file import Demonstration
+from mpic_drake.teaching.recording import Demonstration
 
 
 @dataclass(frozen=True)

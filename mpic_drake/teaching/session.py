@@ -4,7 +4,7 @@
 (``tau = g(q) - D qdot``: gravity compensation and light joint damping, no position control,
 like a Panda in hand-guiding mode) with a :class:`~mpic_drake.teaching.teacher.KinestheticTeacher`
 pushing its handle and a recorder; :func:`teach` runs a scenario's :class:`TeachingPlan` to the
-end and returns the :class:`~mpic_drake.teaching.demo_file.Demonstration`.
+end and returns the :class:`~mpic_drake.teaching.recording.Demonstration`.
 
 Recorded channels besides the demonstration's fields (simulation truth, for tests and plots):
 ``hand_wrench`` (6, the worker's wrench at the TCP), ``contact_force`` (4, the contact force the
@@ -23,8 +23,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, EventStatus
 
-from mpic_drake import station as station_module
-from mpic_drake.teaching.demo_file import Demonstration
+from mpic_drake.station import build as station_module
 from mpic_drake.teaching.recorder import (
     DEFAULT_RATE_HZ,
     DemonstrationRecorder,
@@ -32,8 +31,9 @@ from mpic_drake.teaching.recorder import (
     add_recorder,
     bodies_beyond,
 )
-from mpic_drake.teaching.scenarios import TeachingPlan, get_plan
+from mpic_drake.teaching.recording import Demonstration
 from mpic_drake.teaching.teacher import HandPath, KinestheticTeacher
+from mpic_drake.teaching.worker_scripts import TeachingPlan, get_plan
 
 #: Time the simulation goes on after the worker's last move (s).
 SETTLE_TIME = 0.2

@@ -34,7 +34,7 @@ from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
-from mpic_drake.kinematics import PandaKinematics
+from mpic_drake.robot.kinematics import PandaKinematics
 
 # --------------------------------------------------------------------------------------------
 # small rotation helpers (numpy, no allocation of Drake objects in the 1 kHz output)

@@ -1,0 +1,2 @@
+"""The ``mpic-drake`` command line: one module per command.
+"""

@@ -1,0 +1,191 @@
+"""``mpic-drake bench mpc``: solve-time benchmark of the MPIC-PF backends (never run by tests).
+
+The standard problem (:func:`mpic_drake.mpc.problems.standard_sequence`): from the Panda's home
+pose a free Cartesian motion sideways, an approach to a horizontal plane and a hybrid slide on it
+pressing with -5 N, with an elbow height bound that becomes active on the way. The plant is the
+MPC's own §4.3 model (:class:`~mpic_drake.mpc.model_plant.ModelPlant`, contact plane of
+1e4 N/m), so the figures measure the controller, not a MultibodyPlant. Each backend runs the
+real :class:`~mpic_drake.mpc.controller.MpicPfController` in a Drake Diagram; ``solve_ms`` is the
+controller's own measurement of its solve (linearisation, QP data, solver), per 10 ms step.
+
+Every ``--check-every`` steps the cycle's problem is also solved to convergence (Gauss-Newton
+SQP with a tight OSQP, ``psi`` frozen as in the cycle) and the backend's plan cost is compared
+with the converged one: ``cost_gap`` = (cost - cost_converged) / cost_converged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+import sys
+import time
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from mpic_drake.execution.run_log import percentile_summary
+from mpic_drake.mpc.backends import BACKENDS
+from mpic_drake.mpc.controller import MpicPfController, fixed_reference_loop
+from mpic_drake.mpc.model_plant import ModelPlant, PlaneContact
+from mpic_drake.mpc.ocp import IS, plan_cost
+from mpic_drake.mpc.problems import standard_sequence, tcp_pose
+from mpic_drake.mpc.sqp import MpcProblem, OsqpQpSolver, OsqpSettings, SqpSolver
+from mpic_drake.robot.kinematics import PandaKinematics
+
+# TCP 10 cm beyond the flange, like a tool.
+X_FT = np.eye(4)
+X_FT[2, 3] = 0.10
+# Start: TCP 0.6 m in front of the base, 0.21 m high, tool pointing down; elbow at 0.61 m.
+Q_START = np.array([0.0, 0.3, 0.0, -2.0, 0.0, 2.3, np.pi / 4])
+Z_PLANE_BELOW = 0.08  # the plane lies this far below the start TCP
+ELBOW_Z_MAX = 0.63  # the free path lifts the elbow from 0.61 m to 0.637 m (measured)
+
+
+def run_backend(backend: str, steps: int, check_every: int = 25, verbose: bool = True,
+                **solver_options) -> dict:
+    """Runs the standard problem for ``steps`` controller cycles with ``backend``.
+
+    Returns:
+        The figures of that backend (see the module docstring).
+    """
+    kin = PandaKinematics(X_FT)
+    q0 = Q_START.copy()
+    p0, _ = tcp_pose(kin, q0)
+    z_plane = p0[2] - Z_PLANE_BELOW
+    ref, win, _ = standard_sequence(kin, q0, z_plane, f_z=-5.0, elbow_z_max=ELBOW_Z_MAX)
+    diagram, plant, ctrl = fixed_reference_loop(
+        ModelPlant(kin, q0, PlaneContact(z_plane, 1e4)),
+        MpicPfController(kin, backend=backend, **solver_options), ref, win)
+    sim = Simulator(diagram)
+    sim.Initialize()
+    ctx = sim.get_mutable_context()
+    cc = ctrl.GetMyContextFromRoot(ctx)
+    pc = plant.GetMyContextFromRoot(ctx)
+    converged = SqpSolver(ctrl.model, lambda qp: OsqpQpSolver(qp, OsqpSettings(
+        eps_abs=1e-7, eps_rel=1e-7, max_iter=20000, polish=True)), "converged")
+    solve_ms, iters, statuses, gaps, elbow, fz, s_log = [], [], [], [], [], [], []
+    t_wall = time.perf_counter()
+    for k in range(steps):
+        sim.AdvanceTo((k + 1) * ctrl.period)
+        st = ctrl.get_solver_stats_output_port().Eval(cc)
+        if k > 0:  # the first cycle is the cold start (several SQP iterations), reported apart
+            solve_ms.append(st.solve_time_ms)
+            iters.append(st.iterations)
+        statuses.append(st.status.value)
+        x = plant.GetOutputPort("robot_state").Eval(pc)
+        kk = kin.evaluate(np.asarray(x)[None, :7])
+        elbow.append(float(kk.p_elbow[0, 2]))
+        fz.append(float(plant.GetOutputPort("wrench_estimate").Eval(pc)[2]))
+        s_log.append(float(ctrl.get_progress_output_port().Eval(cc)[0]))
+        if check_every and k % check_every == check_every - 1 and ctrl.last_solve:
+            problem, guess, res = ctrl.last_solve
+            if res is not None and res.ok:
+                frozen = MpcProblem(problem.z_init, problem.reference, problem.window,
+                                    guess.z[:, IS].copy())
+                rc = converged.solve(frozen, guess, max_sqp_iter=10, tol=1e-6)
+                cfg, model = ctrl.cfg, ctrl.model
+                c_b = plan_cost(cfg, model, res.traj, ref, win, frozen.mp_index_s)
+                c_c = plan_cost(cfg, model, rc.traj, ref, win, frozen.mp_index_s)
+                gaps.append((c_b - c_c) / max(abs(c_c), 1e-12))
+        if verbose and k % 100 == 99:
+            print(f"  [{backend}] step {k + 1}/{steps}  s = {s_log[-1]:.3f}  "
+                  f"median so far {np.median(solve_ms):.2f} ms", flush=True)
+    wall = time.perf_counter() - t_wall
+    slide = np.array(s_log) > 0.6
+    out = {
+        "backend": backend,
+        "steps": steps,
+        "solve_ms": percentile_summary(solve_ms),
+        "iterations": {"median": float(np.median(iters)) if iters else None,
+                       "max": int(np.max(iters)) if iters else None},
+        "status_counts": {s: statuses.count(s) for s in sorted(set(statuses))},
+        "cost_gap_vs_converged": {"checks": len(gaps),
+                                  "median": float(np.median(gaps)) if gaps else None,
+                                  "max": float(np.max(gaps)) if gaps else None},
+        "final_s": s_log[-1],
+        "elbow_z_max_m": float(np.max(elbow)),
+        "elbow_z_limit_m": ELBOW_Z_MAX,
+        "force_rmse_N_in_slide": (float(np.sqrt(np.mean((np.array(fz)[slide] + 5.0) ** 2)))
+                                  if slide.any() else None),
+        "wall_s": wall,
+    }
+    return out
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="mpic-drake bench mpc", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--backend", action="append", choices=BACKENDS,
+                        help="backend to run (repeatable; default: rti, drake-osqp)")
+    parser.add_argument("--steps", type=int, default=600,
+                        help="controller cycles per backend (default 600 = 6 s)")
+    parser.add_argument("--nlp-steps", type=int, default=20,
+                        help="cycles for snopt/ipopt, which need seconds per solve (default 20)")
+    parser.add_argument("--check-every", type=int, default=25,
+                        help="compare with the converged solution every N steps (0: never)")
+    parser.add_argument("--json", help="write the figures to this file")
+    parser.add_argument("--eps", type=float, default=None,
+                        help="OSQP eps_abs = eps_rel for rti (default: OsqpSettings)")
+    parser.add_argument("--max-iter", type=int, default=None, help="OSQP max_iter for rti")
+    parser.add_argument("--check-termination", type=int, default=None,
+                        help="OSQP check_termination for rti")
+    parser.add_argument("--scaling", type=int, default=None,
+                        help="OSQP Ruiz scaling iterations for rti")
+    parser.add_argument("--sqp-iterations", type=int, default=1,
+                        help="Gauss-Newton iterations per cycle for the QP backends (1 = RTI)")
+    parser.add_argument("--reuse-max", type=int, default=None,
+                        help="rti: cycles in a row on OSQP's factorised matrices")
+    parser.add_argument("--reuse-rtol", type=float, default=None,
+                        help="rti: relative matrix change that forces a refactorisation")
+    args = parser.parse_args(argv)
+    if args.steps < 1:
+        parser.error(f"--steps must be >= 1, got {args.steps}")
+    backends = args.backend or ["rti", "drake-osqp"]
+    report = {"machine": {"platform": platform.platform(), "python": sys.version.split()[0],
+                          "processor": platform.processor() or platform.machine()},
+              "problem": "free motion 10 cm, approach, hybrid slide at -5 N, elbow z <= "
+                         f"{ELBOW_Z_MAX} m; N = 40, T = 0.5 s, 10 ms cycle; plant: §4.3 model",
+              "backends": {}}
+    settings = OsqpSettings()
+    if args.eps is not None:
+        settings.eps_abs = settings.eps_rel = args.eps
+    if args.max_iter is not None:
+        settings.max_iter = args.max_iter
+    if args.check_termination is not None:
+        settings.check_termination = args.check_termination
+    if args.scaling is not None:
+        settings.scaling = args.scaling
+    report["settings"] = {"osqp": dataclasses.asdict(settings), "reuse_max": args.reuse_max,
+                          "sqp_iterations": args.sqp_iterations}
+    for be in backends:
+        nlp = be in ("snopt", "ipopt")
+        steps = args.nlp_steps if nlp else args.steps
+        print(f"{be}: {steps} steps", flush=True)
+        opts = {} if nlp else {"sqp_iterations": args.sqp_iterations}
+        if be == "rti":
+            opts.update(osqp_settings=settings)
+            if args.reuse_max is not None:
+                opts["reuse_max"] = args.reuse_max
+            if args.reuse_rtol is not None:
+                opts["reuse_rtol"] = args.reuse_rtol
+        res = run_backend(be, steps, 0 if nlp else args.check_every, **opts)
+        report["backends"][be] = res
+        sm = res["solve_ms"]
+        print(f"{be}: solve_ms median {sm['median']:.2f}  p95 {sm['p95']:.2f}  "
+              f"p99 {sm['p99']:.2f}  max {sm['max']:.2f}  | iterations median "
+              f"{res['iterations']['median']}  max {res['iterations']['max']}  | status "
+              f"{res['status_counts']}")
+        gap = res["cost_gap_vs_converged"]
+        if gap["checks"]:
+            print(f"{be}: cost vs converged over {gap['checks']} checks: median "
+                  f"{100 * gap['median']:+.3f} %  max {100 * gap['max']:+.3f} %")
+        print(f"{be}: final s {res['final_s']:.4f}  elbow z max {res['elbow_z_max_m']:.4f} "
+              f"(limit {ELBOW_Z_MAX})  f_z RMSE in the slide "
+              f"{res['force_rmse_N_in_slide']}  wall {res['wall_s']:.1f} s", flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(report, f, indent=2)
+        print(f"wrote {args.json}")
+    return 0

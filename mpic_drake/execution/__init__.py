@@ -1,0 +1,2 @@
+"""A trained task in closed loop: the controller Diagram, the run log, the report and plots.
+"""

@@ -1,0 +1,137 @@
+"""The paper's three scenarios end to end (paper §III): teach -> segment -> train -> execute.
+
+``mpic-drake demo peg-in-hole | snap-ethernet | snap-audio`` records a simulated kinesthetic
+demonstration (or loads ``--demo FILE``), cuts it into the segments its task file names, trains
+every MP's DMPs on its segment, executes the task with the full Diagram (PD + estimator +
+sequencer + DmpReference + MPIC-PF + plant) and writes the report, the plots and the recording.
+
+Success of a run is the sequencer's verdict *and* the physical outcome: the peg inserted to at
+least 90 % of the hole's depth, a connector through its latch to within 1 mm of its stop, and no
+measured contact force above the force bound of the MP running at that moment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mpic_drake.execution.plots import DemoTrace
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """What defines one of the paper's scenarios.
+
+    Attributes:
+        name: CLI name (also the teaching plan's name).
+        task_file: the task file shipped in ``mpic_drake/scenarios``.
+        tool: the station's tool.
+        feature: the board feature it goes into.
+        insertion_target: required insertion depth as a function of the feature (m).
+    """
+
+    name: str
+    task_file: str
+    tool: str
+    feature: str
+
+    def insertion_target(self) -> float:
+        """Depth the run must reach: 90 % of the hole, or the connector's stop less 1 mm."""
+        from mpic_drake.station.snap_fit import AUDIO_PROFILE, FEATURES, RJ45_PROFILE
+
+        if self.feature == "hole":
+            return 0.9 * FEATURES["hole"].depth
+        profile = {"rj45": RJ45_PROFILE, "audio": AUDIO_PROFILE}[self.feature]
+        return profile.d_full - 1e-3
+
+
+SCENARIOS = {
+    "peg-in-hole": ScenarioSpec("peg-in-hole", "peg_in_hole", "peg", "hole"),
+    "snap-ethernet": ScenarioSpec("snap-ethernet", "snap_ethernet", "rj45", "rj45"),
+    "snap-audio": ScenarioSpec("snap-audio", "snap_audio", "audio", "audio"),
+}
+
+
+def demo_trace(task, segments) -> DemoTrace:
+    """The demonstration's segments on the task's global progress (for the plots)."""
+    s, p, w = [], [], []
+    for mp in task.mps():
+        k = mp.objective.segment
+        if k is None:
+            continue
+        piece = segments[k].demo
+        tau = (piece.t - piece.t[0]) / (piece.t[-1] - piece.t[0])
+        s.append(mp.span[0] + tau * (mp.span[1] - mp.span[0]))
+        p.append(piece.position)
+        w.append(piece.wrench)
+    return DemoTrace(np.concatenate(s), np.concatenate(p), np.concatenate(w))
+
+
+def run_scenario(name: str, options, demo_file: Path | None = None, teach_seed: int = 0):
+    """Teaches (or loads), trains and executes one scenario.
+
+    Args:
+        name: a key of :data:`SCENARIOS`.
+        options: :class:`mpic_drake.execution.closed_loop.RunOptions`.
+        demo_file: a recorded demonstration to use instead of teaching one.
+        teach_seed: seed of the simulated worker.
+
+    Returns:
+        (report, log, closed loop) of :func:`mpic_drake.execution.closed_loop.run_trained`.
+    """
+    from mpic_drake.cli.teach import choose_segments, num_segments, train_task
+    from mpic_drake.execution.closed_loop import run_trained
+    from mpic_drake.station.build import Scenario
+    from mpic_drake.task.schema import load_task
+    from mpic_drake.task.skills import scenario_path
+    from mpic_drake.teaching.recording import load as load_demonstration
+    from mpic_drake.teaching.session import teach
+
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario '{name}', valid: {', '.join(SCENARIOS)}")
+    spec = SCENARIOS[name]
+    task = load_task(scenario_path(spec.task_file))
+    if demo_file is not None:
+        demo = load_demonstration(demo_file)
+    else:
+        print(f"{name}: teaching (simulated kinesthetic demonstration, seed {teach_seed}) ...",
+              file=sys.stderr)
+        demo = teach(name, seed=teach_seed)
+    segments, how = choose_segments(demo, num_segments(task))
+    print(f"{name}: {demo.num_samples} samples, {demo.duration:.2f} s; segments from {how}",
+          file=sys.stderr)
+    dmps = train_task(demo, task, segments)
+    scenario = Scenario(tool=spec.tool)
+    return run_trained(task, dmps, scenario, options, scenario_name=name,
+                       insertion_target_m=spec.insertion_target(),
+                       demo_trace=demo_trace(task, segments))
+
+
+def scenario_main(name: str, argv: list[str]) -> int:
+    """``mpic-drake demo <scenario> [options]``."""
+    from mpic_drake.execution.closed_loop import add_run_arguments, options_from_args, print_summary
+
+    parser = argparse.ArgumentParser(
+        prog=f"mpic-drake demo {name}",
+        description=f"The paper's {name} scenario end to end: teach in simulation (or --demo), "
+                    "train DMPs, execute with MPIC-PF, report.")
+    parser.add_argument("--demo", type=Path, default=None, metavar="FILE",
+                        help="a recorded demonstration (.npz or .csv) instead of teaching one")
+    add_run_arguments(parser)
+    args = parser.parse_args(argv)
+    options = options_from_args(args, name)
+    try:
+        report, _, _ = run_scenario(name, options, args.demo, teach_seed=args.seed)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"mpic-drake demo {name}: error: {e}", file=sys.stderr)
+        return 2
+    print_summary(report)
+    for what, path in (("report", options.report), ("plots", options.plots_dir),
+                       ("recording", options.html)):
+        if path is not None:
+            print(f"  {what}: {path}")
+    return 0 if report["success"] else 1

@@ -1,0 +1,490 @@
+"""The small types that the systems exchange (DESIGN §4.4), and the names of their ports.
+
+Every LeafSystem of the controller diagram meets the others here:
+
+* :class:`PathReference` travels on ``path_reference`` (DmpReference -> MpicPfController): for an
+  array of global progress values ``s`` it answers the reference of the MP that contains each
+  ``s`` and its derivative with respect to ``s`` (paper eq. (12) maps ``s`` to ``s_loc``).
+* :class:`MpWindow` travels on ``mp_window`` (TaskSequencer -> MpicPfController): the MP
+  boundaries ``s_i``, the MP index of predicted progress values (``psi`` of eq. (10)) and each MP's
+  strategy ``Q`` and constraints ``B`` as numbers, stacked per knot without a Python loop.
+* :class:`SolverStats` travels on ``solver_stats`` and :class:`TaskStatus` on ``task_status``.
+
+All objects here are immutable: a producer publishes a new object when something changes (a
+moved goal, an MP transition) and never mutates one it has published, so consumers may cache by
+identity.
+
+Conventions (DESIGN §3): SI units, quaternions ``(w, x, y, z)``, wrenches are the wrench the
+robot exerts on the environment, world-aligned axes, at the TCP, ``[f_x, f_y, f_z, m_x, m_y, m_z]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mpic_drake.robot import panda_params
+
+NQ = panda_params.NUM_JOINTS
+
+# Port names shared by the systems and the station builder.
+PORT_ROBOT_STATE = "robot_state"  # [q (7), v (7)]
+PORT_DESIRED_STATE = "desired_state"  # [q_d (7), qdot_d (7)]
+PORT_WRENCH_ESTIMATE = "wrench_estimate"  # (6,) DESIGN §3 convention
+PORT_PATH_REFERENCE = "path_reference"  # PathReference
+PORT_MP_WINDOW = "mp_window"  # MpWindow
+PORT_PROGRESS = "progress"  # [s, sdot, sddot]
+PORT_SOLVER_STATS = "solver_stats"  # SolverStats
+PORT_TASK_STATUS = "task_status"  # TaskStatus
+PORT_GOAL = "goal"  # GoalOffset or None
+PORT_TCP_POSE = "tcp_pose"  # [x, y, z, qw, qx, qy, qz] of the TCP in world
+PORT_ELBOW_POSITION = "elbow_position"  # origin of panda_link4 in world
+
+
+def _frozen_array(x, shape=None, dtype=float) -> np.ndarray:
+    a = np.array(x, dtype=dtype)
+    if shape is not None and a.shape != shape:
+        raise ValueError(f"expected shape {shape}, got {a.shape}")
+    a.setflags(write=False)
+    return a
+
+
+# --------------------------------------------------------------------------------------------
+# path_reference
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ReferenceSample:
+    """A reference evaluated at K global progress values (one row per value).
+
+    Derivatives are with respect to the *global* progress ``s`` (the MPC's state), i.e. the
+    ``s_loc`` slope of the DMP divided by the MP's span ``s_{i+1} - s_i`` (eq. (12)).
+
+    Attributes:
+        s: (K,) the progress values asked for, clipped to [0, 1].
+        mp_index: (K,) int, the MP that contains each value.
+        s_loc: (K,) local progress of that MP, eq. (12).
+        q, dq_ds: (K, 7) joint reference and slope (zeros where the MP has no joint objective).
+        p, dp_ds: (K, 3) TCP position reference in world and slope.
+        quat: (K, 4) TCP orientation reference, unit quaternion (w, x, y, z), world frame.
+        omega_s: (K, 3) angular "velocity" of the orientation reference per unit ``s``, world
+            axes (d quat / ds = 0.5 * [0, omega_s] * quat).
+        wrench, dwrench_ds: (K, 6) wrench reference and slope (DESIGN §3 convention).
+        has_q, has_pose, has_wrench: (K,) bool, which objectives the MP defines (paper's P).
+    """
+
+    s: np.ndarray
+    mp_index: np.ndarray
+    s_loc: np.ndarray
+    q: np.ndarray
+    dq_ds: np.ndarray
+    p: np.ndarray
+    dp_ds: np.ndarray
+    quat: np.ndarray
+    omega_s: np.ndarray
+    wrench: np.ndarray
+    dwrench_ds: np.ndarray
+    has_q: np.ndarray
+    has_pose: np.ndarray
+    has_wrench: np.ndarray
+
+
+class PathReference:
+    """Base class of the object on the ``path_reference`` port.
+
+    Subclasses implement :meth:`evaluate`; it must be vectorised (no per-point Python loop),
+    because the MPC asks for N + 1 = 41 points every 10 ms.
+    """
+
+    @property
+    def boundaries(self) -> np.ndarray:
+        """(M + 1,) increasing MP boundaries ``s_0 = 0 < s_1 < ... < s_M = 1``."""
+        raise NotImplementedError
+
+    @property
+    def num_mps(self) -> int:
+        return len(self.boundaries) - 1
+
+    def evaluate(self, s) -> ReferenceSample:
+        """Returns the reference at the global progress values ``s`` (shape (K,))."""
+        raise NotImplementedError
+
+    def locate(self, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Maps global ``s`` to (clipped s, MP index, ``s_loc``) by eq. (12)."""
+        return locate(self.boundaries, s)
+
+    def __deepcopy__(self, memo):
+        # Drake copies abstract port values and state (deepcopy for Python objects) on every
+        # evaluation. A reference is immutable by contract (a moved goal publishes a new
+        # object), so sharing it is a valid copy and keeps its identity for caches.
+        return self
+
+
+def locate(boundaries: np.ndarray, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Maps global progress to the MP that contains it and its local progress, eq. (12).
+
+    An MP ``i`` owns ``[s_i, s_{i+1})``; the last MP also owns ``s = 1``. Values outside [0, 1]
+    are clipped.
+
+    Args:
+        boundaries: (M + 1,) increasing boundaries from 0 to 1.
+        s: (K,) global progress values.
+
+    Returns:
+        (s_clipped (K,), mp_index (K,) int, s_loc (K,)).
+    """
+    b = np.asarray(boundaries, dtype=float)
+    s = np.clip(np.asarray(s, dtype=float).reshape(-1), b[0], b[-1])
+    idx = np.searchsorted(b, s, side="right") - 1
+    idx = np.clip(idx, 0, len(b) - 2)
+    s_loc = (s - b[idx]) / (b[idx + 1] - b[idx])
+    return s, idx, np.clip(s_loc, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class MpTable:
+    """One MP's reference tabulated on a uniform ``s_loc`` grid (what a DMP rollout yields).
+
+    Slopes are with respect to ``s_loc``. Objectives the MP does not define are ``None``.
+
+    Attributes:
+        q, dq: (G, 7) joint reference and slope, or None.
+        p, dp: (G, 3) TCP position and slope, or None.
+        quat, omega: (G, 4) unit quaternions (w, x, y, z), (G, 3) angular rate per ``s_loc``
+            (world axes), or None (both or neither).
+        wrench, dwrench: (G, 6) wrench reference and slope, or None.
+    """
+
+    q: np.ndarray | None = None
+    dq: np.ndarray | None = None
+    p: np.ndarray | None = None
+    dp: np.ndarray | None = None
+    quat: np.ndarray | None = None
+    omega: np.ndarray | None = None
+    wrench: np.ndarray | None = None
+    dwrench: np.ndarray | None = None
+
+    def num_samples(self) -> int:
+        for a in (self.q, self.p, self.quat, self.wrench):
+            if a is not None:
+                return len(a)
+        raise ValueError("an MpTable needs at least one objective (q, pose or wrench)")
+
+
+class TabulatedPathReference(PathReference):
+    """A :class:`PathReference` that interpolates per-MP tables on uniform ``s_loc`` grids.
+
+    Values are interpolated linearly between grid points, slopes likewise (they come from the
+    integrator, not from differencing), quaternions are normalised after interpolation. All MPs
+    are resampled to a common grid size so one fancy-indexing pass serves any mix of MPs.
+    """
+
+    def __init__(self, boundaries, tables: list[MpTable] | tuple[MpTable, ...]):
+        b = np.asarray(boundaries, dtype=float).reshape(-1)
+        if len(b) != len(tables) + 1:
+            raise ValueError(f"{len(tables)} MP tables need {len(tables) + 1} boundaries, "
+                             f"got {len(b)}")
+        if not (abs(b[0]) < 1e-12 and abs(b[-1] - 1.0) < 1e-12 and np.all(np.diff(b) > 0)):
+            raise ValueError(f"boundaries must increase from 0 to 1, got {b.tolist()}")
+        self._b = _frozen_array(b)
+        self._tables = tuple(tables)
+        grid = max(t.num_samples() for t in tables)
+        m = len(tables)
+
+        def stack(getter, dim, default_row=None):
+            out = np.zeros((m, grid, dim))
+            has = np.zeros(m, dtype=bool)
+            for i, t in enumerate(tables):
+                a = getter(t)
+                if a is None:
+                    if default_row is not None:
+                        out[i] = default_row
+                    continue
+                a = np.asarray(a, dtype=float)
+                if a.ndim != 2 or a.shape[1] != dim:
+                    raise ValueError(f"MP {i}: table of shape {a.shape}, expected (G, {dim})")
+                if not np.all(np.isfinite(a)):
+                    raise ValueError(f"MP {i}: table contains NaN or inf")
+                out[i] = _resample_uniform(a, grid)
+                has[i] = True
+            return out, has
+
+        self._q, self._has_q = stack(lambda t: t.q, NQ)
+        self._dq, _ = stack(lambda t: t.dq if t.q is not None else None, NQ)
+        self._p, self._has_pose = stack(lambda t: t.p, 3)
+        self._dp, _ = stack(lambda t: t.dp if t.p is not None else None, 3)
+        self._quat, _ = stack(lambda t: t.quat, 4, default_row=np.array([1.0, 0, 0, 0]))
+        self._omega, _ = stack(lambda t: t.omega if t.quat is not None else None, 3)
+        self._w, self._has_wrench = stack(lambda t: t.wrench, 6)
+        self._dw, _ = stack(lambda t: t.dwrench if t.wrench is not None else None, 6)
+        for i, t in enumerate(tables):
+            if (t.p is None) != (t.quat is None):
+                raise ValueError(f"MP {i}: a pose objective needs both position and quaternion")
+        self._grid = grid
+        self._span = np.diff(self._b)
+
+    @property
+    def boundaries(self) -> np.ndarray:
+        return self._b
+
+    @property
+    def tables(self) -> tuple[MpTable, ...]:
+        return self._tables
+
+    def evaluate(self, s) -> ReferenceSample:
+        s, idx, s_loc = self.locate(s)
+        x = s_loc * (self._grid - 1)
+        j = np.minimum(x.astype(int), self._grid - 2)
+        a = (x - j)[:, None]
+        inv_span = (1.0 / self._span[idx])[:, None]
+
+        def interp(tab):
+            return (1.0 - a) * tab[idx, j] + a * tab[idx, j + 1]
+
+        quat = interp(self._quat)
+        quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+        return ReferenceSample(
+            s=s, mp_index=idx, s_loc=s_loc,
+            q=interp(self._q), dq_ds=interp(self._dq) * inv_span,
+            p=interp(self._p), dp_ds=interp(self._dp) * inv_span,
+            quat=quat, omega_s=interp(self._omega) * inv_span,
+            wrench=interp(self._w), dwrench_ds=interp(self._dw) * inv_span,
+            has_q=self._has_q[idx], has_pose=self._has_pose[idx],
+            has_wrench=self._has_wrench[idx],
+        )
+
+
+def _resample_uniform(a: np.ndarray, grid: int) -> np.ndarray:
+    """Linearly resamples rows of ``a`` (uniform on [0, 1]) to ``grid`` uniform rows."""
+    if len(a) == grid:
+        return a
+    if len(a) < 2:
+        raise ValueError("a table needs at least two samples")
+    src = np.linspace(0.0, 1.0, len(a))
+    dst = np.linspace(0.0, 1.0, grid)
+    return np.stack([np.interp(dst, src, a[:, k]) for k in range(a.shape[1])], axis=1)
+
+
+@dataclass(frozen=True)
+class GoalOffset:
+    """The value of the DmpReference ``goal`` input: the workpiece moved.
+
+    Attributes:
+        translation: (3,) shift of the workpiece in world (m). Every pose goal from the MP
+            named in ``from_mp`` on is shifted by it (spatial scaling, paper §III-B).
+        from_mp: index of the first MP whose goal moves (earlier MPs keep theirs; the MP
+            before it ends where the moved one starts).
+    """
+
+    translation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    from_mp: int = 0
+
+
+# --------------------------------------------------------------------------------------------
+# mp_window
+# --------------------------------------------------------------------------------------------
+
+INF = float("inf")
+
+
+@dataclass(frozen=True)
+class MpSpec:
+    """One MP as the MPC needs it: strategy Q and constraints B as numbers (paper eq. (3)).
+
+    Weights are the diagonal entries of the matrices of the stage cost (11) (DESIGN §4.3);
+    a zero weight switches a term off. Bounds use +-inf where absent.
+
+    Attributes:
+        name: the MP's name (for logs and plots).
+        s_start, s_end: the MP's span of global progress.
+        Q_q (7), Q_p (6: position xyz, rotation xyz), Q_F (6), R (7): cost weights.
+        Q_s: weight of the Huber term pulling ``s`` to ``s_f`` (the end of the task).
+        Q_sdot: weight of ``(sdot - sdot_ref)^2``.
+        R_s: weight of ``sddot^2``.
+        sdot_ref: nominal path speed (1/s).
+        K_e (6): environment stiffness per world axis (N/m, Nm/rad) for the force dynamics.
+        force_axes (6, bool): force-controlled axes, world-aligned (selection S of §4.3).
+        q_min, q_max (7): joint box on q and q_d.
+        tcp_lower, tcp_upper (3): box on the TCP position (world).
+        elbow_lower, elbow_upper (3): box on the elbow (origin of panda_link4, world).
+        F_max (6): bound on |F| per axis.
+        tcp_speed_max: bound on the TCP speed (m/s).
+        sdot_min, sdot_max: path speed bounds.
+        qdot_d_max (7): input bound |qdot_d|.
+        sddot_max: input bound |sddot|.
+    """
+
+    name: str
+    s_start: float
+    s_end: float
+    Q_q: np.ndarray = field(default_factory=lambda: np.zeros(NQ))
+    Q_p: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    Q_F: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    R: np.ndarray = field(default_factory=lambda: np.full(NQ, 1e-2))
+    Q_s: float = 1.0
+    Q_sdot: float = 1.0
+    R_s: float = 1e-3
+    sdot_ref: float = 0.2
+    K_e: np.ndarray = field(default_factory=lambda: np.full(6, 1e4))
+    force_axes: np.ndarray = field(default_factory=lambda: np.zeros(6, dtype=bool))
+    q_min: np.ndarray = field(default_factory=lambda: panda_params.Q_MIN.copy())
+    q_max: np.ndarray = field(default_factory=lambda: panda_params.Q_MAX.copy())
+    tcp_lower: np.ndarray = field(default_factory=lambda: np.full(3, -INF))
+    tcp_upper: np.ndarray = field(default_factory=lambda: np.full(3, INF))
+    elbow_lower: np.ndarray = field(default_factory=lambda: np.full(3, -INF))
+    elbow_upper: np.ndarray = field(default_factory=lambda: np.full(3, INF))
+    F_max: np.ndarray = field(default_factory=lambda: np.full(6, INF))
+    tcp_speed_max: float = INF
+    sdot_min: float = 0.0
+    sdot_max: float = 1.0
+    qdot_d_max: np.ndarray = field(default_factory=lambda: np.full(NQ, 0.5))
+    sddot_max: float = 5.0
+
+    _VECTORS = {"Q_q": NQ, "Q_p": 6, "Q_F": 6, "R": NQ, "K_e": 6, "q_min": NQ, "q_max": NQ,
+                "tcp_lower": 3, "tcp_upper": 3, "elbow_lower": 3, "elbow_upper": 3,
+                "F_max": 6, "qdot_d_max": NQ}
+
+    def __post_init__(self):
+        for name, n in self._VECTORS.items():
+            value = getattr(self, name)
+            a = np.array(value, dtype=float).reshape(-1)
+            if a.shape != (n,) or np.any(np.isnan(a)):
+                raise ValueError(f"MP '{self.name}': {name} must be {n} numbers, got {value!r}")
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+        fa = np.array(self.force_axes, dtype=bool).reshape(-1)
+        if fa.shape != (6,):
+            raise ValueError(f"MP '{self.name}': force_axes must be 6 booleans")
+        fa.setflags(write=False)
+        object.__setattr__(self, "force_axes", fa)
+        for name in ("Q_q", "Q_p", "Q_F", "R"):
+            if np.any(getattr(self, name) < 0):
+                raise ValueError(f"MP '{self.name}': {name} has a negative weight")
+        if not self.s_start < self.s_end:
+            raise ValueError(f"MP '{self.name}': span [{self.s_start}, {self.s_end}] is empty")
+
+    def replace(self, **changes) -> MpSpec:
+        """Returns a copy with some fields changed (e.g. an added elbow bound)."""
+        return dataclasses.replace(self, **changes)
+
+
+class MpWindow:
+    """The value of the ``mp_window`` port: the MP sequence as the MPC needs it.
+
+    Per-knot quantities come from :meth:`index` (eq. (10): the MP that owns each predicted
+    ``s``) and :meth:`stacked` (the chosen MPs' weights and bounds as (K, ...) arrays).
+
+    Attributes:
+        boundaries: (M + 1,) MP boundaries.
+        mps: the M :class:`MpSpec`.
+        active: the MP the sequencer considers active now.
+        epoch: increases at every discrete event the MPC must act on once (an early
+            transition, a reaction). Compare with the last epoch seen.
+        s_reset: if not None, the progress the MPC must jump to when it first sees this epoch
+            (an early transition sets it to the next boundary; DESIGN §4.2).
+        reference: if not None, the reference to track instead of the ``path_reference`` input
+            (a reaction MP such as a retreat, whose path is built by the sequencer).
+        hold: if True the MPC must hold position (zero path speed, q_d held).
+    """
+
+    def __init__(self, boundaries, mps, active: int = 0, epoch: int = 0,
+                 s_reset: float | None = None, reference: PathReference | None = None,
+                 hold: bool = False):
+        b = np.asarray(boundaries, dtype=float).reshape(-1)
+        mps = tuple(mps)
+        if len(b) != len(mps) + 1 or not np.all(np.diff(b) > 0):
+            raise ValueError(f"{len(mps)} MPs need {len(mps) + 1} increasing boundaries, "
+                             f"got {b.tolist()}")
+        self.boundaries = _frozen_array(b)
+        self.mps = mps
+        self.active = int(active)
+        self.epoch = int(epoch)
+        self.s_reset = s_reset
+        self.reference = reference
+        self.hold = bool(hold)
+        self._stack = {
+            name: _frozen_array(np.stack([np.asarray(getattr(mp, name)) for mp in mps]), dtype=None)
+            for name in [f.name for f in dataclasses.fields(MpSpec)]
+            if name not in ("name",)
+        }
+
+    def __deepcopy__(self, memo):
+        # Immutable (see PathReference.__deepcopy__): sharing is a valid copy.
+        return self
+
+    @property
+    def num_mps(self) -> int:
+        return len(self.mps)
+
+    def index(self, s) -> np.ndarray:
+        """MP index for an array of predicted progress values (``psi`` of eq. (10))."""
+        return locate(self.boundaries, s)[1]
+
+    def stacked(self, name: str, idx: np.ndarray) -> np.ndarray:
+        """``MpSpec.<name>`` of MP ``idx[k]`` for each knot k, shape (K, ...)."""
+        return self._stack[name][idx]
+
+    def with_changes(self, **changes) -> MpWindow:
+        """A new window with some attributes changed (the object itself stays immutable)."""
+        kw = dict(boundaries=self.boundaries, mps=self.mps, active=self.active,
+                  epoch=self.epoch, s_reset=self.s_reset, reference=self.reference,
+                  hold=self.hold)
+        kw.update(changes)
+        return MpWindow(**kw)
+
+
+# --------------------------------------------------------------------------------------------
+# solver_stats, task_status
+# --------------------------------------------------------------------------------------------
+
+
+class SolverStatus(str, enum.Enum):
+    SOLVED = "solved"  # converged, or the RTI step was accepted
+    MAX_ITER = "max_iter"  # iteration cap hit, solution used
+    FALLBACK = "fallback"  # failure or overrun: the shifted previous plan was applied
+    HOLD = "hold"  # repeated failures: holding position
+    NOT_RUN = "not_run"  # before the first solve
+
+
+@dataclass(frozen=True)
+class SolverStats:
+    """The value of the ``solver_stats`` port (one MPC cycle)."""
+
+    solve_time_ms: float = 0.0
+    iterations: int = 0
+    status: SolverStatus = SolverStatus.NOT_RUN
+    cost: float = float("nan")
+    consecutive_failures: int = 0
+    total_failures: int = 0
+    backend: str = ""
+
+
+class TaskState(str, enum.Enum):
+    RUNNING = "running"
+    SUCCEEDED = "succeeded"
+    FAILED = "failed"
+
+
+@dataclass(frozen=True)
+class TaskStatus:
+    """The value of the ``task_status`` port.
+
+    Attributes:
+        state: running, succeeded or failed.
+        active_mp: the active MP (during a reaction: the MP it serves).
+        active_mp_name: its name (``<mp>/<reaction>`` during a reaction).
+        reason: why the last transition happened.
+        time: when it happened (s).
+        reaction: the kind of the reaction motion in progress ("" when none).
+    """
+
+    state: TaskState = TaskState.RUNNING
+    active_mp: int = 0
+    active_mp_name: str = ""
+    reason: str = ""
+    time: float = 0.0
+    reaction: str = ""

@@ -1,0 +1,2 @@
+"""The Panda as the controller sees it: published parameters, batched kinematics, IK.
+"""

@@ -1,0 +1,422 @@
+"""A library of reusable skills (paper §II-B) and the paper's tasks built from them (§III).
+
+Each function returns a :class:`~mpic_drake.task.schema.Skill` for a given span of the global progress;
+compose them into a :class:`~mpic_drake.task.schema.Task` whose spans tile [0, 1]::
+
+    task = Task(name="my_task", skills=[
+        move_to((0.0, 0.2)),
+        approach_until_contact((0.2, 0.5), segment=0),
+        insert((0.5, 1.0), segment=1),
+    ]).validate()
+    task.save("my_task.yaml")
+
+The shipped task files (``mpic_drake/task/tasks/*.yaml``) are :func:`snap_assembly_task` and
+:func:`peg_in_hole_task` written out; :func:`scenario_path` finds them.
+
+Signs and frames: contact and force limits are stated along the tool's z axis (``frame: tool``),
+which points into the workpiece; the robot pushing the tool onto the board reads a positive
+tool-frame ``f_z`` (world ``f_z < 0``, DESIGN §3).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from mpic_drake.messages import INF
+from mpic_drake.task.schema import (
+    MP,
+    CartesianBox,
+    Conditions,
+    Constraints,
+    ControlStrategy,
+    ErrorCondition,
+    Objective,
+    Reaction,
+    Skill,
+    Task,
+    Threshold,
+)
+
+TASK_DIR = Path(__file__).resolve().parent / "tasks"
+
+# Peak axial insertion forces of the connectors (vendor figures citing IEC 60512-13-1; the
+# snap-fit socket model of the foundation issue uses the same bounds): RJ45 <= 30 N, 3.5 mm
+# audio <= 20 N. Snap MPs bound the force above the peak so the latch can be pushed through.
+CONNECTOR_PEAK_FORCE_N = {"ethernet": 30.0, "audio": 20.0}
+
+
+def _span(span) -> list[float]:
+    a, b = (float(x) for x in span)
+    return [a, b]
+
+
+def _tool_force_bound(limit: float) -> Constraints:
+    """|F| bounded by ``limit`` on all forces (tool frame; isotropic, so any frame)."""
+    return Constraints(F_max=[limit, limit, limit, 5.0, 5.0, 5.0], force_frame="tool")
+
+
+def _retreat_up_above(limit: float) -> ErrorCondition:
+    """|f| (norm of the force) above ``limit``: lift 3 cm straight up, then hold (task fails)."""
+    return ErrorCondition(kind="force_exceeded", limit=limit, axis="force",
+                          reaction=Reaction(kind="retreat_up", distance=0.03))
+
+
+def move_to(span, *, name: str = "move_to_start", segment: int | None = None,
+            sdot_ref: float = 0.1, timeout_s: float | None = 15.0) -> Skill:
+    """Free motion: to the start of the demonstration (generated) or along a segment.
+
+    With ``segment=None`` the MP follows a generated joint-space path from the robot's
+    configuration to the start of the next MP's reference (the paper's first MP, §III-A), in
+    joint motion control; with a segment it tracks the demonstrated TCP pose in Cartesian motion
+    control (the paper's second MP of the snap assembly).
+
+    Args:
+        span: (start, end) of the global progress.
+        name: the MP's name.
+        segment: demonstration segment, or None for the generated path.
+        sdot_ref: nominal path speed (1/s).
+        timeout_s: the task fails (hold) after this long in the MP; None for no timeout.
+
+    Returns:
+        A one-MP skill.
+    """
+    if segment is None:
+        objective = Objective(segment=None, generated="to_next_start", joint=True, pose=False)
+        strategy = ControlStrategy(preset="joint_motion", sdot_ref=sdot_ref)
+    else:
+        objective = Objective(segment=segment, pose=True)
+        strategy = ControlStrategy(preset="cartesian_motion", sdot_ref=sdot_ref)
+    errors = ([] if timeout_s is None else
+              [ErrorCondition(kind="timeout", limit=timeout_s, reaction=Reaction(kind="hold"))])
+    mp = MP(name=name, span=_span(span), objective=objective, strategy=strategy,
+            constraints=Constraints(), conditions=Conditions(errors=errors))
+    return Skill(name=name, mps=[mp])
+
+
+def approach_until_contact(span, *, segment: int, name: str = "approach",
+                           contact_force: float = 3.0, force_limit: float = 20.0,
+                           require_contact: bool = False, sdot_ref: float = 0.1) -> Skill:
+    """Cartesian approach along a segment that ends early when contact is felt.
+
+    Contact: tool-frame ``f_z > contact_force`` (the tool pushes into the workpiece). The MP
+    then ends at once (early transition). Too much force: retreat up. With
+    ``require_contact``, reaching the end of the span without contact is an error (hold).
+
+    Args:
+        span: (start, end) of the global progress.
+        segment: demonstration segment.
+        name: the MP's name.
+        contact_force: contact threshold (N).
+        force_limit: force bound of the MP and the error threshold (N).
+        require_contact: whether a missed contact is an error.
+        sdot_ref: nominal path speed (1/s).
+
+    Returns:
+        A one-MP skill.
+    """
+    errors = [_retreat_up_above(force_limit)]
+    if require_contact:
+        errors.append(ErrorCondition(kind="missed", reaction=Reaction(kind="hold")))
+    mp = MP(name=name, span=_span(span),
+            objective=Objective(segment=segment, pose=True),
+            strategy=ControlStrategy(preset="cartesian_motion", sdot_ref=sdot_ref),
+            constraints=_tool_force_bound(force_limit),
+            conditions=Conditions(
+                thresholds=[Threshold(signal="wrench", axis="fz", frame="tool",
+                                      greater=contact_force)],
+                errors=errors))
+    return Skill(name=name, mps=[mp])
+
+
+def hybrid_slide(span, *, segment: int, name: str = "slide", force_limit: float = 25.0,
+                 stuck_s: float = 3.0, sdot_ref: float = 0.05) -> Skill:
+    """Hybrid force/motion: slide along a surface, pressing along the tool's z (§III-B).
+
+    The demonstrated force is tracked along tool z; the motion in the other directions.
+    Too much force: retreat up; no progress for ``stuck_s``: hold.
+
+    Args:
+        span: (start, end) of the global progress.
+        segment: demonstration segment.
+        name: the MP's name.
+        force_limit: force bound (N); the error fires at 1.25 times it.
+        stuck_s: stuck time (s).
+        sdot_ref: nominal path speed (1/s).
+
+    Returns:
+        A one-MP skill.
+    """
+    mp = MP(name=name, span=_span(span),
+            objective=Objective(segment=segment, pose=True, wrench=True),
+            strategy=ControlStrategy(preset="hybrid_force_motion", sdot_ref=sdot_ref),
+            constraints=_tool_force_bound(force_limit),
+            conditions=Conditions(errors=[
+                _retreat_up_above(1.25 * force_limit),
+                ErrorCondition(kind="stuck", limit=stuck_s, reaction=Reaction(kind="hold")),
+            ]))
+    return Skill(name=name, mps=[mp])
+
+
+def insert(span, *, segment: int, name: str = "insert", force_limit: float = 30.0,
+           stuck_s: float = 2.0, spiral_search: bool = True, sdot_ref: float = 0.05) -> Skill:
+    """Peg insertion in Cartesian motion control (the paper's last peg-in-hole MP, §III-B).
+
+    Stuck (the peg jams on the rim): a spiral search around the current position, pressing
+    down, once; then hold. Too much force: retreat up.
+
+    Args:
+        span: (start, end) of the global progress.
+        segment: demonstration segment.
+        name: the MP's name.
+        force_limit: force bound (N); the error fires at 1.25 times it.
+        stuck_s: stuck time (s).
+        spiral_search: react to stuck with a spiral search (else hold).
+        sdot_ref: nominal path speed (1/s).
+
+    Returns:
+        A one-MP skill.
+    """
+    stuck = (Reaction(kind="spiral", max_retries=1, duration_s=8.0, timeout_s=12.0)
+             if spiral_search else Reaction(kind="hold"))
+    mp = MP(name=name, span=_span(span),
+            objective=Objective(segment=segment, pose=True),
+            strategy=ControlStrategy(preset="cartesian_motion", sdot_ref=sdot_ref),
+            constraints=_tool_force_bound(force_limit),
+            conditions=Conditions(errors=[
+                _retreat_up_above(1.25 * force_limit),
+                ErrorCondition(kind="stuck", limit=stuck_s, reaction=stuck),
+            ]))
+    return Skill(name=name, mps=[mp])
+
+
+# A plug counts as seated within 0.5 mm of the demonstrated seated height (snap_insert).
+SNAP_SEATED_TOLERANCE = 5e-4
+
+
+def snap_insert(span, *, segment: int, connector: str = "ethernet", name: str = "snap_insert",
+                stuck_s: float = 2.5, sdot_ref: float = 0.05, tcp_speed_max: float = 0.03,
+                seated_tolerance: float | None = None) -> Skill:
+    """Snap-fit insertion in hybrid force/motion control, force along tool z (§III-A).
+
+    Why tracking the demonstrated force alone cannot snap the plug in: the F/T sensor measures
+    the contact force, which while the worker pushes quasi-statically *is* the latch's
+    resistance, so the demonstration's force peak equals the latch's peak; the DMP smooths that
+    peak (RJ45: 22 N measured, about 20 N in F*). Tracking F*(s) the plug stops where the
+    resistance equals F*, just before the latch, and the path-following progress waits there
+    (s creeps at ~1e-3/s). So the MP keeps the paper's strategy (``snap_insert`` preset: the
+    hybrid weights, K_e along z stated for the socket's stop) and adds what a worker does when
+    a connector does not give: an error condition *stuck before the latch* (s advanced by less
+    than 0.006 in ``stuck_s``; nominal progress along the latch's ramp is >= 0.007/s) whose
+    reaction presses through: the sequencer's ``spiral`` reaction with a 0.5 mm wiggle, pressing
+    with 1.1 times the latch's peak (the worker's own push, mpic_drake/teaching/worker_scripts.py),
+    bounded by the MP's ``F_max``. It ends when the plug drops 1.5 mm (the latch gave) and the
+    MP resumes where it stopped; the same press-and-wiggle frees a plug sitting on the socket's
+    rim. Its progress speed (1 / 20 s = 0.05, as the MP's) is what the resumed MP starts
+    with. A TCP speed bound of 30 mm/s brakes the plug's run to the stop once the latch gives
+    (RJ45, measured: impact 65 N without it, 45-47 N with it). Known limit: that impact still
+    exceeds ``F_max`` for a few ms (the PD's stored deflection drives the plug over the free
+    travel behind the latch faster than the 10 ms MPC can brake it).
+
+    The speed bound acts on the TCP speed the MPC's model predicts, stored PD deflection
+    included (:mod:`mpic_drake.mpc.sqp`), so the MPC brakes the run to the stop: RJ45 impact
+    30.7 N with 30 mm/s. The 3.5 mm detent gives way at a lower force into a short free travel
+    and needs 15 mm/s (impact 23 N instead of 46 N). ``seated_tolerance`` ends the MP once the
+    plug sits at its stop: the TCP within that distance above the MP's goal height for 50 ms
+    (a ``goal``-frame threshold; the MP's goal is the end of the demonstrated insertion, the
+    plug seated at the stop, so the threshold moves with the workpiece). The rest of the
+    demonstrated reference, recorded while the worker eased off at the stop, would otherwise
+    hold the progress back and fire the press-through against the stop.
+
+    The force bound sits 10 N above the connector's rated peak (:data:`CONNECTOR_PEAK_FORCE_N`);
+    the error fires at 1.25 times the bound (retreat up).
+
+    Args:
+        span: (start, end) of the global progress.
+        segment: demonstration segment.
+        connector: ``ethernet`` (RJ45) or ``audio`` (3.5 mm).
+        name: the MP's name.
+        stuck_s: stuck time (s).
+        sdot_ref: nominal path speed (1/s).
+        tcp_speed_max: TCP speed bound (m/s).
+        seated_tolerance: the plug counts as seated with the TCP less than this above the
+            MP's goal (the demonstrated seated height) (m); default
+            :data:`SNAP_SEATED_TOLERANCE`; 0 for no seated threshold.
+
+    Returns:
+        A one-MP skill.
+    """
+    if connector not in CONNECTOR_PEAK_FORCE_N:
+        raise ValueError(f"connector must be one of {sorted(CONNECTOR_PEAK_FORCE_N)}, "
+                         f"got {connector!r}")
+    from mpic_drake.station.snap_fit import AUDIO_PROFILE, RJ45_PROFILE
+
+    latch_peak = {"ethernet": RJ45_PROFILE, "audio": AUDIO_PROFILE}[connector].peak_force
+    bound = CONNECTOR_PEAK_FORCE_N[connector] + 10.0
+    constraints = _tool_force_bound(bound)
+    constraints.tcp_speed_max = tcp_speed_max
+    press_through = Reaction(kind="spiral", spiral_force=round(1.1 * latch_peak, 2),
+                             spiral_radius=5e-4, spiral_pitch=2.5e-4, spiral_depth=1.5e-3,
+                             duration_s=20.0, timeout_s=25.0, max_retries=2)
+    if seated_tolerance is None:
+        seated_tolerance = SNAP_SEATED_TOLERANCE
+    seated = ([] if seated_tolerance == 0 else
+              [Threshold(signal="position", axis="z", frame="goal", smaller=seated_tolerance,
+                         dwell_s=0.05)])
+    mp = MP(name=name, span=_span(span),
+            objective=Objective(segment=segment, pose=True, wrench=True),
+            strategy=ControlStrategy(preset="snap_insert", sdot_ref=sdot_ref),
+            constraints=constraints,
+            conditions=Conditions(thresholds=seated, errors=[
+                _retreat_up_above(1.25 * bound),
+                ErrorCondition(kind="stuck", limit=stuck_s, min_progress=0.006,
+                               reaction=press_through),
+            ]))
+    return Skill(name=name, mps=[mp])
+
+
+def retreat(span, *, name: str = "retreat", distance: float = 0.05,
+            sdot_ref: float = 0.1) -> Skill:
+    """Lift the tool straight up by ``distance`` (a generated path, Cartesian motion).
+
+    Args:
+        span: (start, end) of the global progress.
+        name: the MP's name.
+        distance: lift (m).
+        sdot_ref: nominal path speed (1/s).
+
+    Returns:
+        A one-MP skill.
+    """
+    mp = MP(name=name, span=_span(span),
+            objective=Objective(segment=None, generated="lift", lift_m=distance, pose=True),
+            strategy=ControlStrategy(preset="cartesian_motion", sdot_ref=sdot_ref),
+            conditions=Conditions(errors=[
+                ErrorCondition(kind="timeout", limit=10.0, reaction=Reaction(kind="hold"))]))
+    return Skill(name=name, mps=[mp])
+
+
+# --------------------------------------------------------------------------------------------
+# The paper's tasks (§III, DESIGN §6)
+# --------------------------------------------------------------------------------------------
+
+
+# Per connector (see snap_insert): the 3.5 mm plug is braked at 15 mm/s. Both plugs count as
+# seated within SNAP_SEATED_TOLERANCE of the demonstrated seated height, the insertion MP's goal.
+# Measured on the default board (demonstrations taught with seed 0): the audio goal's TCP z is
+# 0.02596 m, the plug at its stop 14 mm below the board's top (z = 0.04 m;
+# mpic_drake.station.snap_fit.AUDIO_PROFILE) pressed 0.04 mm into it, so its threshold sits at
+# z = 0.02646 m, 13.5 mm below the top; the RJ45 goal's is 0.02394 m, its stop 16 mm below the
+# top. Without the threshold the RJ45 insertion kept force control on the stop for the rest of
+# its reference (s 0.84 -> 1, 2.5 s), where the plug chattered at 12-16 Hz between the stop
+# and the seating friction (+-0.2 mm, f_z +4 / -8 N, f_y +-20 N; force RMSE 2.1 N instead
+# of 1.05 N).
+_SNAP_SETTINGS = {"ethernet": {}, "audio": {"tcp_speed_max": 0.015}}
+
+
+def snap_assembly_task(connector: str = "ethernet") -> Task:
+    """The snap assembly of §III-A: MPs [0, 0.2] move to the demonstration's start (joint
+    motion, generated path), [0.2, 0.5] Cartesian motion, [0.5, 1] hybrid force/motion
+    insertion with the force along tool z.
+
+    Args:
+        connector: ``ethernet`` (RJ45) or ``audio`` (3.5 mm).
+
+    Returns:
+        The validated task.
+    """
+    plug = {"ethernet": "an RJ45 plug", "audio": "a 3.5 mm audio plug"}.get(connector)
+    if plug is None:
+        raise ValueError(f"connector must be ethernet or audio, got {connector!r}")
+    task = Task(
+        name=f"snap_{connector}",
+        description=f"Snap assembly of {plug} into its socket on the task board (paper §III-A).",
+        skills=[
+            move_to((0.0, 0.2), name="move_to_start"),
+            move_to((0.2, 0.5), name="approach", segment=0),
+            snap_insert((0.5, 1.0), segment=1, connector=connector, name="insert",
+                        **_SNAP_SETTINGS[connector]),
+        ])
+    return task.validate()
+
+
+# Peg-in-hole tuning (paper §III-B on the station's board, DESIGN §6), see peg_in_hole_task.
+# The slide's goal (the end of its demonstrated reference) is the peg just dropped into the hole:
+# the worker stops sliding once the peg has dropped 3 mm (the teacher's guard,
+# mpic_drake/teaching/worker_scripts.py). Measured on the default board (demonstration taught with
+# seed 0): goal TCP z = 0.03659 m, 3.4 mm below the board's top (z = 0.04 m, the entrance).
+PEG_SLIDE_GOAL_DEPTH = 0.0034  # the slide's goal below the hole's entrance (m)
+# The TCP this far below the entrance: the peg has dropped in (m). 1 mm was too deep: a peg
+# tilted by the slide's drag (the elbow turned down under a bound, measured) caught the hole's
+# far wall 0.8 mm in and 1 mm short of the centre, was pushed on at -22 N and never dropped 1 mm;
+# from 0.5 mm the insertion takes over and the hole's walls guide the peg (soft lateral weights).
+PEG_DROP_DEPTH = 0.0005
+PEG_BOARD_STIFFNESS = 5e4  # N/m, the station's smoothed board contact (station.py)
+PEG_PROGRESS_WEIGHT = 1e3  # Q_sdot of the approach and the slide
+PEG_INSERT_LATERAL_WEIGHT = 1e4  # Q_p on x, y while the hole guides the peg
+
+
+def peg_in_hole_task(elbow_z_max: float | None = None) -> Task:
+    """The peg-in-hole of §III-B: MPs [0, 0.2] move to the demonstration's start, [0.2, 0.5]
+    approach and contact (Cartesian motion), [0.5, 0.7] hybrid slide towards the hole with the
+    force along tool z, [0.7, 1] insertion as Cartesian motion.
+
+    Tuned against the closed loop on the station (the figures are in the shipped task file):
+
+    * approach and slide insist on progress (``Q_sdot`` = :data:`PEG_PROGRESS_WEIGHT` instead of
+      the preset's 10). Knots of the horizon that reach a force-controlled span see a force
+      error that the prediction removes only later (the slide starts at the demonstrated
+      -7.8 N while the approach touches with -1.8 N), and the demonstrated force falls from
+      -6.6 N to 0 over the last 1 % of the slide (the demonstrator's peg tipped in); with the
+      preset's weight the path speed stalled there (s crept at 5e-4/s: ``stuck``);
+    * the slide's force model uses the board's stiffness (``K_e`` z = 5e4 N/m, the preset's
+      1e4 N/m made the force loop overshoot to -30 N when force control started);
+    * the slide ends early when the peg has dropped in (TCP :data:`PEG_DROP_DEPTH` below the
+      entrance for 20 ms): the insertion's reference then starts over the hole, instead of the
+      slide's reference pulling the peg back against the hole's wall (-31 N). The threshold is
+      stated relative to the slide's goal (``frame: goal``), the demonstrated peg dropped
+      :data:`PEG_SLIDE_GOAL_DEPTH` into the hole: TCP less than ``PEG_SLIDE_GOAL_DEPTH -
+      PEG_DROP_DEPTH`` = 2.9 mm above it, so it moves with the workpiece;
+    * the insertion tracks x, y softly (the hole guides the peg, 0.3 mm clearance; the demonstrated
+      path runs 0.35 mm beside the centre, which stiff tracking pressed into the wall with 36 N).
+
+    Args:
+        elbow_z_max: if given, the paper's elbow constraint ``z_elbow in [0.1, elbow_z_max]``
+            on every MP after the first (0.55 m in the paper).
+
+    Returns:
+        The validated task.
+    """
+    approach = approach_until_contact((0.2, 0.5), segment=0, name="approach")
+    approach.mps[0].strategy.Q_sdot = PEG_PROGRESS_WEIGHT
+    slide = hybrid_slide((0.5, 0.7), segment=1, name="slide")
+    slide.mps[0].strategy.Q_sdot = PEG_PROGRESS_WEIGHT
+    slide.mps[0].strategy.K_e = [1e4, 1e4, PEG_BOARD_STIFFNESS, 1e2, 1e2, 1e2]
+    slide.mps[0].conditions.thresholds.append(Threshold(
+        signal="position", axis="z", frame="goal",
+        smaller=round(PEG_SLIDE_GOAL_DEPTH - PEG_DROP_DEPTH, 6), dwell_s=0.02))
+    peg_insert = insert((0.7, 1.0), segment=2, name="insert")
+    lateral = PEG_INSERT_LATERAL_WEIGHT
+    peg_insert.mps[0].strategy.Q_p = [lateral, lateral, 1e5, 1e4, 1e4, 1e4]
+    task = Task(
+        name="peg_in_hole",
+        description="Square peg into a square hole after sliding on the board (paper §III-B).",
+        skills=[move_to((0.0, 0.2), name="move_to_start"), approach, slide, peg_insert])
+    if elbow_z_max is not None:
+        for mp in task.mps()[1:]:
+            mp.constraints.boxes.append(CartesianBox(frame="elbow", lower=[-INF, -INF, 0.1],
+                                                     upper=[INF, INF, float(elbow_z_max)]))
+    return task.validate()
+
+
+def scenario_path(name: str) -> Path:
+    """The shipped task file of a scenario (``snap_ethernet``, ``snap_audio``, ``peg_in_hole``;
+    dashes are accepted for underscores).
+
+    Raises:
+        ValueError: unknown scenario (the message lists the shipped ones).
+    """
+    path = TASK_DIR / f"{name.replace('-', '_')}.yaml"
+    if not path.is_file():
+        known = sorted(p.stem for p in TASK_DIR.glob("*.yaml"))
+        raise ValueError(f"unknown scenario {name!r}; shipped: {', '.join(known)}")
+    return path

@@ -1,0 +1,1 @@
+"""The task files shipped with the package: the paper's three showcases."""

@@ -1,0 +1,99 @@
+# Peg-in-hole (paper §III-B, DESIGN §6): a 12 mm square peg into a 12.6 mm square hole. Check it
+# with `mpic-drake validate`; the same task is mpic_drake.task.skills.peg_in_hole_task() (which also
+# adds the paper's elbow bound z_elbow in [0.1, 0.55] when asked).
+#
+# MPs over the global progress s (eq. (12)):
+#   [0, 0.2]   move to the start of the demonstration (generated joint path, joint motion)
+#   [0.2, 0.5] approach and contact, Cartesian motion along segment 0; ends early on contact
+#              (tool-frame f_z > 3 N: the tool pushes into the board)
+#   [0.5, 0.7] hybrid slide towards the hole along segment 1, force along the tool's z axis;
+#              ends early when the peg has dropped into the hole
+#   [0.7, 1]   insertion, Cartesian motion along segment 2; a jammed peg triggers a spiral search
+#
+# Tuned in closed loop on the station (default demonstration, seed 0; see peg_in_hole_task):
+# - Q_sdot 1e3 (preset 10) in approach and slide: with 10, knots reaching the force-controlled
+#   slide (demonstrated -7.8 N against -1.8 N at the touch) and the slide's last 1 % (the
+#   demonstrated force falls from -6.6 N to 0 as the demonstrator's peg tipped in) held the
+#   path speed back until the slide was `stuck` at s = 0.69 with the peg 1.7 mm short;
+# - slide K_e z = 5e4 N/m, the board's contact stiffness (the preset's 1e4 overshot to -30 N);
+# - slide ends when the TCP is 0.5 mm below the entrance for 20 ms, stated relative to the
+#   slide's goal (frame: goal), the demonstrated peg dropped 3.4 mm into the hole (measured:
+#   goal z = 0.03659 m, board top z = 0.04): z - goal z < 2.9 mm; it moves with the
+#   workpiece (at 1 mm a peg tilted by the slide's drag caught the far wall 0.8 mm in);
+# - insertion Q_p x, y = 1e4 (preset 1e5): the hole guides the peg (0.3 mm clearance); the
+#   demonstrated path runs 0.35 mm beside the centre and stiff tracking pressed the wall (36 N).
+name: peg_in_hole
+description: Square peg into a square hole after sliding on the board (paper §III-B).
+tool_axes: [x, -y, -z]
+skills:
+- name: move_to_start
+  mps:
+  - name: move_to_start
+    span: [0.0, 0.2]
+    objective: {segment: null, generated: to_next_start, joint: true, pose: false}
+    strategy: {preset: joint_motion, sdot_ref: 0.1}
+    conditions:
+      errors:
+      - {kind: timeout, limit: 15.0, reaction: {kind: hold}}
+- name: approach
+  mps:
+  - name: approach
+    span: [0.2, 0.5]
+    objective: {segment: 0, pose: true}
+    strategy: {preset: cartesian_motion, sdot_ref: 0.1, Q_sdot: 1000.0}
+    constraints:
+      F_max: [20.0, 20.0, 20.0, 5.0, 5.0, 5.0]
+      force_frame: tool
+    conditions:
+      thresholds:
+      - {signal: wrench, axis: fz, frame: tool, greater: 3.0}
+      errors:
+      - kind: force_exceeded
+        limit: 20.0
+        axis: force
+        reaction: {kind: retreat_up, distance: 0.03}
+- name: slide
+  mps:
+  - name: slide
+    span: [0.5, 0.7]
+    objective: {segment: 1, pose: true, wrench: true}
+    strategy:
+      preset: hybrid_force_motion
+      sdot_ref: 0.05
+      Q_sdot: 1000.0
+      K_e: [10000.0, 10000.0, 50000.0, 100.0, 100.0, 100.0]  # tool frame (the preset's)
+    constraints:
+      F_max: [25.0, 25.0, 25.0, 5.0, 5.0, 5.0]
+      force_frame: tool
+    conditions:
+      thresholds:
+      - {signal: position, axis: z, frame: goal, smaller: 0.0029, dwell_s: 0.02}
+      errors:
+      - kind: force_exceeded
+        limit: 31.25
+        axis: force
+        reaction: {kind: retreat_up, distance: 0.03}
+      - {kind: stuck, limit: 3.0, reaction: {kind: hold}}
+- name: insert
+  mps:
+  - name: insert
+    span: [0.7, 1.0]
+    objective: {segment: 2, pose: true}
+    strategy:
+      preset: cartesian_motion
+      sdot_ref: 0.05
+      Q_p: [10000.0, 10000.0, 100000.0, 10000.0, 10000.0, 10000.0]
+    constraints:
+      F_max: [30.0, 30.0, 30.0, 5.0, 5.0, 5.0]
+      force_frame: tool
+    conditions:
+      errors:
+      - kind: force_exceeded
+        limit: 37.5
+        axis: force
+        reaction: {kind: retreat_up, distance: 0.03}
+      # The peg jams on the rim: an Archimedean spiral (4 mm, 1 mm per turn, 8 s) pressing
+      # down with 5 N, once; it succeeds when the TCP drops 2 mm, and the insertion resumes.
+      - kind: stuck
+        limit: 2.0
+        reaction: {kind: spiral, duration_s: 8.0, timeout_s: 12.0, max_retries: 1}

@@ -1,0 +1,71 @@
+# Snap assembly of a 3.5 mm audio plug into its socket on the task board (paper §III-A,
+# DESIGN §6). Check it with `mpic-drake validate`; the same task is
+# mpic_drake.task.skills.snap_assembly_task("audio").
+#
+# MPs over the global progress s (eq. (12)):
+#   [0, 0.2]   move to the start of the demonstration (generated joint path, joint motion)
+#   [0.2, 0.5] Cartesian motion along demonstration segment 0
+#   [0.5, 1]   hybrid force/motion insertion along segment 1 (preset snap_insert): force
+#              along the tool's z axis (the tool points down: tool z = -world z), motion
+#              in the other directions; stuck before the latch: press through.
+# The 3.5 mm jack needs <= 20 N (vendor figures citing IEC 60512-13-1): the insertion bounds
+# |F| at 30 N and reacts above 37.5 N.
+name: snap_audio
+description: >-
+  Snap assembly of a 3.5 mm audio plug into its socket on the task board (paper §III-A).
+tool_axes: [x, -y, -z]
+skills:
+- name: move_to_start
+  mps:
+  - name: move_to_start
+    span: [0.0, 0.2]
+    objective: {segment: null, generated: to_next_start, joint: true, pose: false}
+    strategy: {preset: joint_motion, sdot_ref: 0.1}
+    conditions:
+      errors:
+      - {kind: timeout, limit: 15.0, reaction: {kind: hold}}
+- name: approach
+  mps:
+  - name: approach
+    span: [0.2, 0.5]
+    objective: {segment: 0, pose: true}
+    strategy: {preset: cartesian_motion, sdot_ref: 0.1}
+    conditions:
+      errors:
+      - {kind: timeout, limit: 15.0, reaction: {kind: hold}}
+- name: insert
+  mps:
+  - name: insert
+    span: [0.5, 1.0]
+    objective: {segment: 1, pose: true, wrench: true}
+    strategy: {preset: snap_insert, sdot_ref: 0.05}
+    constraints:
+      F_max: [30.0, 30.0, 30.0, 5.0, 5.0, 5.0]
+      force_frame: tool
+      # Bounds the TCP speed the MPC predicts (stored PD deflection included), which brakes
+      # the plug's run to the stop once the detent gives (see mpic_drake.task.skills.snap_insert).
+      tcp_speed_max: 0.015
+    conditions:
+      # Seated: the TCP within 0.5 mm of the MP's goal height (frame: goal, world axes), the
+      # demonstrated plug at its stop (measured: goal z = 0.02596 m on the default board, 14 mm
+      # below its top at z = 0.04 m), for 50 ms. Moves with the workpiece (--goal-offset).
+      thresholds:
+      - {signal: position, axis: z, frame: goal, smaller: 0.0005, dwell_s: 0.05}
+      errors:
+      # The force bound failed to hold: lift off 3 cm, then hold (the task fails).
+      - kind: force_exceeded
+        limit: 37.5
+        axis: force
+        reaction: {kind: retreat_up, distance: 0.03}
+      # Stuck before the latch: the demonstrated force peak equals the latch's resistance
+      # (quasi-static push) and the DMP smooths it lower, so tracking F* stalls just before
+      # the latch (see mpic_drake.task.skills.snap_insert). Less than 0.006 progress in 2.5 s:
+      # press through with 1.1 x the latch's 12 N peak (the worker's push) and a 0.5 mm
+      # wiggle until the plug drops 1.5 mm, then resume (twice at most). The same reaction
+      # frees a plug sitting on the socket's rim.
+      - kind: stuck
+        limit: 2.5
+        min_progress: 0.006
+        reaction: {kind: spiral, spiral_force: 13.2, spiral_radius: 0.0005,
+                   spiral_pitch: 0.00025, spiral_depth: 0.0015, duration_s: 20.0,
+                   timeout_s: 25.0, max_retries: 2}

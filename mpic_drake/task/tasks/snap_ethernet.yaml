@@ -1,0 +1,70 @@
+# Snap assembly of an RJ45 (ethernet) plug into its socket on the task board (paper §III-A,
+# DESIGN §6). Check it with `mpic-drake validate`; the same task is
+# mpic_drake.task.skills.snap_assembly_task("ethernet").
+#
+# MPs over the global progress s (eq. (12)):
+#   [0, 0.2]   move to the start of the demonstration (generated joint path, joint motion)
+#   [0.2, 0.5] Cartesian motion along demonstration segment 0
+#   [0.5, 1]   hybrid force/motion insertion along segment 1 (preset snap_insert): force
+#              along the tool's z axis (the tool points down: tool z = -world z), motion
+#              in the other directions; stuck before the latch: press through.
+# The RJ45 latch needs <= 30 N (vendor figures citing IEC 60512-13-1): the insertion bounds
+# |F| at 40 N and reacts above 50 N.
+name: snap_ethernet
+description: Snap assembly of an RJ45 plug into its socket on the task board (paper §III-A).
+tool_axes: [x, -y, -z]
+skills:
+- name: move_to_start
+  mps:
+  - name: move_to_start
+    span: [0.0, 0.2]
+    objective: {segment: null, generated: to_next_start, joint: true, pose: false}
+    strategy: {preset: joint_motion, sdot_ref: 0.1}
+    conditions:
+      errors:
+      - {kind: timeout, limit: 15.0, reaction: {kind: hold}}
+- name: approach
+  mps:
+  - name: approach
+    span: [0.2, 0.5]
+    objective: {segment: 0, pose: true}
+    strategy: {preset: cartesian_motion, sdot_ref: 0.1}
+    conditions:
+      errors:
+      - {kind: timeout, limit: 15.0, reaction: {kind: hold}}
+- name: insert
+  mps:
+  - name: insert
+    span: [0.5, 1.0]
+    objective: {segment: 1, pose: true, wrench: true}
+    strategy: {preset: snap_insert, sdot_ref: 0.05}
+    constraints:
+      F_max: [40.0, 40.0, 40.0, 5.0, 5.0, 5.0]
+      force_frame: tool
+      # Brakes the plug's run to the stop once the latch gives (the impact there still
+      # exceeds F_max for a few ms, see mpic_drake.task.skills.snap_insert).
+      tcp_speed_max: 0.03
+    conditions:
+      # Seated: the TCP within 0.5 mm of the MP's goal height (frame: goal, world axes), the
+      # demonstrated plug at its stop (measured: goal z = 0.02394 m on the default board, 16 mm
+      # below its top at z = 0.04 m), for 50 ms. Moves with the workpiece (--goal-offset).
+      thresholds:
+      - {signal: position, axis: z, frame: goal, smaller: 0.0005, dwell_s: 0.05}
+      errors:
+      # The force bound failed to hold: lift off 3 cm, then hold (the task fails).
+      - kind: force_exceeded
+        limit: 50.0
+        axis: force
+        reaction: {kind: retreat_up, distance: 0.03}
+      # Stuck before the latch: the demonstrated force peak equals the latch's resistance
+      # (quasi-static push) and the DMP smooths it lower, so tracking F* stalls just before
+      # the latch (see mpic_drake.task.skills.snap_insert). Less than 0.006 progress in 2.5 s:
+      # press through with 1.1 x the latch's 22 N peak (the worker's push) and a 0.5 mm
+      # wiggle until the plug drops 1.5 mm, then resume (twice at most). The same reaction
+      # frees a plug sitting on the socket's rim.
+      - kind: stuck
+        limit: 2.5
+        min_progress: 0.006
+        reaction: {kind: spiral, spiral_force: 24.2, spiral_radius: 0.0005,
+                   spiral_pitch: 0.00025, spiral_depth: 0.0015, duration_s: 20.0,
+                   timeout_s: 25.0, max_retries: 2}
