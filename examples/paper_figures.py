@@ -21,18 +21,18 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from mpic_drake.cli.teach import choose_segments, num_segments, train_task
 from mpic_drake.execution.closed_loop import (
     RunOptions,
     first_demonstrated_mp,
     print_summary,
     run_trained,
 )
-from mpic_drake.execution.showcases import SCENARIOS, demo_trace
-from mpic_drake.station.build import Scenario
+from mpic_drake.execution.showcases import SHOWCASES, demo_trace
+from mpic_drake.station.build import StationConfig
 from mpic_drake.task.schema import load_task
-from mpic_drake.task.skills import scenario_path
+from mpic_drake.task.skills import task_path
 from mpic_drake.teaching.session import teach
+from mpic_drake.training import choose_segments, num_segments, train_task
 
 
 def _finish(fig, axes, path: Path) -> None:
@@ -48,8 +48,8 @@ def _finish(fig, axes, path: Path) -> None:
 def main(out_dir: str = "out/paper_figures", elbow_z_max: float = 0.55) -> None:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    spec = SCENARIOS["peg-in-hole"]
-    task = load_task(scenario_path(spec.task_file))
+    spec = SHOWCASES["peg-in-hole"]
+    task = load_task(task_path(spec.task_file))
     demo = teach("peg-in-hole", seed=0)
     segments, _ = choose_segments(demo, num_segments(task))
     dmps = train_task(demo, task, segments)
@@ -61,7 +61,7 @@ def main(out_dir: str = "out/paper_figures", elbow_z_max: float = 0.55) -> None:
                                  ("moved +10 cm, elbow bound", (0, 0.1, 0), elbow_z_max)):
         options = RunOptions(goal_offset=offset, elbow_z_max=bound, progress_bar=False,
                              title=f"peg-in-hole, {label}")
-        report, log, _ = run_trained(task, dmps, Scenario(tool=spec.tool), options,
+        report, log, _ = run_trained(task, dmps, StationConfig(tool=spec.tool), options,
                                      scenario_name="peg-in-hole",
                                      insertion_target_m=spec.insertion_target(),
                                      demo_trace=trace)

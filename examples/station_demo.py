@@ -1,10 +1,10 @@
-"""Build the station from a Scenario YAML, drive it with a desired-state trajectory, watch it.
+"""Build the station from a StationConfig YAML, drive it with a desired-state trajectory, watch it.
 
     python examples/station_demo.py [--html out/station.html]
 
 What it shows (the library API the controllers and the teacher build on):
 
-* ``load_scenario`` + ``make_station``: the Panda with a tool (here the RJ45 plug) above the task
+* ``load_station_config`` + ``make_station``: the Panda with a tool (here the RJ45 plug) above the task
   board, PD + gravity compensation at 1 kHz, the F/T estimator, the snap-fit socket.
 * ``Station.feature_pose`` and ``solve_tcp_ik``: joint targets for TCP poses at a board feature.
 * the exported ports: ``desired_state`` in; ``wrench_estimate``, ``tcp_pose``,
@@ -24,7 +24,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from mpic_drake.station.build import load_scenario, make_station, solve_tcp_ik
+from mpic_drake.robot.ik import solve_tcp_ik
+from mpic_drake.station.build import load_station_config, make_station
 from mpic_drake.station.visualization import export_html, start_meshcat, start_recording
 
 SCENARIO = """
@@ -40,7 +41,7 @@ def main() -> None:
     args = parser.parse_args()
 
     meshcat = start_meshcat()
-    station = make_station(load_scenario(SCENARIO), meshcat=meshcat)
+    station = make_station(load_station_config(SCENARIO), meshcat=meshcat)
     kin = station.kinematics()
     p_E = station.feature_pose("rj45").translation()
 

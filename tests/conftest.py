@@ -35,7 +35,7 @@ def run_station(station, q_d, duration, q_init=None, log_ports=(), applied=None)
     """
     builder = DiagramBuilder()
     diagram_station = builder.AddSystem(station.diagram)
-    dt = station.scenario.plant_config.time_step
+    dt = station.config.plant_config.time_step
     loggers = {name: LogVectorOutput(diagram_station.GetOutputPort(name), builder, dt)
                for name in log_ports}
     diagram = builder.Build()

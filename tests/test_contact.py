@@ -16,7 +16,8 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from mpic_drake.station.build import make_station, solve_tcp_ik
+from mpic_drake.robot.ik import solve_tcp_ik
+from mpic_drake.station.build import make_station
 
 PRESS_DEPTH = 0.0033  # q_d below the board top: ~5 N through the PD's Cartesian stiffness
 SLIDE, SPEED = 0.03, 0.02  # 3 cm at 2 cm/s
@@ -68,7 +69,7 @@ def _simulate(waypoints, t_end, p_start):
     tcp (7, n), depth (n,), station)."""
     station = make_station()
     kin = station.kinematics()
-    q_start = solve_tcp_ik(kin, p_start, q_seed=station.scenario.q0)  # set as the initial state
+    q_start = solve_tcp_ik(kin, p_start, q_seed=station.config.q0)  # set as the initial state
     times = np.arange(0.0, t_end + 1e-9, 0.01)
     q, qs = q_start, []
     for t in times:

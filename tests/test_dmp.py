@@ -5,15 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from mpic_drake.dmp.dmp import (
-    Dmp,
-    MpDmps,
-    PoseDmp,
-    QuaternionDmp,
-    TaskDmps,
-    quat_multiply,
-    rotvec_to_quat,
-)
+from mpic_drake.dmp.dmp import Dmp, MpDmps, PoseDmp, QuaternionDmp, TaskDmps
+from mpic_drake.so3 import quat_multiply, rotvec_to_quat
 
 
 def min_jerk(s):

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from mpic_drake.execution.closed_loop import RunOptions
-from mpic_drake.execution.showcases import SCENARIOS, run_scenario
+from mpic_drake.execution.showcases import SHOWCASES, run_showcase
 
 REPORT_KEYS = {"scenario", "success", "sim_time_s", "wall_time_s", "realtime_factor",
                "goal_offset_m", "mpc", "mps", "max_contact_force_N", "insertion_depth_m",
@@ -24,7 +24,7 @@ REPORT_KEYS = {"scenario", "success", "sim_time_s", "wall_time_s", "realtime_fac
 def peg_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("peg_in_hole")
     options = RunOptions(report=out / "report.json", plots_dir=out / "plots", progress_bar=False)
-    report, log, loop = run_scenario("peg-in-hole", options)
+    report, log, loop = run_showcase("peg-in-hole", options)
     return report, log, loop, out
 
 
@@ -44,7 +44,7 @@ def test_report_file_has_the_documented_keys(peg_run):
 def test_peg_is_inserted_to_90_percent_of_the_hole_depth(peg_run):
     report, log, _, _ = peg_run
     assert report["success"], report["task_reason"]
-    assert report["insertion_depth_m"] >= SCENARIOS["peg-in-hole"].insertion_target()
+    assert report["insertion_depth_m"] >= SHOWCASES["peg-in-hole"].insertion_target()
     assert log.progress[-1, 0] >= 0.99
     assert all(mp["succeeded"] for mp in report["mps"])
 

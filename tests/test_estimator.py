@@ -6,7 +6,9 @@ from conftest import run_station
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 
-from mpic_drake.station.build import Q0_ABOVE_BOARD, load_scenario, make_station, solve_tcp_ik
+from mpic_drake.robot.ik import solve_tcp_ik
+from mpic_drake.robot.panda_params import Q0_ABOVE_BOARD
+from mpic_drake.station.build import load_station_config, make_station
 from mpic_drake.station.estimator import ContactForceEstimator
 
 Q0 = np.array(Q0_ABOVE_BOARD)
@@ -15,7 +17,7 @@ F_ENV = np.array([3.0, -2.0, 8.0, 0.10, 0.20, -0.05])
 
 
 def _station(kind, extra=""):
-    return make_station(load_scenario(f"estimator: {{kind: {kind}{extra}}}"))
+    return make_station(load_station_config(f"estimator: {{kind: {kind}{extra}}}"))
 
 
 def _wrench_on_tool(station, wrench):
@@ -80,7 +82,7 @@ def test_ft_noise_is_seeded_and_filtered_and_bias_is_calibrated_out():
             "bias: [1.0, -2.0, 3.0, 0.1, 0.0, -0.1]")
     runs = []
     for seed in (7, 7, 8):
-        station = make_station(load_scenario(
+        station = make_station(load_station_config(
             f"random_seed: {seed}\nestimator: {{kind: ft_sensor{yaml}}}"))
         _, logs = run_station(station, Q0, 0.6, q_init=Q0, log_ports=["ft_wrench"])
         runs.append(logs["ft_wrench"][1][:, 100:])

@@ -54,7 +54,7 @@ def station_module():
 
 
 def _station(station_module, q0=None):
-    sc = station_module.load_scenario()
+    sc = station_module.load_station_config()
     if q0 is not None:
         sc.q0 = list(q0)
     return station_module.make_station(sc)
@@ -63,7 +63,7 @@ def _station(station_module, q0=None):
 def test_station_tracks_a_15cm_cartesian_line(station_module):
     st = _station(station_module)
     kin = st.kinematics()
-    q0 = np.array(st.scenario.q0)
+    q0 = np.array(st.config.q0)
     ref, win, p_goal = single_line(kin, q0, [0.0, 0.15, 0.0])
     sim, read = _closed_loop(st.diagram, MpicPfController(kin), ref, win, ["tcp_pose"])
     rows = _run(sim, read, 3.0)
@@ -82,7 +82,7 @@ def test_station_tracks_a_15cm_cartesian_line(station_module):
 def test_station_respects_an_elbow_bound_3cm_below_the_free_path(station_module):
     st = _station(station_module, Q0_ELBOW_TURNED)
     kin = st.kinematics()
-    q0 = np.array(st.scenario.q0)
+    q0 = np.array(st.config.q0)
     delta = [-0.05, 0.1, 0.15]
     ref, win, p_goal = single_line(kin, q0, delta)
     sim, read = _closed_loop(st.diagram, MpicPfController(kin), ref, win,
@@ -116,7 +116,7 @@ def _force_setup(station_module, slide):
     """The peg's TCP on the board top beside the hole, q_d preloaded 2.5 mm into the board."""
     st0 = _station(station_module)
     kin = st0.kinematics()
-    q_def = np.array(st0.scenario.q0)
+    q_def = np.array(st0.config.q0)
     R0 = kin.evaluate(q_def[None]).R_tcp[0]
     top = st0.feature_pose("hole").translation()
     p_start = np.array([top[0] - 0.06, top[1], top[2]])

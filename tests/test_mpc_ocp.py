@@ -4,7 +4,6 @@ inside the horizon (eqs. (9)-(10)) and the RTI closed loop on the MPC's own mode
 import numpy as np
 import pytest
 
-from mpic_drake.dmp.dmp import quat_multiply
 from mpic_drake.messages import MpSpec, MpTable, MpWindow, TabulatedPathReference
 from mpic_drake.mpc.model_plant import ModelStepper
 from mpic_drake.mpc.ocp import (
@@ -22,6 +21,7 @@ from mpic_drake.mpc.problems import line_table, single_line, tcp_pose
 from mpic_drake.mpc.sqp import HorizonLinearizer, MpcProblem, SqpSolver
 from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.kinematics import PandaKinematics
+from mpic_drake.so3 import quat_multiply
 
 X_FT = np.eye(4)
 X_FT[2, 3] = 0.1

@@ -5,7 +5,8 @@ import pytest
 from conftest import run_station
 
 from mpic_drake.robot import panda_params as pp
-from mpic_drake.station.build import Q0_ABOVE_BOARD, make_controller_plant
+from mpic_drake.robot.panda_params import Q0_ABOVE_BOARD
+from mpic_drake.station.build import make_controller_plant
 from mpic_drake.station.pd_controller import PdGravityController
 
 Q0 = np.array(Q0_ABOVE_BOARD)
@@ -92,9 +93,9 @@ def test_holds_a_pose_for_five_seconds(peg_station):
 
 def test_without_gravity_compensation_the_pose_sags():
     # The counter-check of the hold test: g(q) is what keeps the steady-state error small.
-    from mpic_drake.station.build import load_scenario, make_station
+    from mpic_drake.station.build import load_station_config, make_station
 
-    station = make_station(load_scenario("controller: {gravity_compensation: false}"))
+    station = make_station(load_station_config("controller: {gravity_compensation: false}"))
     _, logs = run_station(station, Q0, 1.0, q_init=Q0, log_ports=["robot_state"])
     _, x = logs["robot_state"]
     assert np.abs(x[:7, -1] - Q0).max() > 1e-2

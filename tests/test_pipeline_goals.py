@@ -8,21 +8,20 @@ import pytest
 
 from mpic_drake.execution.closed_loop import (
     ELBOW_IK_MARGIN,
-    elbow_down_ik,
     elbow_z_upper,
     first_demonstrated_mp,
     goal_offset_for,
-    straight_tcp_joint_path,
     with_elbow_bound,
 )
-from mpic_drake.execution.showcases import SCENARIOS
-from mpic_drake.station.build import Scenario, make_station, solve_tcp_ik
+from mpic_drake.execution.showcases import SHOWCASES
+from mpic_drake.robot.ik import elbow_down_ik, solve_tcp_ik, straight_tcp_joint_path
+from mpic_drake.station.build import StationConfig, make_station
 from mpic_drake.task import skills
 
 
 @pytest.fixture(scope="module")
 def kin():
-    return make_station(Scenario(tool=SCENARIOS["peg-in-hole"].tool)).kinematics()
+    return make_station(StationConfig(tool=SHOWCASES["peg-in-hole"].tool)).kinematics()
 
 
 def test_goal_offset_translates_every_demonstrated_mp():
@@ -47,7 +46,7 @@ def test_elbow_bound_is_added_to_every_mp_but_the_generated_move_to_the_start():
 def test_elbow_down_ik_keeps_the_tcp_pose_and_lowers_the_elbow(kin):
     p = np.array([0.6, 0.1, 0.09])
     R = np.diag([1.0, -1.0, -1.0])
-    q_top = solve_tcp_ik(kin, p, R, q_seed=np.asarray(Scenario().q0))
+    q_top = solve_tcp_ik(kin, p, R, q_seed=np.asarray(StationConfig().q0))
     z_top = kin.evaluate(q_top[None]).p_elbow[0, 2]
     z_target = z_top - ELBOW_IK_MARGIN
     q = elbow_down_ik(kin, p, R, q_top, z_target)
@@ -67,7 +66,7 @@ def test_elbow_down_ik_keeps_the_tcp_pose_and_lowers_the_elbow(kin):
 def test_generated_move_keeps_the_tcp_on_a_straight_line_to_an_elbow_down_goal(kin):
     """The move to the demonstration's start under an elbow bound: from the station's start to
     a pose 10 cm aside with the elbow 5 cm lower; joint interpolation swung the TCP 5 cm down."""
-    q0 = np.asarray(Scenario().q0)
+    q0 = np.asarray(StationConfig().q0)
     p, R = np.array([0.6, 0.1, 0.09]), np.diag([1.0, -1.0, -1.0])
     q_goal = elbow_down_ik(kin, p, R, solve_tcp_ik(kin, p, R, q_seed=q0), 0.54)
     path = straight_tcp_joint_path(kin, q0, q_goal)

@@ -347,9 +347,9 @@ def test_latch_state_is_reset_by_a_new_context_and_runs_reproduce():
 
 @pytest.mark.parametrize("tool", ["rj45", "peg"])
 def test_station_exports_the_socket_force_and_latch(tool):
-    from mpic_drake.station.build import Scenario, make_station
+    from mpic_drake.station.build import StationConfig, make_station
 
-    station = make_station(Scenario(tool=tool))
+    station = make_station(StationConfig(tool=tool))
     context = station.diagram.CreateDefaultContext()
     station.set_initial_state(context)
     force, latched = station.port("snap_force"), station.port("snap_latched")

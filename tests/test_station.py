@@ -1,4 +1,4 @@
-"""The station: Scenario loading, the exported ports, kinematic outputs, Meshcat recording."""
+"""The station: StationConfig loading, the exported ports, kinematic outputs, Meshcat recording."""
 
 import base64
 import re
@@ -12,13 +12,9 @@ from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.systems.analysis import Simulator
 
 from mpic_drake.robot import panda_params as pp
-from mpic_drake.station.build import (
-    Q0_ABOVE_BOARD,
-    Scenario,
-    load_scenario,
-    make_station,
-    solve_tcp_ik,
-)
+from mpic_drake.robot.ik import solve_tcp_ik
+from mpic_drake.robot.panda_params import Q0_ABOVE_BOARD
+from mpic_drake.station.build import StationConfig, load_station_config, make_station
 
 SCENARIO_YAML = """
 plant_config:
@@ -43,7 +39,7 @@ VECTOR_OUTPUTS = {"robot_state": 14, "wrench_estimate": 6, "ft_wrench": 6, "tcp_
 def test_builds_from_yaml_and_simulates_one_second():
     station = make_station(SCENARIO_YAML)
     assert station.diagram.get_name() == "station"
-    assert station.scenario.tool == "rj45" and station.scenario.estimator.kind == (
+    assert station.config.tool == "rj45" and station.config.estimator.kind == (
         "momentum_observer")
     for name, size in VECTOR_OUTPUTS.items():
         assert station.diagram.GetOutputPort(name).size() == size, name
@@ -54,7 +50,7 @@ def test_builds_from_yaml_and_simulates_one_second():
     names = {s.get_name() for s in station.diagram.GetSystems()}
     assert {"plant", "scene_graph", "pd_controller", "estimator", "snap_fit_rj45",
             "station_sensors", "applied_force_combiner"} <= names
-    # Board pose from the Scenario, feature frames follow it.
+    # Board pose from the StationConfig, feature frames follow it.
     X_WB = RigidTransform(station.X_WB)
     np.testing.assert_allclose(X_WB.translation(), [0.55, 0.05, 0.0])
     np.testing.assert_allclose(station.feature_pose("rj45").translation(),
@@ -99,7 +95,7 @@ def test_insertion_depth_inside_and_outside_the_hole(peg_station):
 
 
 def test_teaching_mode_holds_still_and_follows_a_hand_on_the_handle():
-    station = make_station(load_scenario("controller: {mode: teaching}"))
+    station = make_station(load_station_config("controller: {mode: teaching}"))
     q0 = np.array(Q0_ABOVE_BOARD)
     context, logs = run_station(station, q0, 1.0, log_ports=["tcp_pose"])
     p = logs["tcp_pose"][1][:3]
@@ -108,7 +104,7 @@ def test_teaching_mode_holds_still_and_follows_a_hand_on_the_handle():
     push.body_index = station.plant.GetBodyByName("handle").index()
     push.p_BoBq_B = np.array([0.0, 0.0, 0.045])
     push.F_Bq_W = SpatialForce(np.zeros(3), [0.0, 10.0, 0.0])  # a hand pushing along +y
-    station = make_station(load_scenario("controller: {mode: teaching}"))
+    station = make_station(load_station_config("controller: {mode: teaching}"))
     _, logs = run_station(station, q0, 0.5, log_ports=["tcp_pose"], applied=[push])
     p = logs["tcp_pose"][1][:3]
     assert p[1, -1] - p[1, 0] > 0.01
@@ -139,15 +135,15 @@ def test_meshcat_recording_exports_an_html_with_the_animation(tmp_path):
 
 
 def test_scenario_defaults_and_file_loading(tmp_path):
-    default = load_scenario()
+    default = load_station_config()
     assert default.tool == "peg" and default.plant_config.time_step == 1e-3
     assert default.plant_config.discrete_contact_approximation == "sap"
     np.testing.assert_allclose(default.controller.kp, pp.KP)
     path = tmp_path / "scenario.yaml"
     path.write_text("tool: audio\nvisualize: false\n")
-    assert load_scenario(path).tool == "audio"
-    assert load_scenario(str(path)).tool == "audio"
-    assert isinstance(load_scenario(""), Scenario)
+    assert load_station_config(path).tool == "audio"
+    assert load_station_config(str(path)).tool == "audio"
+    assert isinstance(load_station_config(""), StationConfig)
 
 
 @pytest.mark.parametrize("text, field", [
@@ -167,14 +163,14 @@ def test_scenario_defaults_and_file_loading(tmp_path):
 ])
 def test_bad_scenario_fails_naming_the_field(text, field):
     with pytest.raises(ValueError, match=re.escape(field)):
-        load_scenario(text)
+        load_station_config(text)
 
 
 def test_unknown_tool_lists_the_valid_names():
     with pytest.raises(ValueError, match=r"audio.*peg.*rj45"):
-        load_scenario("tool: hdmi")
+        load_station_config("tool: hdmi")
     with pytest.raises(ValueError, match="not found"):
-        load_scenario("missing_file.yaml")
+        load_station_config("missing_file.yaml")
 
 
 def test_station_demo_presses_on_the_board_and_writes_its_recording(tmp_path):

@@ -57,14 +57,14 @@ def _error(text: str) -> TaskFileError:
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_shipped_task_files_validate_and_match_the_skill_library(name):
-    task = load_task(skills.scenario_path(name))
+    task = load_task(skills.task_path(name))
     assert task == SHIPPED[name]
-    assert cli.main(["validate", str(skills.scenario_path(name))]) == 0
+    assert cli.main(["validate", str(skills.task_path(name))]) == 0
 
 
 def test_shipped_snap_tasks_have_the_papers_spans_strategies_and_force_bounds():
     for connector, peak in (("ethernet", 30.0), ("audio", 20.0)):
-        task = load_task(skills.scenario_path(f"snap-{connector}"))
+        task = load_task(skills.task_path(f"snap-{connector}"))
         np.testing.assert_allclose(task.boundaries(), [0.0, 0.2, 0.5, 1.0])
         move, approach, insert = task.to_mp_specs()
         assert np.all(move.Q_q > 0) and np.all(move.Q_p == 0)
@@ -78,7 +78,7 @@ def test_shipped_snap_tasks_have_the_papers_spans_strategies_and_force_bounds():
 
 
 def test_shipped_peg_in_hole_has_the_papers_spans_and_strategies():
-    task = load_task(skills.scenario_path("peg_in_hole"))
+    task = load_task(skills.task_path("peg_in_hole"))
     np.testing.assert_allclose(task.boundaries(), [0.0, 0.2, 0.5, 0.7, 1.0])
     specs = task.to_mp_specs()
     assert [s.force_axes[2] for s in specs] == [False, False, True, False]
@@ -89,7 +89,7 @@ def test_shipped_peg_in_hole_has_the_papers_spans_and_strategies():
 
 def test_scenario_path_rejects_an_unknown_name():
     with pytest.raises(ValueError, match="peg_in_hole"):
-        skills.scenario_path("nope")
+        skills.task_path("nope")
 
 
 # -- round trip and conversion ---------------------------------------------------------------
@@ -138,7 +138,7 @@ def test_tool_frame_values_are_mapped_to_world_axes():
 
 
 def test_window_maps_progress_at_below_and_above_every_boundary():
-    task = load_task(skills.scenario_path("peg_in_hole"))
+    task = load_task(skills.task_path("peg_in_hole"))
     window = task.to_window()
     b = task.boundaries()
     for i in range(1, len(b) - 1):
@@ -246,7 +246,7 @@ def test_shipped_position_thresholds_are_relative_to_the_mp_goal():
     """A moved workpiece (goal offset) moves the MP's goal: no shipped threshold is a world
     height of the default board any more."""
     for name in sorted(SHIPPED):
-        for mp in load_task(skills.scenario_path(name)).mps():
+        for mp in load_task(skills.task_path(name)).mps():
             for th in mp.conditions.thresholds:
                 assert th.signal != "position" or th.frame == "goal", (name, mp.name, th)
     (slide_drop,) = SHIPPED["peg_in_hole"].mps()[2].conditions.thresholds
@@ -281,7 +281,7 @@ def test_task_objects_are_validated_too():
 
 
 def test_validate_prints_a_summary(capsys):
-    path = skills.scenario_path("snap_ethernet")
+    path = skills.task_path("snap_ethernet")
     assert cli.main(["validate", str(path)]) == 0
     out = capsys.readouterr().out
     for text in ("3 skills, 3 MPs", "MP 2 'insert'", "[0.5, 1]", "snap_insert",

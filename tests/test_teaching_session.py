@@ -13,7 +13,11 @@ from mpic_drake.station.build import make_station
 from mpic_drake.station.snap_fit import FEATURES
 from mpic_drake.teaching.recording import load_npz, save_npz
 from mpic_drake.teaching.segmentation import detect_events
-from mpic_drake.teaching.session import build_teaching_diagram, run_teaching, teaching_scenario
+from mpic_drake.teaching.session import (
+    build_teaching_diagram,
+    run_teaching,
+    teaching_station_config,
+)
 from mpic_drake.teaching.worker_scripts import get_plan
 
 
@@ -36,7 +40,7 @@ def move_samples(setup, demo, name):
 
 
 def test_teaching_mode_holds_still_and_yields_to_a_small_force():
-    station = make_station(teaching_scenario(get_plan("peg-in-hole")))
+    station = make_station(teaching_station_config(get_plan("peg-in-hole")))
     sim = Simulator(station.diagram)
     ctx = sim.get_mutable_context()
     station.set_initial_state(ctx)

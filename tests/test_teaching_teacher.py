@@ -9,6 +9,7 @@ from pydrake.multibody.tree import BodyIndex
 
 from mpic_drake.robot import panda_params
 from mpic_drake.robot.kinematics import PandaKinematics
+from mpic_drake.so3 import exp_so3, log_so3, quat_wxyz
 from mpic_drake.teaching.teacher import (
     RETURN_HOLD,
     Guard,
@@ -17,10 +18,7 @@ from mpic_drake.teaching.teacher import (
     HandSegment,
     KinestheticTeacher,
     Tremor,
-    exp_so3,
-    log_so3,
     min_jerk,
-    quat_wxyz,
 )
 
 X_FT = np.eye(4)

@@ -40,13 +40,14 @@ def run_station_demo(duration: float = 3.0, html: str | Path | None = None,
     from pydrake.systems.primitives import TrajectorySource
     from pydrake.trajectories import PiecewisePolynomial
 
-    from mpic_drake.station.build import load_scenario, make_station, solve_tcp_ik
+    from mpic_drake.robot.ik import solve_tcp_ik
+    from mpic_drake.station.build import load_station_config, make_station
     from mpic_drake.station.visualization import export_html, start_meshcat, start_recording
 
     if duration < 1.5:
         raise ValueError(f"--duration must be >= 1.5 s, got {duration}")
     meshcat = start_meshcat() if (live_meshcat or html) else None
-    station = make_station(load_scenario(f"tool: {tool}"), meshcat=meshcat)
+    station = make_station(load_station_config(f"tool: {tool}"), meshcat=meshcat)
     kin = station.kinematics()
     p_E = station.feature_pose(station.feature).translation()
     beside = p_E + np.array([0.03, 0.0, 0.0])  # on the board surface, 3 cm beside the feature
@@ -108,7 +109,8 @@ def station_figures(seconds: float = 10.0) -> dict:
     from pydrake.systems.analysis import Simulator
 
     from mpic_drake.robot import panda_params as pp
-    from mpic_drake.station.build import Q0_ABOVE_BOARD, load_scenario, make_station
+    from mpic_drake.robot.panda_params import Q0_ABOVE_BOARD
+    from mpic_drake.station.build import load_station_config, make_station
 
     out = {}
     station = make_station()
@@ -148,7 +150,7 @@ def station_figures(seconds: float = 10.0) -> dict:
 
     F_env = np.array([3.0, -2.0, 8.0, 0.10, 0.20, -0.05])  # environment on tool, at the TCP
     for kind in ("ft_sensor", "momentum_observer"):
-        st = make_station(load_scenario(f"estimator: {{kind: {kind}}}"))
+        st = make_station(load_station_config(f"estimator: {{kind: {kind}}}"))
         force = ExternallyAppliedSpatialForce()
         force.body_index = st.models.tool_body.index()
         force.p_BoBq_B = st.models.tcp_frame.GetFixedPoseInBodyFrame().translation()
@@ -162,7 +164,7 @@ def station_figures(seconds: float = 10.0) -> dict:
 
     _, rtf = run(station, seconds, q0)
     out[f"real_time_factor_{seconds:g}s_ft_sensor"] = rtf
-    _, rtf = run(make_station(load_scenario("estimator: {kind: momentum_observer}")), seconds, q0)
+    _, rtf = run(make_station(load_station_config("estimator: {kind: momentum_observer}")), seconds, q0)
     out[f"real_time_factor_{seconds:g}s_observer"] = rtf
     return out
 
@@ -204,9 +206,9 @@ def _station_main(argv: list[str]) -> int:
 
 def _scenario(name: str):
     def run(argv: list[str]) -> int:
-        from mpic_drake.execution.showcases import scenario_main
+        from mpic_drake.execution.showcases import showcase_main
 
-        return scenario_main(name, argv)
+        return showcase_main(name, argv)
 
     return run
 

@@ -35,12 +35,9 @@ import numpy as np
 
 from mpic_drake.teaching.recording import Demonstration, DemonstrationError, load, save_npz
 from mpic_drake.teaching.segmentation import (
-    DemoSegment,
-    detect_events,
-    segment,
     spans_from_boundaries,
-    suggest_boundaries,
 )
+from mpic_drake.training import choose_segments, num_segments, train_task
 
 
 def _fail(command: str, message: str) -> int:
@@ -132,97 +129,10 @@ def _parse_spans(text: str, option: str) -> list[tuple[float, float]]:
             from None
 
 
-def num_segments(task) -> int:
-    """The number of demonstration segments a task uses (its MPs' largest ``objective.segment``
-    plus one).
-
-    Args:
-        task: the :class:`mpic_drake.task.schema.Task`.
-
-    Returns:
-        The segment count to cut its demonstration into.
-
-    Raises:
-        ValueError: no MP names a demonstration segment.
-    """
-    used = [mp.objective.segment for mp in task.mps() if mp.objective.segment is not None]
-    if not used:
-        raise ValueError("no MP names a demonstration segment")
-    return max(used) + 1
 
 
-def choose_segments(demo: Demonstration, n_segments: int, spans=None, fractions=None,
-                    auto: bool = False) -> tuple[list[DemoSegment], str]:
-    """Cuts ``demo`` into ``n_segments`` pieces (see the module docstring for the precedence).
-
-    Returns:
-        (segments, how they were chosen).
-
-    Raises:
-        ValueError: a count that does not match, spans outside the demonstration.
-    """
-    if spans is not None:
-        chosen, unit, how = spans, "time", "manual spans (s)"
-    elif fractions is not None:
-        chosen, unit, how = fractions, "fraction", "manual spans (fractions)"
-    elif auto:
-        bounds = suggest_boundaries(demo, n_segments=n_segments)
-        chosen, unit, how = spans_from_boundaries(bounds), "time", "automatic suggestion"
-    elif demo.metadata.get("segments"):
-        recorded = demo.metadata["segments"]
-        chosen = [(s["t_start"], s["t_end"]) for s in recorded]
-        unit, how = "time", "segments recorded with the demonstration"
-        names = [s["name"] for s in recorded]
-        if len(chosen) == n_segments:
-            return segment(demo, chosen, unit=unit, names=names), how
-    else:
-        raise ValueError("the demonstration records no segments: give --spans, --fractions or "
-                         "--auto")
-    if len(chosen) != n_segments:
-        events = ", ".join(f"{e.kind} at {e.t - demo.t[0]:.3f} s" for e in detect_events(demo))
-        raise ValueError(f"{how} gives {len(chosen)} segment(s) but the task uses {n_segments}: "
-                         f"{[tuple(round(x, 3) for x in s) for s in chosen]} (detected events: "
-                         f"{events or 'none'}); give --spans")
-    return segment(demo, chosen, unit=unit), how
 
 
-def train_task(demo: Demonstration, task, segments: list[DemoSegment],
-               n_basis: int | None = None, alpha: float | None = None):
-    """Fits every MP's DMPs on its demonstration segment.
-
-    Args:
-        demo: the demonstration.
-        task: the :class:`mpic_drake.task.schema.Task`.
-        segments: the demonstration's segments; MP ``objective.segment`` indexes them.
-        n_basis, alpha: DMP parameters (default: the DMP library's).
-
-    Returns:
-        The :class:`mpic_drake.dmp.dmp.TaskDmps` (generated MPs hold a placeholder joint DMP at the
-        demonstration's first configuration; the run plans their path).
-    """
-    from mpic_drake.dmp.dmp import MpDmps, TaskDmps
-
-    kw = {}
-    if n_basis is not None:
-        kw["n_basis"] = n_basis
-    if alpha is not None:
-        kw["alpha"] = alpha
-    entries = []
-    for mp in task.mps():
-        o = mp.objective
-        if o.segment is None:
-            entries.append(MpDmps.holding(segments[0].demo.q[0], mp.name))
-            continue
-        piece = segments[o.segment].demo
-        try:
-            entries.append(MpDmps.fit_segment(
-                piece.t, p=piece.position if o.pose else None,
-                quat=piece.quaternion if o.pose else None,
-                wrench=piece.wrench if o.wrench else None, q=piece.q if o.joint else None,
-                name=mp.name, **kw))
-        except ValueError as e:
-            raise ValueError(f"MP '{mp.name}' (segment {o.segment}): {e}") from e
-    return TaskDmps(task.boundaries(), entries)
 
 
 def train_main(argv: list[str]) -> int:

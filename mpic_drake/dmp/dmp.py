@@ -87,6 +87,16 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
+from mpic_drake.so3 import (
+    check_quats,
+    make_sign_continuous,
+    quat_conjugate,
+    quat_multiply,
+    quat_to_rotvec,
+    rotvec_to_quat,
+    so3_left_jacobian_apply,
+)
+
 # Defaults (chosen on the LASA handwriting set against movement_primitives; see dmp_bench).
 DEFAULT_N_BASIS = 50
 DEFAULT_ALPHA = 64.0
@@ -647,81 +657,18 @@ def _read_json(path) -> dict:
 # --------------------------------------------------------------------------------------------
 
 
-def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a * b`` of (..., 4) quaternions (w, x, y, z)."""
-    aw, av = a[..., :1], a[..., 1:]
-    bw, bv = b[..., :1], b[..., 1:]
-    w = aw * bw - np.sum(av * bv, axis=-1, keepdims=True)
-    v = aw * bv + bw * av + np.cross(av, bv)
-    return np.concatenate([w, v], axis=-1)
 
 
-def quat_conjugate(q: np.ndarray) -> np.ndarray:
-    """Conjugate (the inverse of a unit quaternion), (..., 4)."""
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
 
 
-def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
-    """``2 log(q)``: rotation vector (axis * angle) of (..., 4) unit quaternions.
-
-    The angle is ``2 atan2(|v|, w)`` in [0, 2 pi]: no sign canonicalisation, so a
-    sign-continuous quaternion sequence gives a continuous rotation-vector sequence.
-    """
-    w = q[..., :1]
-    v = q[..., 1:]
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    angle = 2.0 * np.arctan2(n, w)
-    # angle / n -> 2 / w as n -> 0 (w -> +-1); the series keeps it smooth near the identity.
-    small = n < 1e-8
-    scale = np.where(small, 2.0 / np.where(np.abs(w) > 0.5, w, 1.0),
-                     angle / np.where(small, 1.0, n))
-    return scale * v
 
 
-def rotvec_to_quat(r: np.ndarray) -> np.ndarray:
-    """``exp(r / 2)``: unit quaternion of (..., 3) rotation vectors."""
-    theta = np.linalg.norm(r, axis=-1, keepdims=True)
-    half = 0.5 * theta
-    # sin(theta / 2) / theta with its series below 1e-4 rad.
-    sinc = np.where(theta < 1e-4, 0.5 - theta ** 2 / 48.0,
-                    np.sin(half) / np.where(theta < 1e-4, 1.0, theta))
-    return np.concatenate([np.cos(half), sinc * r], axis=-1)
 
 
-def so3_left_jacobian_apply(r: np.ndarray, dr: np.ndarray) -> np.ndarray:
-    """``J_l(r) dr``: the angular velocity (world axes) of ``exp(r / 2) * q_g`` when ``r``
-    changes by ``dr``, for (K, 3) arrays (``J_l = I + (1 - cos t)/t^2 [r]x + (t - sin t)/t^3
-    [r]x^2``, t = |r|)."""
-    t = np.linalg.norm(r, axis=-1, keepdims=True)
-    small = t < 1e-4
-    ts = np.where(small, 1.0, t)
-    c1 = np.where(small, 0.5 - t ** 2 / 24.0, (1.0 - np.cos(t)) / ts ** 2)
-    c2 = np.where(small, 1.0 / 6.0 - t ** 2 / 120.0, (t - np.sin(t)) / ts ** 3)
-    rxd = np.cross(r, dr)
-    return dr + c1 * rxd + c2 * np.cross(r, rxd)
 
 
-def make_sign_continuous(quats: np.ndarray) -> np.ndarray:
-    """Flips quaternion signs so consecutive rows have a non-negative dot product (q and -q are
-    the same rotation; a demonstration must stay on one branch of the double cover)."""
-    q = np.array(quats, dtype=float)
-    dots = np.sum(q[1:] * q[:-1], axis=1)
-    flips = np.concatenate([[0], np.cumsum(dots < 0)]) % 2
-    q[flips == 1] *= -1.0
-    return q
 
 
-def _check_quats(q, name: str) -> np.ndarray:
-    q = np.asarray(q, dtype=float)
-    if q.ndim != 2 or q.shape[1] != 4:
-        raise ValueError(f"{name} must have shape (K, 4) (w, x, y, z), got {q.shape}")
-    if not np.all(np.isfinite(q)):
-        bad = np.argwhere(~np.isfinite(q))[0]
-        raise ValueError(f"{name} contains NaN or inf (first at sample {bad[0]})")
-    n = np.linalg.norm(q, axis=1)
-    if np.any(n < 1e-6):
-        raise ValueError(f"{name} has a zero quaternion at sample {int(np.argmin(n))}")
-    return q / n[:, None]
 
 
 # --------------------------------------------------------------------------------------------
@@ -749,7 +696,7 @@ class QuaternionDmp(_JsonFile):
     def __post_init__(self):
         if not isinstance(self.dmp, Dmp) or self.dmp.dim != 3:
             raise ValueError("QuaternionDmp needs a 3-D Dmp of the rotation vector")
-        g = _check_quats(np.reshape(self.goal, (1, -1)), "goal")[0]
+        g = check_quats(np.reshape(self.goal, (1, -1)), "goal")[0]
         g.setflags(write=False)
         object.__setattr__(self, "goal", g)
         object.__setattr__(self, "_table", None)
@@ -787,7 +734,7 @@ class QuaternionDmp(_JsonFile):
             ValueError: bad quaternions or phase (as for :meth:`Dmp.fit`), a bad
                 ``min_goal_angle``.
         """
-        q = _check_quats(quats_wxyz, "quats_wxyz")
+        q = check_quats(quats_wxyz, "quats_wxyz")
         s = _as_1d_phase(s)
         if len(s) != len(q):
             raise ValueError(f"quats_wxyz has {len(q)} samples but s has {len(s)}")
@@ -831,7 +778,7 @@ class QuaternionDmp(_JsonFile):
         Of the two rotation vectors that represent ``q_0 * q_g^-1`` (the double cover) the one
         nearer the old ``r_0`` is kept, so a small goal change is a small change of the path.
         """
-        g = _check_quats(np.reshape(q_g, (1, -1)), "q_g")[0]
+        g = check_quats(np.reshape(q_g, (1, -1)), "q_g")[0]
         rel = quat_multiply(self.start, quat_conjugate(g))
         candidates = quat_to_rotvec(np.stack([rel, -rel]))
         r0 = candidates[np.argmin(np.linalg.norm(candidates - self.dmp.y0, axis=1))]

@@ -42,6 +42,7 @@ from pydrake.systems.primitives import ConstantValueSource
 from mpic_drake.dmp.dmp import Dmp, MpDmps, PoseDmp, QuaternionDmp, TaskDmps
 from mpic_drake.dmp.reference import DmpReference
 from mpic_drake.execution.run_log import RunLog, RunLogger, percentile_summary
+from mpic_drake.files import atomic_write
 from mpic_drake.messages import (
     PORT_DESIRED_STATE,
     PORT_ELBOW_POSITION,
@@ -60,11 +61,11 @@ from mpic_drake.messages import (
     TaskState,
 )
 from mpic_drake.mpc.controller import MpicPfController
-from mpic_drake.robot import panda_params as pp
+from mpic_drake.robot.ik import elbow_down_ik, solve_tcp_ik, straight_tcp_joint_path
 from mpic_drake.sequencer.system import TaskSequencer
-from mpic_drake.station.build import Scenario, Station, make_station, solve_tcp_ik
+from mpic_drake.so3 import matrix_to_quat, quat_to_matrix
+from mpic_drake.station.build import Station, StationConfig, make_station
 from mpic_drake.task.schema import CartesianBox, Task, load_task
-from mpic_drake.teaching.recording import atomic_write
 
 SOLVERS = ("rti", "drake-osqp", "snopt", "ipopt")
 _GENERATED_GRID = 200  # samples of a generated path fitted by a DMP
@@ -181,72 +182,8 @@ def _min_jerk(n: int) -> np.ndarray:
     return 10 * tau**3 - 15 * tau**4 + 6 * tau**5
 
 
-def straight_tcp_joint_path(kin, q_start, q_goal, n: int = 41) -> np.ndarray:
-    """Joint configurations from ``q_start`` to ``q_goal`` along which the TCP moves on a straight
-    line (orientation slerped) and the elbow's height is drawn linearly towards its goal (from
-    the top of its self-motion circle it follows late: it hardly moves there).
-
-    Why not interpolate the joints: the move to the demonstration's start with the elbow turned
-    down under a bound (:func:`elbow_down_ik`) changes the joints by up to ~1 rad, and the
-    straight joint-space line between the two configurations swung the TCP 5 cm down onto the
-    board (measured with an elbow bound of 0.55 m: a 6 N touch half-way). Here each point is the
-    inverse kinematics of its TCP pose and elbow height, seeded by the previous point and drawn
-    towards ``q_goal`` increasingly (``tau^2``), so the path is continuous and ends on ``q_goal``
-    itself, not on another point of the self-motion manifold (that pull bends the TCP's line by
-    up to ~0.4 mm, measured from the station's start to an elbow 5 cm lower).
-
-    Args:
-        kin: the station's kinematics.
-        q_start, q_goal: (7,) end configurations.
-        n: number of points on the path.
-
-    Returns:
-        (n, 7) configurations, the first ``q_start`` and the last ``q_goal``.
-    """
-    from scipy.spatial.transform import Rotation, Slerp
-
-    q_start, q_goal = np.asarray(q_start, float), np.asarray(q_goal, float)
-    c = kin.evaluate(np.stack([q_start, q_goal]))
-    slerp = Slerp([0.0, 1.0], Rotation.from_matrix(c.R_tcp))
-    path = [q_start]
-    for tau in np.linspace(0.0, 1.0, n)[1:-1]:
-        p_d = c.p_tcp[0] + tau * (c.p_tcp[1] - c.p_tcp[0])
-        R_d = slerp([tau]).as_matrix()[0]
-        z_d = c.p_elbow[0, 2] + tau * (c.p_elbow[1, 2] - c.p_elbow[0, 2])
-
-        def pull(x, w=0.1 * tau**2, q_prev=path[-1]):
-            return np.concatenate([1e-3 * (x - q_prev), w * (x - q_goal)])
-
-        path.append(_tcp_elbow_ik(kin, p_d, R_d, z_d, path[-1], pull))
-    path.append(q_goal)
-    return np.array(path)
 
 
-def _tcp_elbow_ik(kin, p_d, R_d, z_d: float, q_init, extra=None) -> np.ndarray:
-    """Bounded least squares (within the joint limits, less 1 mrad) on the TCP pose
-    ``(p_d, R_d)`` and the elbow's height ``z_d``, orientation and elbow weighted 0.1 against the
-    position (m), from ``q_init``.
-
-    Args:
-        kin: the station's kinematics.
-        p_d, R_d: (3,), (3, 3) the TCP pose.
-        z_d: the elbow's height (m).
-        q_init: (7,) the start (clipped into the bounds).
-        extra: a function ``q -> residuals`` appended to the task's (regularisation), or None.
-
-    Returns:
-        (7,) joint positions.
-    """
-    from scipy.optimize import least_squares
-
-    def residual(q):
-        k = kin.evaluate(q[None])
-        r = [k.p_tcp[0] - p_d, 0.1 * (k.R_tcp[0] - R_d).ravel(), [0.1 * (k.p_elbow[0, 2] - z_d)]]
-        return np.concatenate(r if extra is None else [*r, extra(q)])
-
-    lo, hi = pp.Q_MIN + 1e-3, pp.Q_MAX - 1e-3
-    return least_squares(residual, np.clip(q_init, lo, hi), bounds=(lo, hi),
-                         xtol=1e-12, ftol=1e-12, gtol=1e-12).x
 
 
 def joint_waypoint_dmps(path: np.ndarray, name: str) -> MpDmps:
@@ -303,7 +240,7 @@ def complete_generated_mps(task: Task, dmps: TaskDmps, station: Station, q0,
             nxt = ref.evaluate(np.array([b[i + 1]]))
             if not nxt.has_pose[0]:
                 raise ValueError(f"MP '{mp.name}': the next MP has no pose to move to")
-            R = _quat_to_matrix(nxt.quat[0])
+            R = quat_to_matrix(nxt.quat[0])
             q_goal = solve_tcp_ik(kin, nxt.p[0], R, q_seed=q_entry)
             z_max = elbow_z_upper(mps[i + 1])
             if z_max is not None:
@@ -315,7 +252,7 @@ def complete_generated_mps(task: Task, dmps: TaskDmps, station: Station, q0,
             prev = ref.evaluate(np.array([b[i] - 1e-9]))
             if i == 0 or not prev.has_pose[0]:
                 X = kin.tcp_pose(q_entry)[0]
-                p0, quat0 = X[:3, 3], _matrix_to_quat(X[:3, :3])
+                p0, quat0 = X[:3, 3], matrix_to_quat(X[:3, :3])
             else:
                 p0, quat0 = prev.p[0], prev.quat[0]
             entries[i] = lift_path_dmps(p0, quat0, mp.objective.lift_m, mp.name)
@@ -332,49 +269,10 @@ def elbow_z_upper(mp) -> float | None:
     return min(bounds) if bounds else None
 
 
-def elbow_down_ik(kin, p_WT, R_WT, q_init, z_target: float) -> np.ndarray:
-    """The TCP pose of ``q_init`` with the elbow turned down its self-motion circle to
-    ``z_target`` (or kept where it is if it is lower already).
-
-    Why (paper §III-B, the elbow bound): from the station's start the Panda's elbow sits at the
-    top of its self-motion circle, where the elbow's z hardly changes along the null space of the
-    TCP Jacobian (``dz_elbow/dq . n`` = 0.004 m/rad for the unit null-space vector ``n`` at the
-    approach). The Gauss-Newton linearisation of the MPC then sees no redundancy to lower the
-    elbow with and trades TCP accuracy for the bound instead (3.7 mm off the approach path with
-    a bound 6 mm under the unconstrained peak). Starting the demonstrated MPs with the elbow
-    ``ELBOW_IK_MARGIN`` below the bound puts it on the circle's flank, where the null space moves
-    it.
-
-    Args:
-        kin: the station's kinematics.
-        p_WT, R_WT: the TCP pose to keep (the next MP's reference start).
-        q_init: (7,) an IK solution of that pose.
-        z_target: wanted elbow height (m).
-
-    Returns:
-        (7,) joint positions with the TCP at the pose (solve_tcp_ik's tolerance) and the elbow
-        at ``z_target`` where the circle reaches that low.
-    """
-    q_init = np.asarray(q_init, float)
-    if kin.evaluate(q_init[None]).p_elbow[0, 2] <= z_target:
-        return q_init
-    p_d, R_d = np.asarray(p_WT, float), np.asarray(R_WT, float)
-    q = _tcp_elbow_ik(kin, p_d, R_d, z_target, q_init)
-    return solve_tcp_ik(kin, p_d, R_d, q_seed=q, q_nominal=q)
 
 
-def _quat_to_matrix(q) -> np.ndarray:
-    from pydrake.common.eigen_geometry import Quaternion
-    from pydrake.math import RotationMatrix
-
-    q = np.asarray(q, float)
-    return RotationMatrix(Quaternion(q / np.linalg.norm(q))).matrix()
 
 
-def _matrix_to_quat(R) -> np.ndarray:
-    from pydrake.math import RotationMatrix
-
-    return RotationMatrix(np.asarray(R, float)).ToQuaternion().wxyz()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -382,7 +280,7 @@ def _matrix_to_quat(R) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 
 
-def build_closed_loop(task: Task, dmps: TaskDmps, scenario: Scenario,
+def build_closed_loop(task: Task, dmps: TaskDmps, scenario: StationConfig,
                       options: RunOptions | None = None, meshcat=None) -> ClosedLoop:
     """Builds the execution Diagram (DESIGN §2) for a trained task.
 
@@ -666,7 +564,7 @@ def write_outputs(loop: ClosedLoop, log: RunLog, report: dict, options: RunOptio
         export_html(loop.meshcat, options.html)
 
 
-def run_trained(task: Task, dmps: TaskDmps, scenario: Scenario, options: RunOptions,
+def run_trained(task: Task, dmps: TaskDmps, scenario: StationConfig, options: RunOptions,
                 scenario_name: str = "", insertion_target_m: float | None = None,
                 demo_trace=None) -> tuple[dict, RunLog, ClosedLoop]:
     """Builds, simulates and reports one execution of a trained task.
@@ -708,20 +606,20 @@ def load_trained_task(path) -> tuple[Task, TaskDmps, Path]:
     return task, TaskDmps.load(dmp_path), base
 
 
-def scenario_for_task(task: Task, base: Path, scenario_file: Path | None = None) -> Scenario:
+def station_config_for_task(task: Task, base: Path, scenario_file: Path | None = None) -> StationConfig:
     """The station to execute a trained task on.
 
     ``scenario_file`` if given, else ``scenario.yaml`` beside the task, else the default station
     with the tool recorded in the task's demonstration.
     """
-    from mpic_drake.station.build import load_scenario
+    from mpic_drake.station.build import load_station_config
     from mpic_drake.teaching.recording import load as load_demonstration
 
     if scenario_file is not None:
-        return load_scenario(scenario_file)
+        return load_station_config(scenario_file)
     if (base / "scenario.yaml").exists():
-        return load_scenario(base / "scenario.yaml")
-    scenario = load_scenario(None)
+        return load_station_config(base / "scenario.yaml")
+    scenario = load_station_config(None)
     if task.demonstration is not None and (base / task.demonstration).exists():
         tool = load_demonstration(base / task.demonstration).metadata.get("tool")
         if tool:
@@ -790,13 +688,13 @@ def run_main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="mpic-drake run", description=run_main.__doc__)
     parser.add_argument("task", type=Path, help="trained task file (from mpic-drake train)")
     parser.add_argument("--scenario", type=Path, default=None,
-                        help="station Scenario YAML (default: scenario.yaml beside the task, "
+                        help="station StationConfig YAML (default: scenario.yaml beside the task, "
                              "else the default station with the demonstration's tool)")
     add_run_arguments(parser)
     args = parser.parse_args(argv)
     try:
         task, dmps, base = load_trained_task(args.task)
-        scenario = scenario_for_task(task, base, args.scenario)
+        scenario = station_config_for_task(task, base, args.scenario)
         report, _, _ = run_trained(task, dmps, scenario, options_from_args(args, task.name))
     except (ValueError, FileNotFoundError) as e:
         print(f"mpic-drake run: error: {e}", file=sys.stderr)

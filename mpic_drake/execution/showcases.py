@@ -23,7 +23,7 @@ from mpic_drake.execution.plots import DemoTrace
 
 
 @dataclass(frozen=True)
-class ScenarioSpec:
+class Showcase:
     """What defines one of the paper's scenarios.
 
     Attributes:
@@ -49,10 +49,10 @@ class ScenarioSpec:
         return profile.d_full - 1e-3
 
 
-SCENARIOS = {
-    "peg-in-hole": ScenarioSpec("peg-in-hole", "peg_in_hole", "peg", "hole"),
-    "snap-ethernet": ScenarioSpec("snap-ethernet", "snap_ethernet", "rj45", "rj45"),
-    "snap-audio": ScenarioSpec("snap-audio", "snap_audio", "audio", "audio"),
+SHOWCASES = {
+    "peg-in-hole": Showcase("peg-in-hole", "peg_in_hole", "peg", "hole"),
+    "snap-ethernet": Showcase("snap-ethernet", "snap_ethernet", "rj45", "rj45"),
+    "snap-audio": Showcase("snap-audio", "snap_audio", "audio", "audio"),
 }
 
 
@@ -71,11 +71,11 @@ def demo_trace(task, segments) -> DemoTrace:
     return DemoTrace(np.concatenate(s), np.concatenate(p), np.concatenate(w))
 
 
-def run_scenario(name: str, options, demo_file: Path | None = None, teach_seed: int = 0):
+def run_showcase(name: str, options, demo_file: Path | None = None, teach_seed: int = 0):
     """Teaches (or loads), trains and executes one scenario.
 
     Args:
-        name: a key of :data:`SCENARIOS`.
+        name: a key of :data:`SHOWCASES`.
         options: :class:`mpic_drake.execution.closed_loop.RunOptions`.
         demo_file: a recorded demonstration to use instead of teaching one.
         teach_seed: seed of the simulated worker.
@@ -83,18 +83,18 @@ def run_scenario(name: str, options, demo_file: Path | None = None, teach_seed: 
     Returns:
         (report, log, closed loop) of :func:`mpic_drake.execution.closed_loop.run_trained`.
     """
-    from mpic_drake.cli.teach import choose_segments, num_segments, train_task
     from mpic_drake.execution.closed_loop import run_trained
-    from mpic_drake.station.build import Scenario
+    from mpic_drake.station.build import StationConfig
     from mpic_drake.task.schema import load_task
-    from mpic_drake.task.skills import scenario_path
+    from mpic_drake.task.skills import task_path
     from mpic_drake.teaching.recording import load as load_demonstration
     from mpic_drake.teaching.session import teach
+    from mpic_drake.training import choose_segments, num_segments, train_task
 
-    if name not in SCENARIOS:
-        raise ValueError(f"unknown scenario '{name}', valid: {', '.join(SCENARIOS)}")
-    spec = SCENARIOS[name]
-    task = load_task(scenario_path(spec.task_file))
+    if name not in SHOWCASES:
+        raise ValueError(f"unknown scenario '{name}', valid: {', '.join(SHOWCASES)}")
+    spec = SHOWCASES[name]
+    task = load_task(task_path(spec.task_file))
     if demo_file is not None:
         demo = load_demonstration(demo_file)
     else:
@@ -105,13 +105,13 @@ def run_scenario(name: str, options, demo_file: Path | None = None, teach_seed: 
     print(f"{name}: {demo.num_samples} samples, {demo.duration:.2f} s; segments from {how}",
           file=sys.stderr)
     dmps = train_task(demo, task, segments)
-    scenario = Scenario(tool=spec.tool)
+    scenario = StationConfig(tool=spec.tool)
     return run_trained(task, dmps, scenario, options, scenario_name=name,
                        insertion_target_m=spec.insertion_target(),
                        demo_trace=demo_trace(task, segments))
 
 
-def scenario_main(name: str, argv: list[str]) -> int:
+def showcase_main(name: str, argv: list[str]) -> int:
     """``mpic-drake demo <scenario> [options]``."""
     from mpic_drake.execution.closed_loop import add_run_arguments, options_from_args, print_summary
 
@@ -125,7 +125,7 @@ def scenario_main(name: str, argv: list[str]) -> int:
     args = parser.parse_args(argv)
     options = options_from_args(args, name)
     try:
-        report, _, _ = run_scenario(name, options, args.demo, teach_seed=args.seed)
+        report, _, _ = run_showcase(name, options, args.demo, teach_seed=args.seed)
     except (ValueError, FileNotFoundError) as e:
         print(f"mpic-drake demo {name}: error: {e}", file=sys.stderr)
         return 2

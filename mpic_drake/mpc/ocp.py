@@ -49,6 +49,7 @@ import numpy as np
 from mpic_drake.messages import MpWindow, PathReference
 from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.kinematics import ChainKinematics, PandaKinematics
+from mpic_drake.so3 import quat_to_rot, rot_to_quat, skew
 
 NQ = 7
 NX = 22
@@ -119,61 +120,10 @@ class OcpConfig:
 # ------------------------------------------------------------------------------------------
 
 
-def skew(v: np.ndarray) -> np.ndarray:
-    """(K, 3) -> (K, 3, 3) cross-product matrices."""
-    S = np.zeros(v.shape[:-1] + (3, 3))
-    S[..., 0, 1], S[..., 0, 2] = -v[..., 2], v[..., 1]
-    S[..., 1, 0], S[..., 1, 2] = v[..., 2], -v[..., 0]
-    S[..., 2, 0], S[..., 2, 1] = -v[..., 1], v[..., 0]
-    return S
 
 
-def quat_to_rot(quat: np.ndarray) -> np.ndarray:
-    """(K, 4) unit quaternions (w, x, y, z) -> (K, 3, 3) rotation matrices."""
-    w, x, y, z = quat[:, 0], quat[:, 1], quat[:, 2], quat[:, 3]
-    R = np.empty((len(quat), 3, 3))
-    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    R[:, 0, 1] = 2 * (x * y - w * z)
-    R[:, 0, 2] = 2 * (x * z + w * y)
-    R[:, 1, 0] = 2 * (x * y + w * z)
-    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    R[:, 1, 2] = 2 * (y * z - w * x)
-    R[:, 2, 0] = 2 * (x * z - w * y)
-    R[:, 2, 1] = 2 * (y * z + w * x)
-    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    return R
 
 
-def rot_to_quat(R: np.ndarray) -> np.ndarray:
-    """(K, 3, 3) rotations -> (K, 4) quaternions (w, x, y, z) with w >= 0 (Shepperd's method)."""
-    K = R.shape[0]
-    tr = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2]
-    cand = np.stack([tr, R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]], axis=1)
-    best = np.argmax(cand, axis=1)
-    q = np.empty((K, 4))
-    # Each branch divides by its largest component, which is >= 1/2.
-    for b in range(4):
-        m = best == b
-        if not np.any(m):
-            continue
-        Rm = R[m]
-        if b == 0:
-            r = np.sqrt(1 + tr[m])
-            q[m] = np.stack([0.5 * r, (Rm[:, 2, 1] - Rm[:, 1, 2]) / (2 * r),
-                             (Rm[:, 0, 2] - Rm[:, 2, 0]) / (2 * r),
-                             (Rm[:, 1, 0] - Rm[:, 0, 1]) / (2 * r)], axis=1)
-        else:
-            i = b - 1
-            j, k = (i + 1) % 3, (i + 2) % 3
-            r = np.sqrt(np.maximum(1 + Rm[:, i, i] - Rm[:, j, j] - Rm[:, k, k], 1e-300))
-            qq = np.empty((m.sum(), 4))
-            qq[:, 0] = (Rm[:, k, j] - Rm[:, j, k]) / (2 * r)
-            qq[:, 1 + i] = 0.5 * r
-            qq[:, 1 + j] = (Rm[:, j, i] + Rm[:, i, j]) / (2 * r)
-            qq[:, 1 + k] = (Rm[:, k, i] + Rm[:, i, k]) / (2 * r)
-            q[m] = qq
-    q *= np.where(q[:, :1] < 0, -1.0, 1.0)
-    return q
 
 
 def orientation_error(R: np.ndarray, R_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 from mpic_drake.messages import INF, MpSpec, MpTable, MpWindow, TabulatedPathReference
-from mpic_drake.mpc.ocp import rot_to_quat
 from mpic_drake.robot.kinematics import PandaKinematics
+from mpic_drake.so3 import rot_to_quat
 
 # Weights of a Cartesian motion MP: position (m), rotation (vector part of the error quaternion).
 Q_P_MOTION = np.array([1e5, 1e5, 1e5, 1e4, 1e4, 1e4])

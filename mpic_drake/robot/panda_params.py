@@ -66,3 +66,10 @@ KD = np.array([50.0, 50.0, 50.0, 20.0, 20.0, 20.0, 10.0])
 
 # A comfortable configuration in front of the robot (tool pointing down), used as default q0.
 Q_HOME = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, np.pi / 4])
+
+
+# Default initial configuration: the peg's tip 5 cm above the default board's hole entrance
+# (0.6, 0, 0.04) m, the tool pointing straight down with its x axis along the board's x axis
+# (RotX(pi) in world). Found by IK on the DH chain from panda_params.Q_HOME (rounded to 1e-4 rad,
+# TCP within 0.03 mm); elbow at z = 0.597 m. The shorter connector tools end ~2 cm higher.
+Q0_ABOVE_BOARD = [-0.1091, 0.3732, 0.1128, -2.0272, -0.0606, 2.3973, 0.0407]

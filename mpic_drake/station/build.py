@@ -1,7 +1,7 @@
 """The simulated work cell: Panda + tool stack + task board, its low-level control and sensing.
 
 :func:`make_station` builds one Drake Diagram named ``station`` (DESIGN §2) from a
-:class:`Scenario` (loaded from YAML with ``yaml_load_typed``, :func:`load_scenario`):
+:class:`StationConfig` (loaded from YAML with ``yaml_load_typed``, :func:`load_station_config`):
 
 * a discrete MultibodyPlant (1 ms, SAP, point contact) with the Panda welded at the world origin
   on a table (top at z = 0), the tool stack welded to the flange ``panda_link8`` (handle ->
@@ -66,6 +66,7 @@ from mpic_drake.messages import (
 )
 from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.kinematics import PandaKinematics
+from mpic_drake.robot.panda_params import Q0_ABOVE_BOARD
 from mpic_drake.station.estimator import KINDS as ESTIMATOR_KINDS
 from mpic_drake.station.estimator import PORT_FT_WRENCH, ContactForceEstimator
 from mpic_drake.station.pd_controller import MODES as CONTROLLER_MODES
@@ -82,7 +83,7 @@ PORT_INSERTION_DEPTH = "insertion_depth"
 PORT_SNAP_FORCE = "snap_force"  # [F (N) out of the socket, d (m)] of the SnapFitSocket
 PORT_SNAP_LATCHED = "snap_latched"  # 1 while the socket's latch holds the plug
 
-# Scenario tool name -> (model file under models/tools, body name).
+# StationConfig tool name -> (model file under models/tools, body name).
 TOOLS: dict[str, tuple[str, str]] = {
     "peg": ("tools/peg.sdf", "peg"),
     "rj45": ("tools/rj45_plug.sdf", "rj45_plug"),
@@ -98,15 +99,10 @@ ELBOW_BODY = "panda_link4"
 # sideways) can bring it down to 0.29 m at the same TCP poses, so a z <= 0.55 m elbow bound
 # (DESIGN §6) binds but stays feasible.
 BOARD_TRANSLATION = [0.6, 0.0, 0.0]
-# Default initial configuration: the peg's tip 5 cm above the default board's hole entrance
-# (0.6, 0, 0.04) m, the tool pointing straight down with its x axis along the board's x axis
-# (RotX(pi) in world). Found by IK on the DH chain from panda_params.Q_HOME (rounded to 1e-4 rad,
-# TCP within 0.03 mm); elbow at z = 0.597 m. The shorter connector tools end ~2 cm higher.
-Q0_ABOVE_BOARD = [-0.1091, 0.3732, 0.1128, -2.0272, -0.0606, 2.3973, 0.0407]
 
 
 # ---------------------------------------------------------------------------------------------
-# Scenario
+# StationConfig
 # ---------------------------------------------------------------------------------------------
 
 
@@ -166,7 +162,7 @@ class EstimatorConfig:
 
 
 @dataclass
-class Scenario:
+class StationConfig:
     """Everything that defines a station (DESIGN §3: dataclasses loaded by yaml_load_typed).
 
     Attributes:
@@ -193,7 +189,7 @@ class Scenario:
 def _check_yaml_tree(data: Any, schema, path: str) -> None:
     """Names the offending field for unknown fields and wrong types before yaml_load_typed."""
     if not isinstance(data, dict):
-        raise ValueError(f"Scenario: '{path or 'scenario'}' must be a mapping, got {data!r}")
+        raise ValueError(f"StationConfig: '{path or 'scenario'}' must be a mapping, got {data!r}")
     if not dataclasses.is_dataclass(schema):
         return
     fields = {f.name: f for f in dataclasses.fields(schema)}
@@ -201,7 +197,7 @@ def _check_yaml_tree(data: Any, schema, path: str) -> None:
     for key, value in data.items():
         name = f"{path}.{key}" if path else str(key)
         if key not in fields:
-            raise ValueError(f"Scenario: unknown field '{name}' (valid fields of "
+            raise ValueError(f"StationConfig: unknown field '{name}' (valid fields of "
                              f"'{path or 'scenario'}': {sorted(fields)})")
         default = getattr(defaults, key)
         if dataclasses.is_dataclass(default):
@@ -210,23 +206,23 @@ def _check_yaml_tree(data: Any, schema, path: str) -> None:
             try:
                 yaml_load_typed(schema=MultibodyPlantConfig, data=_dump(value))
             except Exception as e:  # Drake raises RuntimeError/TypeError/ValueError
-                raise ValueError(f"Scenario: field '{name}': {e}") from e
+                raise ValueError(f"StationConfig: field '{name}': {e}") from e
         elif isinstance(default, bool):
             if not isinstance(value, bool):
-                raise ValueError(f"Scenario: field '{name}' must be true/false, got {value!r}")
+                raise ValueError(f"StationConfig: field '{name}' must be true/false, got {value!r}")
         elif isinstance(default, int):
             if isinstance(value, bool) or not isinstance(value, int):
-                raise ValueError(f"Scenario: field '{name}' must be an integer, got {value!r}")
+                raise ValueError(f"StationConfig: field '{name}' must be an integer, got {value!r}")
         elif isinstance(default, float):
             if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f"Scenario: field '{name}' must be a number, got {value!r}")
+                raise ValueError(f"StationConfig: field '{name}' must be a number, got {value!r}")
         elif isinstance(default, str):
             if not isinstance(value, str):
-                raise ValueError(f"Scenario: field '{name}' must be a string, got {value!r}")
+                raise ValueError(f"StationConfig: field '{name}' must be a string, got {value!r}")
         elif isinstance(default, list):
             if not isinstance(value, list) or not all(
                     isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-                raise ValueError(f"Scenario: field '{name}' must be a list of numbers, "
+                raise ValueError(f"StationConfig: field '{name}' must be a list of numbers, "
                                  f"got {value!r}")
 
 
@@ -237,76 +233,76 @@ def _dump(value) -> str:
 
 def _check_length(name: str, value, n: int) -> None:
     if len(value) != n:
-        raise ValueError(f"Scenario: field '{name}' must have {n} entries, got {len(value)}")
+        raise ValueError(f"StationConfig: field '{name}' must have {n} entries, got {len(value)}")
 
 
-def validate_scenario(scenario: Scenario) -> Scenario:
-    """Checks the values of a Scenario; raises ValueError naming the field."""
+def validate_station_config(scenario: StationConfig) -> StationConfig:
+    """Checks the values of a StationConfig; raises ValueError naming the field."""
     if scenario.tool not in TOOLS:
-        raise ValueError(f"Scenario: field 'tool' is '{scenario.tool}', valid tools: "
+        raise ValueError(f"StationConfig: field 'tool' is '{scenario.tool}', valid tools: "
                          f"{sorted(TOOLS)}")
     _check_length("q0", scenario.q0, pp.NUM_JOINTS)
     q0 = np.asarray(scenario.q0)
     outside = np.flatnonzero((q0 < pp.Q_MIN) | (q0 > pp.Q_MAX))
     if outside.size:
         j = int(outside[0])
-        raise ValueError(f"Scenario: field 'q0' = {scenario.q0}: joint {j + 1} value {q0[j]} "
+        raise ValueError(f"StationConfig: field 'q0' = {scenario.q0}: joint {j + 1} value {q0[j]} "
                          f"is outside its limits [{pp.Q_MIN[j]}, {pp.Q_MAX[j]}]")
     _check_length("board_pose.translation", scenario.board_pose.translation, 3)
     _check_length("board_pose.rpy_deg", scenario.board_pose.rpy_deg, 3)
     c = scenario.controller
     if c.mode not in CONTROLLER_MODES:
-        raise ValueError(f"Scenario: field 'controller.mode' is '{c.mode}', valid: "
+        raise ValueError(f"StationConfig: field 'controller.mode' is '{c.mode}', valid: "
                          f"{list(CONTROLLER_MODES)}")
     for name in ("kp", "kd", "teaching_damping"):
         _check_length(f"controller.{name}", getattr(c, name), pp.NUM_JOINTS)
         if np.any(np.asarray(getattr(c, name)) < 0):
-            raise ValueError(f"Scenario: field 'controller.{name}' must be >= 0")
+            raise ValueError(f"StationConfig: field 'controller.{name}' must be >= 0")
     e = scenario.estimator
     if e.kind not in ESTIMATOR_KINDS:
-        raise ValueError(f"Scenario: field 'estimator.kind' is '{e.kind}', valid: "
+        raise ValueError(f"StationConfig: field 'estimator.kind' is '{e.kind}', valid: "
                          f"{list(ESTIMATOR_KINDS)}")
     _check_length("estimator.bias", e.bias, 6)
     for name in ("cutoff_hz", "observer_gain"):
         if getattr(e, name) <= 0:
-            raise ValueError(f"Scenario: field 'estimator.{name}' must be > 0")
+            raise ValueError(f"StationConfig: field 'estimator.{name}' must be > 0")
     for name in ("noise_std_force", "noise_std_torque"):
         if getattr(e, name) < 0:
-            raise ValueError(f"Scenario: field 'estimator.{name}' must be >= 0")
+            raise ValueError(f"StationConfig: field 'estimator.{name}' must be >= 0")
     if scenario.plant_config.time_step <= 0:
-        raise ValueError("Scenario: field 'plant_config.time_step' must be > 0 (discrete plant)")
+        raise ValueError("StationConfig: field 'plant_config.time_step' must be > 0 (discrete plant)")
     return scenario
 
 
-def load_scenario(source: str | Path | None = None) -> Scenario:
-    """Loads a Scenario from YAML text or a YAML file path (None: the defaults).
+def load_station_config(source: str | Path | None = None) -> StationConfig:
+    """Loads a StationConfig from YAML text or a YAML file path (None: the defaults).
 
     Raises:
         ValueError: naming the field, for unknown fields, wrong types or invalid values.
     """
     if source is None:
-        return validate_scenario(Scenario())
+        return validate_station_config(StationConfig())
     text = str(source)
     origin = None  # YAML text: the messages name the field; a file adds its path
     if isinstance(source, Path) or ("\n" not in text and text.endswith((".yaml", ".yml"))):
         path = Path(source)
         if not path.exists():
-            raise ValueError(f"Scenario file not found: {path}")
+            raise ValueError(f"StationConfig file not found: {path}")
         text, origin = path.read_text(), str(path)
     prefix = f"{origin}: " if origin else ""
     try:
         data = yaml_load(data=text) if text.strip() else {}
     except Exception as e:  # the YAML parser's own error types
-        raise ValueError(f"{prefix}Scenario is not valid YAML: {e}") from e
+        raise ValueError(f"{prefix}StationConfig is not valid YAML: {e}") from e
     data = data or {}
     try:
-        _check_yaml_tree(data, Scenario, "")
-        scenario = yaml_load_typed(schema=Scenario, data=text) if data else Scenario()
-        return validate_scenario(scenario)
+        _check_yaml_tree(data, StationConfig, "")
+        scenario = yaml_load_typed(schema=StationConfig, data=text) if data else StationConfig()
+        return validate_station_config(scenario)
     except ValueError as e:
         raise ValueError(f"{prefix}{e}") from e
     except Exception as e:  # yaml_load_typed raises RuntimeError / TypeError
-        raise ValueError(f"{prefix}Scenario: {e}") from e
+        raise ValueError(f"{prefix}StationConfig: {e}") from e
 
 
 # ---------------------------------------------------------------------------------------------
@@ -331,7 +327,7 @@ def add_arm_and_tool(plant: MultibodyPlant, tool: str) -> ArmModels:
 
     Args:
         plant: an unfinalized MultibodyPlant (registered with a SceneGraph or not).
-        tool: a Scenario tool name ("peg", "rj45", "audio").
+        tool: a StationConfig tool name ("peg", "rj45", "audio").
 
     Returns:
         The model instances, the tool body, its TCP frame and the sensor weld joint.
@@ -459,7 +455,7 @@ class Station:
         controller_plant: a separate finalized plant of arm + tool stack + tool.
         meshcat: the Meshcat instance, or None.
         X_FT: (4, 4) pose of the TCP in the flange frame panda_link8.
-        scenario: the Scenario it was built from.
+        config: the StationConfig it was built from.
         X_WB: (4, 4) pose of the task board frame in world.
         models: the model instances of the arm, tool stack and tool in ``plant``.
         board: the task board's model instance.
@@ -471,7 +467,7 @@ class Station:
     controller_plant: MultibodyPlant
     meshcat: Any
     X_FT: np.ndarray
-    scenario: Scenario
+    config: StationConfig
     X_WB: np.ndarray
     models: ArmModels
     board: Any
@@ -492,7 +488,7 @@ class Station:
     @property
     def feature(self) -> str:
         """The board feature that fits this station's tool."""
-        return TOOL_FEATURE[self.scenario.tool]
+        return TOOL_FEATURE[self.config.tool]
 
     def set_initial_state(self, context, q=None, v=None) -> None:
         """Sets the arm's configuration (default scenario.q0) and velocity (default 0).
@@ -502,7 +498,7 @@ class Station:
                 root context of a diagram that contains the station.
             q, v: (7,) joint positions and velocities.
         """
-        q = np.asarray(self.scenario.q0 if q is None else q, dtype=float)
+        q = np.asarray(self.config.q0 if q is None else q, dtype=float)
         v = np.zeros(pp.NUM_JOINTS) if v is None else np.asarray(v, dtype=float)
         plant_context = self.plant_context(context)
         self.plant.SetPositions(plant_context, self.models.panda, q)
@@ -524,19 +520,19 @@ class Station:
         return self.diagram.GetOutputPort(name)
 
 
-def make_station(scenario: Scenario | str | None = None, meshcat=None) -> Station:
-    """Builds the station Diagram from a Scenario (or YAML text / path).
+def make_station(scenario: StationConfig | str | None = None, meshcat=None) -> Station:
+    """Builds the station Diagram from a StationConfig (or YAML text / path).
 
     Args:
-        scenario: a Scenario, YAML text or a YAML path (None: defaults).
+        scenario: a StationConfig, YAML text or a YAML path (None: defaults).
         meshcat: a Meshcat to draw into; if None and ``scenario.visualize``, one is started.
 
     Returns:
         The Station.
     """
-    # load_scenario validates what it loads; a Scenario object is validated here.
-    scenario = (validate_scenario(scenario) if isinstance(scenario, Scenario)
-                else load_scenario(scenario))
+    # load_station_config validates what it loads; a StationConfig object is validated here.
+    scenario = (validate_station_config(scenario) if isinstance(scenario, StationConfig)
+                else load_station_config(scenario))
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     models = add_arm_and_tool(plant, scenario.tool)
@@ -629,50 +625,6 @@ def make_station(scenario: Scenario | str | None = None, meshcat=None) -> Statio
         controller_plant.GetFrameByName("tcp")).GetAsMatrix4()
     return Station(diagram=diagram, plant=plant, scene_graph=scene_graph,
                    controller_plant=controller_plant, meshcat=meshcat, X_FT=X_FT,
-                   scenario=scenario, X_WB=X_WB.GetAsMatrix4(), models=models, board=board)
+                   config=scenario, X_WB=X_WB.GetAsMatrix4(), models=models, board=board)
 
 
-def solve_tcp_ik(kinematics: PandaKinematics, p_WT, R_WT=None, q_seed=None,
-                 q_nominal=None, nominal_weight: float = 1e-3) -> np.ndarray:
-    """Joint configuration that puts the TCP at ``p_WT`` with orientation ``R_WT``.
-
-    Two Gauss-Newton stages on the DH chain (scipy least squares within the joint limits): the
-    pose task plus a small pull towards ``q_nominal`` (resolves the redundancy), then the pose
-    task alone from there.
-
-    Args:
-        kinematics: the station's PandaKinematics (with its X_FT).
-        p_WT: (3,) TCP position in world.
-        R_WT: (3, 3) TCP orientation (default: tool pointing down, x along world x).
-        q_seed: start (default scenario-independent Q0_ABOVE_BOARD).
-        q_nominal: redundancy preference (default q_seed).
-        nominal_weight: weight of that preference in the first stage.
-
-    Returns:
-        (7,) joint positions.
-
-    Raises:
-        ValueError: if the pose is not reached within 0.1 mm / 1 mrad.
-    """
-    from scipy.optimize import least_squares
-
-    p_d = np.asarray(p_WT, dtype=float)
-    R_d = np.diag([1.0, -1.0, -1.0]) if R_WT is None else np.asarray(R_WT, dtype=float)
-    q_seed = np.asarray(Q0_ABOVE_BOARD if q_seed is None else q_seed, dtype=float)
-    q_nom = q_seed if q_nominal is None else np.asarray(q_nominal, dtype=float)
-    lo, hi = pp.Q_MIN + 1e-3, pp.Q_MAX - 1e-3
-
-    def pose_residual(q):
-        X = kinematics.tcp_pose(q)[0]
-        return np.concatenate([X[:3, 3] - p_d, 0.1 * (X[:3, :3] - R_d).ravel()])
-
-    tol = dict(xtol=1e-15, ftol=1e-15, gtol=1e-15)
-    q = least_squares(lambda q: np.concatenate([pose_residual(q), nominal_weight * (q - q_nom)]),
-                      np.clip(q_seed, lo, hi), bounds=(lo, hi), **tol).x
-    q = least_squares(pose_residual, q, bounds=(lo, hi), **tol).x
-    X = kinematics.tcp_pose(q)[0]
-    e_p = np.linalg.norm(X[:3, 3] - p_d)
-    e_R = np.linalg.norm(X[:3, :3] - R_d)
-    if e_p > 1e-4 or e_R > 1e-3:
-        raise ValueError(f"solve_tcp_ik: pose {p_d} not reached (error {e_p:.2e} m, {e_R:.2e})")
-    return q

@@ -265,7 +265,7 @@ class BoardFeature:
 
     Attributes:
         name: "hole", "rj45" or "audio".
-        tool: the Scenario tool that fits it.
+        tool: the StationConfig tool that fits it.
         position: (x, y) of the opening's centre in B.
         opening: (width along B's x, width along B's y) of the square/rectangular opening (m).
         depth: depth of the cavity below the top surface (m).

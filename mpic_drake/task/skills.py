@@ -11,7 +11,7 @@ compose them into a :class:`~mpic_drake.task.schema.Task` whose spans tile [0, 1
     task.save("my_task.yaml")
 
 The shipped task files (``mpic_drake/task/tasks/*.yaml``) are :func:`snap_assembly_task` and
-:func:`peg_in_hole_task` written out; :func:`scenario_path` finds them.
+:func:`peg_in_hole_task` written out; :func:`task_path` finds them.
 
 Signs and frames: contact and force limits are stated along the tool's z axis (``frame: tool``),
 which points into the workpiece; the robot pushing the tool onto the board reads a positive
@@ -408,7 +408,7 @@ def peg_in_hole_task(elbow_z_max: float | None = None) -> Task:
     return task.validate()
 
 
-def scenario_path(name: str) -> Path:
+def task_path(name: str) -> Path:
     """The shipped task file of a scenario (``snap_ethernet``, ``snap_audio``, ``peg_in_hole``;
     dashes are accepted for underscores).
 

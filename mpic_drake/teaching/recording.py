@@ -40,12 +40,12 @@ import csv
 import io
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from mpic_drake.files import atomic_write
 
 FORMAT = "mpic_drake.demonstration/1"
 NQ = 7
@@ -210,26 +210,6 @@ def _validate_arrays(arrays: dict, channels: dict, source: str) -> tuple[dict, d
 # ------------------------------------------------------------------------------------------------
 
 
-def atomic_write(path: Path, write) -> None:
-    """Calls ``write(file_object)`` on a temporary file beside ``path``, then renames it.
-
-    Args:
-        path: the target file (its folder is created).
-        write: ``f -> None``, writes the content to the binary file object ``f``.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 # ------------------------------------------------------------------------------------------------

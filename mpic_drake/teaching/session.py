@@ -62,9 +62,9 @@ class TeachingSetup:
     seed: int
 
 
-def teaching_scenario(plan: TeachingPlan, seed: int = 0, visualize: bool = False):
-    """The station Scenario of a teaching run: the plan's tool, teaching-mode controller."""
-    scenario = station_module.Scenario(tool=plan.tool, visualize=visualize, random_seed=seed)
+def teaching_station_config(plan: TeachingPlan, seed: int = 0, visualize: bool = False):
+    """The station StationConfig of a teaching run: the plan's tool, teaching-mode controller."""
+    scenario = station_module.StationConfig(tool=plan.tool, visualize=visualize, random_seed=seed)
     scenario.controller.mode = "teaching"
     return scenario
 
@@ -87,14 +87,14 @@ def build_teaching_diagram(plan: TeachingPlan | str, seed: int = 0, meshcat=None
         seed: seeds the worker's variations and tremor (and the station's sensor noise).
         meshcat: draw into this Meshcat (None: no visualisation).
         rate_hz: recording rate (>= 100 Hz).
-        scenario: a station Scenario to use instead of :func:`teaching_scenario` (its
+        scenario: a station StationConfig to use instead of :func:`teaching_station_config` (its
             controller must be in teaching mode).
 
     Returns:
         The :class:`TeachingSetup`.
     """
     plan = get_plan(plan) if isinstance(plan, str) else plan
-    scenario = teaching_scenario(plan, seed) if scenario is None else scenario
+    scenario = teaching_station_config(plan, seed) if scenario is None else scenario
     if scenario.controller.mode != "teaching":
         raise ValueError("a teaching run needs the station's controller in 'teaching' mode, got "
                          f"{scenario.controller.mode!r}")
@@ -166,7 +166,7 @@ def run_teaching(setup: TeachingSetup, realtime_rate: float = 0.0,
     station = setup.station
     sim = Simulator(setup.diagram)
     root = sim.get_mutable_context()
-    q0 = np.asarray(station.scenario.q0, dtype=float)
+    q0 = np.asarray(station.config.q0, dtype=float)
     setup.diagram.GetInputPort("desired_state").FixValue(root, np.concatenate([q0, np.zeros(7)]))
     station.set_initial_state(root)
     teacher, done_at = setup.teacher, []

@@ -29,55 +29,25 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RigidTransform
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
 from mpic_drake.robot.kinematics import PandaKinematics
+from mpic_drake.so3 import exp_so3, log_so3, quat_wxyz
 
 # --------------------------------------------------------------------------------------------
 # small rotation helpers (numpy, no allocation of Drake objects in the 1 kHz output)
 # --------------------------------------------------------------------------------------------
 
 
-def _hat(w: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
-def exp_so3(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation vector ``w`` (Rodrigues' formula)."""
-    th = float(np.linalg.norm(w))
-    K = _hat(w)
-    if th < 1e-9:
-        return np.eye(3) + K
-    return np.eye(3) + np.sin(th) / th * K + (1.0 - np.cos(th)) / th**2 * K @ K
 
 
-def log_so3(R: np.ndarray) -> np.ndarray:
-    """Rotation vector of the rotation matrix ``R`` (inverse of :func:`exp_so3`)."""
-    c = np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0)
-    th = float(np.arccos(c))
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if th < 1e-6:
-        return 0.5 * v
-    if np.pi - th < 1e-4:
-        # Near pi: axis from the largest diagonal entry of (R + I) / 2.
-        B = 0.5 * (R + np.eye(3))
-        axis = np.sqrt(np.clip(np.diag(B), 0.0, None))
-        i = int(np.argmax(axis))
-        axis = B[i] / max(axis[i], 1e-12)
-        axis /= np.linalg.norm(axis)
-        if axis @ v < 0:
-            axis = -axis
-        return th * axis
-    return th / (2.0 * np.sin(th)) * v
 
 
-def quat_wxyz(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion ``(w, x, y, z)`` of a rotation matrix, with ``w >= 0``."""
-    q = RotationMatrix(RotationMatrix.ProjectToRotationMatrix(R)).ToQuaternion().wxyz()
-    return q if q[0] >= 0 else -q
 
 
 def min_jerk(tau: float) -> tuple[float, float]:

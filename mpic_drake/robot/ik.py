@@ -1,0 +1,159 @@
+"""Inverse kinematics on the DH chain of :mod:`mpic_drake.robot.kinematics`: a TCP pose, a TCP pose
+with the elbow's height, and a joint path along which the TCP moves on a straight line.
+
+Hand-written least squares on the batched numpy chain rather than Drake's
+``InverseKinematics``: the planners call it hundreds of times per task (one solve per point of a
+generated path), and the chain is the model the MPC itself uses.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mpic_drake.robot import panda_params as pp
+from mpic_drake.robot.kinematics import PandaKinematics
+
+
+def solve_tcp_ik(kinematics: PandaKinematics, p_WT, R_WT=None, q_seed=None,
+                 q_nominal=None, nominal_weight: float = 1e-3) -> np.ndarray:
+    """Joint configuration that puts the TCP at ``p_WT`` with orientation ``R_WT``.
+
+    Two Gauss-Newton stages on the DH chain (scipy least squares within the joint limits): the
+    pose task plus a small pull towards ``q_nominal`` (resolves the redundancy), then the pose
+    task alone from there.
+
+    Args:
+        kinematics: the station's PandaKinematics (with its X_FT).
+        p_WT: (3,) TCP position in world.
+        R_WT: (3, 3) TCP orientation (default: tool pointing down, x along world x).
+        q_seed: start (default ``panda_params.Q0_ABOVE_BOARD``).
+        q_nominal: redundancy preference (default q_seed).
+        nominal_weight: weight of that preference in the first stage.
+
+    Returns:
+        (7,) joint positions.
+
+    Raises:
+        ValueError: if the pose is not reached within 0.1 mm / 1 mrad.
+    """
+    from scipy.optimize import least_squares
+
+    p_d = np.asarray(p_WT, dtype=float)
+    R_d = np.diag([1.0, -1.0, -1.0]) if R_WT is None else np.asarray(R_WT, dtype=float)
+    q_seed = np.asarray(pp.Q0_ABOVE_BOARD if q_seed is None else q_seed, dtype=float)
+    q_nom = q_seed if q_nominal is None else np.asarray(q_nominal, dtype=float)
+    lo, hi = pp.Q_MIN + 1e-3, pp.Q_MAX - 1e-3
+
+    def pose_residual(q):
+        X = kinematics.tcp_pose(q)[0]
+        return np.concatenate([X[:3, 3] - p_d, 0.1 * (X[:3, :3] - R_d).ravel()])
+
+    tol = dict(xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    q = least_squares(lambda q: np.concatenate([pose_residual(q), nominal_weight * (q - q_nom)]),
+                      np.clip(q_seed, lo, hi), bounds=(lo, hi), **tol).x
+    q = least_squares(pose_residual, q, bounds=(lo, hi), **tol).x
+    X = kinematics.tcp_pose(q)[0]
+    e_p = np.linalg.norm(X[:3, 3] - p_d)
+    e_R = np.linalg.norm(X[:3, :3] - R_d)
+    if e_p > 1e-4 or e_R > 1e-3:
+        raise ValueError(f"solve_tcp_ik: pose {p_d} not reached (error {e_p:.2e} m, {e_R:.2e})")
+    return q
+
+
+def straight_tcp_joint_path(kin, q_start, q_goal, n: int = 41) -> np.ndarray:
+    """Joint configurations from ``q_start`` to ``q_goal`` along which the TCP moves on a straight
+    line (orientation slerped) and the elbow's height is drawn linearly towards its goal (from
+    the top of its self-motion circle it follows late: it hardly moves there).
+
+    Why not interpolate the joints: the move to the demonstration's start with the elbow turned
+    down under a bound (:func:`elbow_down_ik`) changes the joints by up to ~1 rad, and the
+    straight joint-space line between the two configurations swung the TCP 5 cm down onto the
+    board (measured with an elbow bound of 0.55 m: a 6 N touch half-way). Here each point is the
+    inverse kinematics of its TCP pose and elbow height, seeded by the previous point and drawn
+    towards ``q_goal`` increasingly (``tau^2``), so the path is continuous and ends on ``q_goal``
+    itself, not on another point of the self-motion manifold (that pull bends the TCP's line by
+    up to ~0.4 mm, measured from the station's start to an elbow 5 cm lower).
+
+    Args:
+        kin: the station's kinematics.
+        q_start, q_goal: (7,) end configurations.
+        n: number of points on the path.
+
+    Returns:
+        (n, 7) configurations, the first ``q_start`` and the last ``q_goal``.
+    """
+    from scipy.spatial.transform import Rotation, Slerp
+
+    q_start, q_goal = np.asarray(q_start, float), np.asarray(q_goal, float)
+    c = kin.evaluate(np.stack([q_start, q_goal]))
+    slerp = Slerp([0.0, 1.0], Rotation.from_matrix(c.R_tcp))
+    path = [q_start]
+    for tau in np.linspace(0.0, 1.0, n)[1:-1]:
+        p_d = c.p_tcp[0] + tau * (c.p_tcp[1] - c.p_tcp[0])
+        R_d = slerp([tau]).as_matrix()[0]
+        z_d = c.p_elbow[0, 2] + tau * (c.p_elbow[1, 2] - c.p_elbow[0, 2])
+
+        def pull(x, w=0.1 * tau**2, q_prev=path[-1]):
+            return np.concatenate([1e-3 * (x - q_prev), w * (x - q_goal)])
+
+        path.append(tcp_elbow_ik(kin, p_d, R_d, z_d, path[-1], pull))
+    path.append(q_goal)
+    return np.array(path)
+
+
+def tcp_elbow_ik(kin, p_d, R_d, z_d: float, q_init, extra=None) -> np.ndarray:
+    """Bounded least squares (within the joint limits, less 1 mrad) on the TCP pose
+    ``(p_d, R_d)`` and the elbow's height ``z_d``, orientation and elbow weighted 0.1 against the
+    position (m), from ``q_init``.
+
+    Args:
+        kin: the station's kinematics.
+        p_d, R_d: (3,), (3, 3) the TCP pose.
+        z_d: the elbow's height (m).
+        q_init: (7,) the start (clipped into the bounds).
+        extra: a function ``q -> residuals`` appended to the task's (regularisation), or None.
+
+    Returns:
+        (7,) joint positions.
+    """
+    from scipy.optimize import least_squares
+
+    def residual(q):
+        k = kin.evaluate(q[None])
+        r = [k.p_tcp[0] - p_d, 0.1 * (k.R_tcp[0] - R_d).ravel(), [0.1 * (k.p_elbow[0, 2] - z_d)]]
+        return np.concatenate(r if extra is None else [*r, extra(q)])
+
+    lo, hi = pp.Q_MIN + 1e-3, pp.Q_MAX - 1e-3
+    return least_squares(residual, np.clip(q_init, lo, hi), bounds=(lo, hi),
+                         xtol=1e-12, ftol=1e-12, gtol=1e-12).x
+
+
+def elbow_down_ik(kin, p_WT, R_WT, q_init, z_target: float) -> np.ndarray:
+    """The TCP pose of ``q_init`` with the elbow turned down its self-motion circle to
+    ``z_target`` (or kept where it is if it is lower already).
+
+    Why (paper §III-B, the elbow bound): from the station's start the Panda's elbow sits at the
+    top of its self-motion circle, where the elbow's z hardly changes along the null space of the
+    TCP Jacobian (``dz_elbow/dq . n`` = 0.004 m/rad for the unit null-space vector ``n`` at the
+    approach). The Gauss-Newton linearisation of the MPC then sees no redundancy to lower the
+    elbow with and trades TCP accuracy for the bound instead (3.7 mm off the approach path with
+    a bound 6 mm under the unconstrained peak). Starting the demonstrated MPs with the elbow
+    ``ELBOW_IK_MARGIN`` below the bound puts it on the circle's flank, where the null space moves
+    it.
+
+    Args:
+        kin: the station's kinematics.
+        p_WT, R_WT: the TCP pose to keep (the next MP's reference start).
+        q_init: (7,) an IK solution of that pose.
+        z_target: wanted elbow height (m).
+
+    Returns:
+        (7,) joint positions with the TCP at the pose (solve_tcp_ik's tolerance) and the elbow
+        at ``z_target`` where the circle reaches that low.
+    """
+    q_init = np.asarray(q_init, float)
+    if kin.evaluate(q_init[None]).p_elbow[0, 2] <= z_target:
+        return q_init
+    p_d, R_d = np.asarray(p_WT, float), np.asarray(R_WT, float)
+    q = tcp_elbow_ik(kin, p_d, R_d, z_target, q_init)
+    return solve_tcp_ik(kin, p_d, R_d, q_seed=q, q_nominal=q)
