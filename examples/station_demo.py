@@ -4,7 +4,8 @@
 
 What it shows (the library API the controllers and the teacher build on):
 
-* ``load_station_config`` + ``make_station``: the Panda with a tool (here the RJ45 plug) above the task
+* ``load_station_config`` + ``make_station``: the Panda with a tool (here the RJ45 plug) above the
+task
   board, PD + gravity compensation at 1 kHz, the F/T estimator, the snap-fit socket.
 * ``Station.feature_pose`` and ``solve_tcp_ik``: joint targets for TCP poses at a board feature.
 * the exported ports: ``desired_state`` in; ``wrench_estimate``, ``tcp_pose``,
@@ -12,8 +13,8 @@ What it shows (the library API the controllers and the teacher build on):
 * a Meshcat recording exported to a self-contained HTML file.
 
 The plug is pushed straight down into the RJ45 socket by a joint-space ramp; the F/T estimate
-shows the latch's peak and the snap (DESIGN §6). Pure position control, no MPC: the joint PD's
-compliance lets the plug lag behind its target while the latch resists.
+shows the latch's peak and the snap (docs/architecture.md §6). Pure position control, no MPC: the
+joint PD's compliance lets the plug lag behind its target while the latch resists.
 """
 
 import argparse
@@ -73,7 +74,7 @@ def main() -> None:
     k = int(np.argmin(f_z))
     print(f"deepest insertion {depth.max() * 1e3:.1f} mm (full depth 16 mm)")
     print(f"largest push on the socket f_z = {f_z[k]:.1f} N at {depth[k] * 1e3:.1f} mm "
-          "(latch peak, DESIGN §3 sign: pushing down is negative)")
+          "(latch peak, docs/architecture.md §3 sign: pushing down is negative)")
     if args.html:
         print(f"recording: {export_html(meshcat, args.html)}")
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# Contact properties for point contact with SAP at 1 ms (DESIGN §2).
+# Contact properties for point contact with SAP at 1 ms (docs/architecture.md §2).
 #
 # Stiffness 5e4 N/m: a 5 N press penetrates 0.1 mm, a 20 N push 0.4 mm. It stands for the
 # compliance of the tool flange, F/T sensor and board mount in series with the contact; it is

@@ -1,4 +1,5 @@
-"""File output that never leaves a half-written file behind: write beside the target, then rename."""
+"""File output that never leaves a half-written file behind: write beside the target, then
+rename."""
 
 from __future__ import annotations
 

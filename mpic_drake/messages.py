@@ -1,4 +1,5 @@
-"""The small types that the systems exchange (DESIGN §4.4), and the names of their ports.
+"""The small types that the systems exchange (docs/architecture.md §4.4), and the names of their
+ports.
 
 Every LeafSystem of the controller diagram meets the others here:
 
@@ -14,8 +15,9 @@ All objects here are immutable: a producer publishes a new object when something
 moved goal, an MP transition) and never mutates one it has published, so consumers may cache by
 identity.
 
-Conventions (DESIGN §3): SI units, quaternions ``(w, x, y, z)``, wrenches are the wrench the
-robot exerts on the environment, world-aligned axes, at the TCP, ``[f_x, f_y, f_z, m_x, m_y, m_z]``.
+Conventions (docs/architecture.md §3): SI units, quaternions ``(w, x, y, z)``, wrenches are the
+wrench the robot exerts on the environment, world-aligned axes, at the TCP, ``[f_x, f_y, f_z, m_x,
+m_y, m_z]``.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ NQ = panda_params.NUM_JOINTS
 # Port names shared by the systems and the station builder.
 PORT_ROBOT_STATE = "robot_state"  # [q (7), v (7)]
 PORT_DESIRED_STATE = "desired_state"  # [q_d (7), qdot_d (7)]
-PORT_WRENCH_ESTIMATE = "wrench_estimate"  # (6,) DESIGN §3 convention
+PORT_WRENCH_ESTIMATE = "wrench_estimate"  # (6,) docs/architecture.md §3 convention
 PORT_PATH_REFERENCE = "path_reference"  # PathReference
 PORT_MP_WINDOW = "mp_window"  # MpWindow
 PORT_PROGRESS = "progress"  # [s, sdot, sddot]
@@ -73,7 +75,7 @@ class ReferenceSample:
         quat: (K, 4) TCP orientation reference, unit quaternion (w, x, y, z), world frame.
         omega_s: (K, 3) angular "velocity" of the orientation reference per unit ``s``, world
             axes (d quat / ds = 0.5 * [0, omega_s] * quat).
-        wrench, dwrench_ds: (K, 6) wrench reference and slope (DESIGN §3 convention).
+        wrench, dwrench_ds: (K, 6) wrench reference and slope (docs/architecture.md §3 convention).
         has_q, has_pose, has_wrench: (K,) bool, which objectives the MP defines (paper's P).
     """
 
@@ -295,8 +297,8 @@ INF = float("inf")
 class MpSpec:
     """One MP as the MPC needs it: strategy Q and constraints B as numbers (paper eq. (3)).
 
-    Weights are the diagonal entries of the matrices of the stage cost (11) (DESIGN §4.3);
-    a zero weight switches a term off. Bounds use +-inf where absent.
+    Weights are the diagonal entries of the matrices of the stage cost (11) (docs/architecture.md
+    §4.3); a zero weight switches a term off. Bounds use +-inf where absent.
 
     Attributes:
         name: the MP's name (for logs and plots).
@@ -385,7 +387,7 @@ class MpWindow:
         epoch: increases at every discrete event the MPC must act on once (an early
             transition, a reaction). Compare with the last epoch seen.
         s_reset: if not None, the progress the MPC must jump to when it first sees this epoch
-            (an early transition sets it to the next boundary; DESIGN §4.2).
+            (an early transition sets it to the next boundary; docs/architecture.md §4.2).
         reference: if not None, the reference to track instead of the ``path_reference`` input
             (a reaction MP such as a retreat, whose path is built by the sequencer).
         hold: if True the MPC must hold position (zero path speed, q_d held).

@@ -1,4 +1,4 @@
-"""Tests of the DMP library (paper §II-C, eqs. (4)-(6); DESIGN §4.1)."""
+"""Tests of the DMP library (paper §II-C, eqs. (4)-(6); docs/architecture.md §4.1)."""
 
 import json
 

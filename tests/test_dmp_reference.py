@@ -1,4 +1,5 @@
-"""Tests of the DmpReference LeafSystem and its path_reference object (DESIGN §4.4)."""
+"""Tests of the DmpReference LeafSystem and its path_reference object (docs/architecture.md
+§4.4)."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,5 @@
-"""ContactForceEstimator: F/T sensor and momentum observer, DESIGN §3 sign convention."""
+"""ContactForceEstimator: F/T sensor and momentum observer, docs/architecture.md §3 sign
+convention."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,5 @@
-"""Tests of the shared interface types (DESIGN §4.4): eq. (12) mapping, tabulated references,
+"""Tests of the shared interface types (docs/architecture.md §4.4): eq. (12) mapping, tabulated
+references,
 MP windows."""
 
 import numpy as np

@@ -1,4 +1,5 @@
-"""All QP backends solve the same multiple-shooting QP (DESIGN §4.3: one interface, `backend`)."""
+"""All QP backends solve the same multiple-shooting QP (docs/architecture.md §4.3: one interface,
+`backend`)."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,5 @@
-"""Tests of the MPIC-PF OCP (DESIGN §4.3): model linearisation, cost derivatives, MP switching
+"""Tests of the MPIC-PF OCP (docs/architecture.md §4.3): model linearisation, cost derivatives, MP
+switching
 inside the horizon (eqs. (9)-(10)) and the RTI closed loop on the MPC's own model."""
 
 import numpy as np

@@ -33,7 +33,7 @@ from mpic_drake.task.schema import (
 )
 
 POSE = np.array([0.5, 0.1, 0.2, 0.0, 1.0, 0.0, 0.0])  # tool pointing down
-PRESS = np.array([0.0, 0.0, -5.0, 0.0, 0.0, 0.0])  # pressing down on the board (DESIGN §3)
+PRESS = np.array([0.0, 0.0, -5.0, 0.0, 0.0, 0.0])  # pressing down on the board (docs/architecture.md §3)
 
 
 def line_reference(boundaries, starts, ends, grid: int = 11) -> TabulatedPathReference:

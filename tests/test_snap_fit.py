@@ -35,7 +35,7 @@ X_WBOARD = RigidTransform([0.6, 0.0, 0.0])
 
 
 def test_profiles_stay_within_the_vendor_figures():
-    assert RJ45_PROFILE.peak_force <= 30.0  # IEC 60512-13-1 vendor figures, DESIGN §6
+    assert RJ45_PROFILE.peak_force <= 30.0  # IEC 60512-13-1 vendor figures, docs/architecture.md §6
     assert AUDIO_PROFILE.peak_force <= 20.0
     for profile in (RJ45_PROFILE, AUDIO_PROFILE):
         depth, force = np.array(profile.depth), np.array(profile.force)

@@ -66,7 +66,7 @@ def test_peg_in_hole_is_taught_to_the_bottom_with_documented_force_signs(peg_run
     depth = demo.channels["insertion_depth"]
     assert depth.max() >= 0.9 * FEATURES["hole"].depth
     assert depth[-1] >= 0.9 * FEATURES["hole"].depth
-    # Pressing on the board while sliding: the robot pushes down, f_z < 0 (DESIGN §3).
+    # Pressing on the board while sliding: the robot pushes down, f_z < 0 (docs/architecture.md §3).
     press = move_samples(setup, demo, "press") | move_samples(setup, demo, "slide")
     press &= depth < 1e-3
     assert np.median(demo.wrench[press, 2]) < -0.5 * setup.plan.press_force

@@ -1,9 +1,9 @@
 """Writes ``panda.urdf`` next to this script from :mod:`mpic_drake.robot.panda_params`.
 
-The Panda model of mpic_drake is authored from published facts only (DESIGN §3), and every
-number it contains comes from ``mpic_drake/robot/panda_params.py`` or from the nominal values below, so
-the URDF, the numpy kinematics of ``mpic_drake.robot.kinematics`` and the controllers' limits cannot
-disagree. Run it after changing ``panda_params.py`` and commit both files:
+The Panda model of mpic_drake is authored from published facts only (docs/architecture.md §3), and
+every number it contains comes from ``mpic_drake/robot/panda_params.py`` or from the nominal values
+below, so the URDF, the numpy kinematics of ``mpic_drake.robot.kinematics`` and the controllers'
+limits cannot disagree. Run it after changing ``panda_params.py`` and commit both files:
 
     python models/panda/generate_panda_urdf.py
 

@@ -5,7 +5,7 @@ train, execute; :mod:`mpic_drake.execution.showcases`).
 
 ``station``: the station on its own -- the arm under the 1 kHz PD + gravity compensation moves
 its peg from above the board down onto the surface beside the hole and holds it there, pressing
-lightly (a few newtons, read by the F/T estimator with DESIGN §3's sign: f_z < 0). The run can be
+lightly (a few newtons, read by the F/T estimator with docs/architecture.md §3's sign: f_z < 0). The run can be
 watched live in Meshcat and/or written to a self-contained HTML recording.
 """
 

@@ -12,11 +12,11 @@ import sys
 # subcommand -> ("module:function", one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("mpic_drake.cli.demo:main", "run a demonstration scenario end to end"),
-    "validate": ("mpic_drake.task.schema:validate_main", "check a task YAML file and summarise it"),
+    "validate": ("mpic_drake.cli.validate:validate_main", "check a task YAML file and summarise it"),
     "bench": ("mpic_drake.cli.bench:main", "benchmarks: `bench dmp`, `bench mpc`"),
     "teach": ("mpic_drake.cli.teach:teach_main", "record a simulated kinesthetic demonstration"),
     "train": ("mpic_drake.cli.teach:train_main", "train a task's DMPs from a demonstration"),
-    "run": ("mpic_drake.execution.closed_loop:run_main", "execute a trained task file"),
+    "run": ("mpic_drake.cli.run:run_main", "execute a trained task file"),
 }
 
 

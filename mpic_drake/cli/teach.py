@@ -1,8 +1,8 @@
 """``mpic-drake teach`` and ``mpic-drake train``: record a demonstration, train a task on it.
 
 ``mpic-drake teach SCENARIO --out demo.npz [--seed N] [--meshcat]`` runs the simulated worker of
-a scenario (:mod:`mpic_drake.teaching.worker_scripts`) and writes the demonstration (``.npz``, or CSV
-when the name ends in ``.csv``), optionally its plot.
+a scenario (:mod:`mpic_drake.teaching.worker_scripts`) and writes the demonstration (``.npz``, or
+CSV when the name ends in ``.csv``), optionally its plot.
 
 ``mpic-drake train DEMO --task TASK.yaml --out DIR`` cuts a demonstration (``.npz`` or ``.csv``)
 into the segments that the task's MPs name (``objective.segment``), fits each MP's DMPs on its

@@ -1,4 +1,4 @@
-"""Dynamic movement primitives on the MPC's progress variable (paper §II-C, DESIGN §4.1).
+"""Dynamic movement primitives on the MPC's progress variable (paper §II-C, docs/architecture.md §4.1).
 
 One 1-D DMP per dimension, all sharing the increasing phase ``s_loc`` in [0, 1] and with no
 temporal factor tau (the path dynamics of the MPIC-PF give the timing, paper §II-C):
@@ -8,7 +8,7 @@ temporal factor tau (the path dynamics of the MPIC-PF give the timing, paper §I
     Psi_i = exp(-h_i ((1 - s_loc) - c_i)^2)                                                 (6)
 
 with ``beta = alpha / 4`` (critical damping) and primes meaning d/ds_loc. The paper's amplitude
-factor is ``a = y_g - y_0``. **Amplitude rule** (DESIGN §4.1 pitfall): where the demonstration's
+factor is ``a = y_g - y_0``. **Amplitude rule** (docs/architecture.md §4.1 pitfall): where the demonstration's
 start-goal distance is tiny — a force that starts and ends at 0 N, an axis that does not move —
 ``y_g - y_0`` would make (5) vanish and the regression divide by ~0, and a new goal would
 multiply whatever the dimension did by ``(y_g' - y_0) / (y_g - y_0)``. A dimension is therefore
@@ -120,7 +120,7 @@ ROTATION_GOAL_FLOOR = 0.04  # rad, per rotation-vector component (QuaternionDmp)
 # A force that ends within 1 N of where it started has returned to it: the worker's pressing
 # forces spread by +-8 % (0.6 N of the 8 N press, teaching/teacher.py) and a hand does not hold
 # a contact force steadier; torques: 1 N at a 0.1 m lever.
-WRENCH_GOAL_FLOOR = (1.0, 1.0, 1.0, 0.1, 0.1, 0.1)  # N, N, N, Nm, Nm, Nm (DESIGN §3 order)
+WRENCH_GOAL_FLOOR = (1.0, 1.0, 1.0, 0.1, 0.1, 0.1)  # N, N, N, Nm, Nm, Nm (docs/architecture.md §3 order)
 # Joints: the 5 mm floor at the Panda's ~0.5 m lever from a proximal joint to the TCP.
 JOINT_GOAL_FLOOR = 0.01  # rad
 KERNEL_OVERLAP = 0.5  # neighbouring kernels cross at exp(-KERNEL_OVERLAP)
@@ -891,7 +891,7 @@ def _segment_phase(t, n: int, name: str) -> np.ndarray:
 @dataclass(frozen=True, eq=False)
 class MpDmps(_JsonFile):
     """The DMPs of one MP (its control objective P, paper §II-B): any of joint (7-D Dmp),
-    pose (:class:`PoseDmp`) and wrench (6-D Dmp, DESIGN §3 convention)."""
+    pose (:class:`PoseDmp`) and wrench (6-D Dmp, docs/architecture.md §3 convention)."""
 
     joint: Dmp | None = None
     pose: PoseDmp | None = None
@@ -936,7 +936,7 @@ class MpDmps(_JsonFile):
             t: (K,) sample times of the segment (increasing; repeated stamps are averaged).
             p: (K, 3) TCP positions (world) or None; needs ``quat`` too (a pose objective).
             quat: (K, 4) TCP orientations (w, x, y, z) or None.
-            wrench: (K, 6) wrench (DESIGN §3 convention) or None.
+            wrench: (K, 6) wrench (docs/architecture.md §3 convention) or None.
             q: (K, 7) joint positions or None.
             n_basis, alpha, n_grid: as for :meth:`Dmp.fit`.
             name: the MP's name (for messages).

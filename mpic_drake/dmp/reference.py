@@ -1,4 +1,4 @@
-"""DmpReference: the task's DMPs as the ``path_reference`` object (DESIGN §2, §4.4).
+"""DmpReference: the task's DMPs as the ``path_reference`` object (docs/architecture.md §2, §4.4).
 
 The system holds the DMPs of every MP of a task (:class:`mpic_drake.dmp.dmp.TaskDmps`) and publishes
 on the abstract output port ``path_reference`` an immutable :class:`DmpPathReference`: for an array
@@ -132,7 +132,7 @@ def _goal_key(goal) -> tuple | None:
 
 
 class DmpReference(LeafSystem):
-    """Publishes the task's DMP references on ``path_reference`` (DESIGN §4.4).
+    """Publishes the task's DMP references on ``path_reference`` (docs/architecture.md §4.4).
 
     Input ports:
         goal (abstract, optional): :class:`GoalOffset` or None.

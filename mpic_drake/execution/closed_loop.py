@@ -1,4 +1,4 @@
-"""Executing a trained task in closed loop: the full Diagram of DESIGN §2, a run report and plots.
+"""Executing a trained task in closed loop: the full Diagram of docs/architecture.md §2, a run report and plots.
 
 The execution Diagram wires every system of the product::
 
@@ -25,7 +25,6 @@ swung +-250 mm sideways.
 
 from __future__ import annotations
 
-import argparse
 import copy
 import json
 import sys
@@ -282,7 +281,7 @@ def elbow_z_upper(mp) -> float | None:
 
 def build_closed_loop(task: Task, dmps: TaskDmps, scenario: StationConfig,
                       options: RunOptions | None = None, meshcat=None) -> ClosedLoop:
-    """Builds the execution Diagram (DESIGN §2) for a trained task.
+    """Builds the execution Diagram (docs/architecture.md §2) for a trained task.
 
     Args:
         task: the task (its MP spans must match ``dmps.boundaries``).
@@ -627,28 +626,8 @@ def station_config_for_task(task: Task, base: Path, scenario_file: Path | None =
     return scenario
 
 
-def add_run_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options shared by ``mpic-drake run`` and ``mpic-drake demo``."""
-    parser.add_argument("--goal-offset", nargs=3, type=float, default=(0.0, 0.0, 0.0),
-                        metavar=("DX", "DY", "DZ"), help="move the workpiece (m)")
-    parser.add_argument("--elbow-z-max", type=float, default=None, metavar="Z",
-                        help="upper bound on the elbow's z in every MP (m)")
-    parser.add_argument("--solver", choices=SOLVERS, default="rti")
-    parser.add_argument("--meshcat", action="store_true", help="draw the run live in Meshcat")
-    parser.add_argument("--html", type=Path, default=None, help="write a Meshcat recording")
-    parser.add_argument("--plots", type=Path, default=None, metavar="DIR", help="PNG plots")
-    parser.add_argument("--report", type=Path, default=None, metavar="FILE", help="JSON report")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--max-time", type=float, default=None, help="simulated time limit (s)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def options_from_args(args, title: str) -> RunOptions:
-    return RunOptions(solver=args.solver, goal_offset=tuple(args.goal_offset),
-                      elbow_z_max=args.elbow_z_max, meshcat=args.meshcat, html=args.html,
-                      plots_dir=args.plots, report=args.report, seed=args.seed,
-                      max_sim_time=args.max_time, progress_bar=not args.no_progress,
-                      title=title)
 
 
 def print_summary(report: dict) -> None:
@@ -683,21 +662,3 @@ def print_summary(report: dict) -> None:
           f"{1e3 * report['insertion_depth_m']:.1f} mm, elbow z max {elbow}")
 
 
-def run_main(argv: list[str]) -> int:
-    """``mpic-drake run TASK.yaml``: execute a trained task."""
-    parser = argparse.ArgumentParser(prog="mpic-drake run", description=run_main.__doc__)
-    parser.add_argument("task", type=Path, help="trained task file (from mpic-drake train)")
-    parser.add_argument("--scenario", type=Path, default=None,
-                        help="station StationConfig YAML (default: scenario.yaml beside the task, "
-                             "else the default station with the demonstration's tool)")
-    add_run_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        task, dmps, base = load_trained_task(args.task)
-        scenario = station_config_for_task(task, base, args.scenario)
-        report, _, _ = run_trained(task, dmps, scenario, options_from_args(args, task.name))
-    except (ValueError, FileNotFoundError) as e:
-        print(f"mpic-drake run: error: {e}", file=sys.stderr)
-        return 2
-    print_summary(report)
-    return 0 if report["success"] else 1

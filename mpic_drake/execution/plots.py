@@ -34,7 +34,7 @@ class DemoTrace:
     Attributes:
         s: (K,) global progress of each sample.
         p: (K, 3) TCP position.
-        wrench: (K, 6) wrench (DESIGN §3 convention).
+        wrench: (K, 6) wrench (docs/architecture.md §3 convention).
     """
 
     s: np.ndarray

@@ -37,7 +37,7 @@ class RunLog:
         q, v: (T, 7) joint positions and velocities.
         tcp_pose: (T, 7) TCP position and quaternion (w, x, y, z) in world.
         elbow: (T, 3) elbow position in world.
-        wrench: (T, 6) wrench estimate (DESIGN §3 convention).
+        wrench: (T, 6) wrench estimate (docs/architecture.md §3 convention).
         progress: (T, 3) ``s, sdot, sddot``.
         insertion_depth: (T,) depth of the tool tip below its board feature's entrance (m).
         solve_ms, iterations, solver_status, cost, total_failures: per-sample solver
@@ -67,8 +67,8 @@ class RunLog:
         """(T,) True where the task's own MPs ran (no reaction motion, task not finished).
 
         The sample in which a reaction ends is excluded too: the MPC takes up a sequencer event
-        in its next cycle (the window's epoch, DESIGN §4.2), so that sample still carries the
-        reaction path's progress.
+        in its next cycle (the window's epoch, docs/architecture.md §4.2), so that sample still
+        carries the reaction path's progress.
         """
         if not self.reaction:
             return np.ones(len(self.t), dtype=bool)

@@ -113,7 +113,8 @@ def run_showcase(name: str, options, demo_file: Path | None = None, teach_seed: 
 
 def showcase_main(name: str, argv: list[str]) -> int:
     """``mpic-drake demo <scenario> [options]``."""
-    from mpic_drake.execution.closed_loop import add_run_arguments, options_from_args, print_summary
+    from mpic_drake.cli.run import add_run_arguments, options_from_args
+    from mpic_drake.execution.closed_loop import print_summary
 
     parser = argparse.ArgumentParser(
         prog=f"mpic-drake demo {name}",

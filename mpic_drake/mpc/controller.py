@@ -1,4 +1,5 @@
-"""``MpicPfController``: the MPIC-PF LeafSystem (paper §II-D, §II-E; DESIGN §4.3, §4.4).
+"""``MpicPfController``: the MPIC-PF LeafSystem (paper §II-D, §II-E; docs/architecture.md §4.3,
+§4.4).
 
 Every ``period`` (10 ms) the controller measures ``z = [q, q_d, F, s, sdot]`` (``q`` and ``F`` from
 its inputs, ``q_d``, ``s``, ``sdot`` from its own state), solves the OCP over the horizon with the
@@ -85,10 +86,10 @@ class _Memory:
 class MpicPfController(LeafSystem):
     """Model predictive interaction control for path following, as a Drake LeafSystem.
 
-    Inputs: ``robot_state`` (14: q, v), ``wrench_estimate`` (6, DESIGN §3), ``path_reference``
-    (abstract :class:`PathReference`), ``mp_window`` (abstract :class:`MpWindow`).
-    Outputs: ``desired_state`` (14: q_d, qdot_d), ``progress`` (3: s, sdot, sddot),
-    ``solver_stats`` (abstract :class:`SolverStats`).
+    Inputs: ``robot_state`` (14: q, v), ``wrench_estimate`` (6, docs/architecture.md §3),
+    ``path_reference`` (abstract :class:`PathReference`), ``mp_window`` (abstract
+    :class:`MpWindow`). Outputs: ``desired_state`` (14: q_d, qdot_d), ``progress`` (3: s, sdot,
+    sddot), ``solver_stats`` (abstract :class:`SolverStats`).
 
     Args:
         kinematics: vectorised kinematics of the arm with the tool's TCP
@@ -223,7 +224,7 @@ class MpicPfController(LeafSystem):
         s = xd_old[_S] + dt * xd_old[_SD] + 0.5 * dt * dt * xd_old[_SDD]
         sdot = xd_old[_SD] + dt * xd_old[_SDD]
         plan = None if mem.plan is None else mem.plan.shifted(dt, self.model.h)
-        # Sequencer events (DESIGN §4.2): a new epoch may move s.
+        # Sequencer events (docs/architecture.md §4.2): a new epoch may move s.
         if mem.epoch is None or window.epoch != mem.epoch:
             if mem.epoch is not None and window.s_reset is not None:
                 ds = float(window.s_reset) - s

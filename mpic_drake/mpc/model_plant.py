@@ -6,7 +6,7 @@
 
 with ``q_d, qdot_d`` from the controller's ``desired_state`` and a contact wrench ``F(q)`` from an
 optional horizontal plane (a spring ``k_env`` in z and Coulomb-free tangential sliding), reported
-on ``wrench_estimate`` in DESIGN §3's convention (pressing down reads ``f_z < 0``).
+on ``wrench_estimate`` in docs/architecture.md §3's convention (pressing down reads ``f_z < 0``).
 """
 
 from __future__ import annotations

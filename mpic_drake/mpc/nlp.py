@@ -91,7 +91,7 @@ class NlpSolver:
         if max_iterations is None:
             max_iterations = 500 if solver == "snopt" else 100
         if solver == "snopt":
-            # Spec-file names (misspellings pass silently, DESIGN §4.3).
+            # Spec-file names (misspellings pass silently, docs/architecture.md §4.3).
             self.options.SetOption(sid, "Major optimality tolerance", tolerance)
             self.options.SetOption(sid, "Major feasibility tolerance", 1e-7)
             self.options.SetOption(sid, "Major iterations limit", max_iterations)

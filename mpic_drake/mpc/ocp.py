@@ -1,10 +1,11 @@
-"""The optimal control problem of MPIC-PF (paper §II-A, §II-D; DESIGN §4.3), vectorised over knots.
+"""The optimal control problem of MPIC-PF (paper §II-A, §II-D; docs/architecture.md §4.3),
+vectorised over knots.
 
 State and input (paper eqs. (1), (2))::
 
     z = [q (7), q_d (7), F (6), s, sdot]  (NX = 22)        w = [qdot_d (7), sddot]  (NU = 8)
 
-Continuous model (the authors' model, DESIGN §4.3)::
+Continuous model (the authors' model, docs/architecture.md §4.3)::
 
     qdot   = qdot_d + K_D (q_d - q) - a D^-1 J(q)^T F      K_D = K_p / K_d, D = diag(K_d),
                                                           a = 1 while force control is active

@@ -1,4 +1,5 @@
-"""Gauss-Newton real-time iteration (RTI) on a persistent sparse multiple-shooting QP (DESIGN §4.3).
+"""Gauss-Newton real-time iteration (RTI) on a persistent sparse multiple-shooting QP
+(docs/architecture.md §4.3).
 
 Each cycle the OCP of :mod:`mpic_drake.mpc.ocp` is linearised around the previous plan shifted by
 one controller period; one sparse QP is solved, warm-started, and its solution is the new plan.
@@ -19,8 +20,9 @@ Constraints::
         bounds), |F| <= F_max, elbow box, TCP box, TCP speed (infinity-norm polytope on
         the predicted TCP velocity J_v(q_k) qdot_k, see below)
 
-TCP speed (a state constraint of (8c), DESIGN §4.3). The bound acts on the TCP velocity the model
-*predicts*, i.e. on the right-hand side of the joint equation of the state equation (8b),
+TCP speed (a state constraint of (8c), docs/architecture.md §4.3). The bound acts on the TCP
+velocity the model *predicts*, i.e. on the right-hand side of the joint equation of the state
+equation (8b),
 
     qdot_k = qdot_d,k + K_D (q_d,k - q_k) - a D^-1 J(q_k)^T F_k,
 

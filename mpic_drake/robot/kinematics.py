@@ -4,9 +4,9 @@ The MPC evaluates the TCP pose, the elbow position and their Jacobians at every 
 horizon each cycle. A numpy chain over a batch of configurations does this in one pass (DESIGN
 §4.3); ``tests/test_kinematics.py`` checks it against the MultibodyPlant of the bundled model.
 
-Frames (DESIGN §3): ``W`` world = robot base (``panda_link0``), link ``i`` frame after joint i
-(Craig's modified DH, :mod:`mpic_drake.robot.panda_params`), ``F`` flange (``panda_link8``), ``T`` TCP
-given by a fixed ``X_FT``, elbow = origin of ``panda_link4``.
+Frames (docs/architecture.md §3): ``W`` world = robot base (``panda_link0``), link ``i`` frame
+after joint i (Craig's modified DH, :mod:`mpic_drake.robot.panda_params`), ``F`` flange
+(``panda_link8``), ``T`` TCP given by a fixed ``X_FT``, elbow = origin of ``panda_link4``.
 """
 
 from __future__ import annotations

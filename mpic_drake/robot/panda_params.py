@@ -15,7 +15,7 @@ Sources:
                 DH link frames, inertias about the centre of mass).
   [Gold2022]    T. Gold, A. Voelz, K. Graichen, "Model predictive interaction control for robotic
                 manipulation tasks", IEEE T-RO 39(1), 2022, and the authors' implementation:
-                low-level PD gains (DESIGN §4.3).
+                low-level PD gains (docs/architecture.md §4.3).
 """
 
 from __future__ import annotations

@@ -3,7 +3,8 @@
 Ports (names from :mod:`mpic_drake.messages`):
 
 * input ``progress`` (3): ``[s, sdot, sddot]`` from the MPC;
-* input ``wrench_estimate`` (6): DESIGN §3 (wrench the robot exerts, world axes; pressing down
+* input ``wrench_estimate`` (6): docs/architecture.md §3 (wrench the robot exerts, world axes;
+pressing down
   reads ``f_z < 0``);
 * input ``tcp_pose`` (7): ``[x, y, z, qw, qx, qy, qz]`` of the TCP in world. Only needed by
   position thresholds and by the reactions built from the current pose (``retreat_up``,
@@ -345,7 +346,7 @@ class TaskSequencer(LeafSystem):
             t: time (s).
             old: the state before the update.
             s: the MPC's progress.
-            wrench: (6,) wrench estimate, DESIGN §3.
+            wrench: (6,) wrench estimate, docs/architecture.md §3.
             pose: (7,) TCP pose, or None if the port is not connected.
             reference: the task's path reference, or None if the port is not connected.
 
@@ -675,7 +676,8 @@ def spiral_reference(pose, reaction: Reaction, samples_per_turn: int = 48
 
     ``r = a theta`` with ``a = pitch / (2 pi)`` and ``theta = theta_max s_loc`` up to
     ``r = spiral_radius`` in the world xy plane at the current height (world z is force
-    controlled); orientation held; wrench reference ``f_z = -spiral_force`` (DESIGN §3).
+    controlled); orientation held; wrench reference ``f_z = -spiral_force`` (docs/architecture.md
+    §3).
 
     Args:
         pose: (7,) TCP pose at the start.

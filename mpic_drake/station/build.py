@@ -1,6 +1,6 @@
 """The simulated work cell: Panda + tool stack + task board, its low-level control and sensing.
 
-:func:`make_station` builds one Drake Diagram named ``station`` (DESIGN §2) from a
+:func:`make_station` builds one Drake Diagram named ``station`` (docs/architecture.md §2) from a
 :class:`StationConfig` (loaded from YAML with ``yaml_load_typed``, :func:`load_station_config`):
 
 * a discrete MultibodyPlant (1 ms, SAP, point contact) with the Panda welded at the world origin
@@ -19,7 +19,7 @@ Exported ports (names are the contract with the controller, teacher and task cod
 input ``desired_state``     14     q_d, qdot_d for the PD (ignored in teaching mode)
 input ``applied_spatial_force``    list[ExternallyAppliedSpatialForce], optional
 output ``robot_state``      14     q, v
-output ``wrench_estimate``   6     selected estimate, DESIGN §3 (robot on environment, TCP,
+output ``wrench_estimate``   6     selected estimate, docs/architecture.md §3 (robot on environment, TCP,
                                    world axes; pressing down reads f_z < 0)
 output ``ft_wrench``         6     filtered F/T estimate, same convention
 output ``tcp_pose``          7     [x, y, z, qw, qx, qy, qz] of the TCP in world
@@ -97,7 +97,7 @@ ELBOW_BODY = "panda_link4"
 # the tool pointing down; the IK solutions nearest Q_HOME put the elbow (panda_link4) at
 # z = 0.57-0.60 m over the board's features, and the arm's redundancy (swinging the elbow
 # sideways) can bring it down to 0.29 m at the same TCP poses, so a z <= 0.55 m elbow bound
-# (DESIGN §6) binds but stays feasible.
+# (docs/architecture.md §6) binds but stays feasible.
 BOARD_TRANSLATION = [0.6, 0.0, 0.0]
 
 
@@ -124,7 +124,7 @@ class PoseConfig:
 
 @dataclass
 class ControllerConfig:
-    """The low-level controller (DESIGN §4.3).
+    """The low-level controller (docs/architecture.md §4.3).
 
     Attributes:
         mode: "position" (PD + gravity on desired_state) or "teaching" (g(q) - D qdot).
@@ -163,7 +163,7 @@ class EstimatorConfig:
 
 @dataclass
 class StationConfig:
-    """Everything that defines a station (DESIGN §3: dataclasses loaded by yaml_load_typed).
+    """Everything that defines a station (docs/architecture.md §3: dataclasses loaded by yaml_load_typed).
 
     Attributes:
         plant_config: Drake's MultibodyPlantConfig (default 1 ms, SAP, point contact).

@@ -1,7 +1,8 @@
 """Contact-wrench estimation at the TCP: the F/T sensor and a generalized-momentum observer.
 
 Both estimate the wrench the robot exerts on the environment at the TCP, world axes,
-``[f_x, f_y, f_z, m_x, m_y, m_z]`` (DESIGN §3: pressing down on the board reads ``f_z < 0``).
+``[f_x, f_y, f_z, m_x, m_y, m_z]`` (docs/architecture.md §3: pressing down on the board reads ``f_z
+< 0``).
 
 (a) F/T sensor. The tool hangs below the sensor on a weld (paper §III: handle -> sensor -> tool,
     so the sensor sees only the task wrench). The plant's reaction wrench of that weld is the
@@ -56,7 +57,7 @@ class ContactForceEstimator(LeafSystem):
         commanded_torque: (7,) the torques applied to the arm over the coming step.
         reaction_forces: the plant's joint reaction forces (list of SpatialForce).
     Output ports:
-        wrench_estimate: (6,) the selected estimate (DESIGN §3 convention).
+        wrench_estimate: (6,) the selected estimate (docs/architecture.md §3 convention).
         ft_wrench: (6,) the filtered F/T estimate.
         external_torque: (7,) the observer's residual ``r`` (estimate of tau_ext).
 

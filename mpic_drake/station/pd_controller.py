@@ -1,10 +1,11 @@
-"""Joint PD with gravity compensation, the Panda's 1 kHz low-level loop (DESIGN §4.3).
+"""Joint PD with gravity compensation, the Panda's 1 kHz low-level loop (docs/architecture.md §4.3).
 
 Position mode (the loop under the MPIC-PF controller):
 
     tau = K_p (q_d - q) + K_d (qdot_d - qdot) + g(q)
 
-Teaching mode (kinesthetic teaching, DESIGN §5): gravity compensation with light damping,
+Teaching mode (kinesthetic teaching, docs/architecture.md §5): gravity compensation with light
+damping,
 
     tau = g(q) - D qdot,
 

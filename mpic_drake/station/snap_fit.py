@@ -4,7 +4,8 @@ The board (``models/task_board/task_board.sdf``, written by its generator from :
 has a square peg hole, an RJ45 socket and a 3.5 mm jack socket. Their walls are real contact
 geometry; what geometry cannot give -- the latch of a connector -- is :class:`SnapFitSocket`: an
 axial force on the plug from its insertion depth ``d``, its speed ``d_dot`` and the socket's
-latch state (DESIGN §6). ``F > 0`` pushes the plug out of the socket, ``F < 0`` pulls it in.
+latch state (docs/architecture.md §6). ``F > 0`` pushes the plug out of the socket, ``F < 0`` pulls
+it in.
 
 The latch is a small state machine (:class:`LatchState`), held in the socket's discrete state
 and updated at the plant's rate:
@@ -281,9 +282,9 @@ class BoardFeature:
 
 
 BOARD_SIZE = (0.16, 0.30, 0.04)  # x, y, height of the top surface above the table (m)
-# Openings: peg 12 mm in 12.6 mm (DESIGN §6), RJ45 plug 11.7 x 8.0 mm in 11.9 x 8.2 mm, 3.5 mm pin
-# in a 3.7 mm square. The cavities end 0.5 mm past the snap-fit's full depth so that the
-# modelled hard stop, not the floor, ends the insertion.
+# Openings: peg 12 mm in 12.6 mm (docs/architecture.md §6), RJ45 plug 11.7 x 8.0 mm in 11.9 x 8.2
+# mm, 3.5 mm pin in a 3.7 mm square. The cavities end 0.5 mm past the snap-fit's full depth so that
+# the modelled hard stop, not the floor, ends the insertion.
 FEATURES: dict[str, BoardFeature] = {
     "hole": BoardFeature("hole", "peg", (0.0, 0.0), (0.0126, 0.0126), 0.030),
     "rj45": BoardFeature("rj45", "rj45", (0.0, 0.09), (0.0119, 0.0082),

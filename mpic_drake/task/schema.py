@@ -1,4 +1,5 @@
-"""Task-Skill-MP data model (paper §II-B, §II-E; DESIGN §4.2): YAML files, validation, numbers.
+"""Task-Skill-MP data model (paper §II-B, §II-E; docs/architecture.md §4.2): YAML files,
+validation, numbers.
 
 A *task* is an ordered list of *skills*, a skill an ordered list of manipulation primitives, and
 each primitive is the paper's ``MP = (P, Q, B, C)`` (eq. (3)):
@@ -54,7 +55,6 @@ Example (one MP)::
 
 import dataclasses
 import math
-import sys
 import types
 import typing
 from dataclasses import dataclass, field
@@ -68,7 +68,7 @@ from mpic_drake.robot import panda_params
 
 # Axis names. Positions (Q_p's 6 entries are these, then rx, ry, rz: see ControlStrategy).
 POSITION_AXES = ("x", "y", "z")
-# Wrench entries, DESIGN §3 order [f_x, f_y, f_z, m_x, m_y, m_z].
+# Wrench entries, docs/architecture.md §3 order [f_x, f_y, f_z, m_x, m_y, m_z].
 WRENCH_AXES = ("fx", "fy", "fz", "mx", "my", "mz")
 FRAMES = ("world", "tool")
 # A threshold may also be stated relative to the MP's goal (see Threshold).
@@ -91,8 +91,8 @@ SPAN_TOLERANCE = 1e-9
 # The presets live here and only here, so they are easy to retune. Values: those the MPC's own
 # closed-loop tests and benchmark problems use (mpic_drake/mpc/problems.py: Cartesian motion and
 # hybrid force/motion weights, path weights), extended consistently to the other presets. Scale
-# (DESIGN §4.3, stage cost (11) with N_q = I/pi, N_F = I/1370): 1 mm of TCP error costs
-# 0.5 * 1e5 * 1e-6 = 0.05; 1.5 mrad per joint (about 1 mm at the TCP) costs about as much with
+# (docs/architecture.md §4.3, stage cost (11) with N_q = I/pi, N_F = I/1370): 1 mm of TCP error
+# costs 0.5 * 1e5 * 1e-6 = 0.05; 1.5 mrad per joint (about 1 mm at the TCP) costs about as much with
 # Q_q = 4e5 through N_q; 1 N of force error costs 0.5 * 2e6 / 1370^2 = 0.53 (force tracking is
 # stiffer than position, as force errors matter more in contact); rotations get a tenth of the
 # position weight; R = 0.1 on qdot_d. Per-axis vectors are in the preset's ``frame``.
@@ -105,7 +105,7 @@ _COMMON_PRESET = {
     "Q_sdot": 10.0,
     "R_s": 1e-2,
     "sdot_ref": 0.1,
-    # Environment stiffness for the force dynamics (DESIGN §4.3): 1e4 N/m, 1e2 Nm/rad.
+    # Environment stiffness for the force dynamics (docs/architecture.md §4.3): 1e4 N/m, 1e2 Nm/rad.
     "K_e": [1e4, 1e4, 1e4, 1e2, 1e2, 1e2],
     "force_axes": [],
     "frame": "world",
@@ -123,12 +123,12 @@ PRESETS: dict[str, dict] = {
                             "force_axes": ["fz"], "sdot_ref": 0.05},
     # Snap-fit insertion (paper §III-A, third MP): the hybrid preset with the environment
     # stiffness along the tool's z axis set to the stiffest thing the plug meets, the socket's
-    # hard stop (k_stop = 5e4 N/m, mpic_drake/station/snap_fit.py). The force loop's gain is inversely
-    # proportional to the model's K_e: with the generic 1e4 the MPC underestimates the stop five
-    # times, and once the latch gives the plug chatters on the stop (measured: force swinging
-    # between +5 and -37 N at about 16 Hz, peaks over the 40 N bound). Stated for the stop, the
-    # loop is slower on the latch's soft ramp (about 4e3 N/m), which the path-following progress
-    # absorbs (s waits for the force).
+    # hard stop (k_stop = 5e4 N/m, mpic_drake/station/snap_fit.py). The force loop's gain is
+    # inversely proportional to the model's K_e: with the generic 1e4 the MPC underestimates the
+    # stop five times, and once the latch gives the plug chatters on the stop (measured: force
+    # swinging between +5 and -37 N at about 16 Hz, peaks over the 40 N bound). Stated for the
+    # stop, the loop is slower on the latch's soft ramp (about 4e3 N/m), which the path-following
+    # progress absorbs (s waits for the force).
     "snap_insert": {**_COMMON_PRESET, "frame": "tool",
                     "Q_p": [1e5, 1e5, 0.0, 1e4, 1e4, 1e4],
                     "Q_F": [0.0, 0.0, 2e6, 0.0, 0.0, 0.0],
@@ -246,8 +246,9 @@ class Threshold:
     """A per-axis threshold that ends an MP early (e.g. contact detected).
 
     Met when every bound given holds: ``value > greater`` and/or ``value < smaller`` (both
-    given: inside the band). Wrench values follow DESIGN §3 (pressing down reads ``f_z < 0`` in
-    world); positions are the TCP's world position, or its components along the tool's axes.
+    given: inside the band). Wrench values follow docs/architecture.md §3 (pressing down reads
+    ``f_z < 0`` in world); positions are the TCP's world position, or its components along the
+    tool's axes.
 
     A position threshold in the ``goal`` frame compares the TCP position minus the MP's goal,
     along world axes: the goal is the TCP position of the path reference at the MP's end
@@ -977,25 +978,3 @@ def _describe_error(err: ErrorCondition) -> str:
     return "span ended without a threshold met"
 
 
-def validate_main(argv: list[str]) -> int:
-    """``mpic-drake validate FILE.yaml``: loads a task file and prints its summary.
-
-    Args:
-        argv: the arguments after ``validate``.
-
-    Returns:
-        0 for a good file; 2 for a bad one (the error is printed to stderr) or bad usage.
-    """
-    if len(argv) != 1 or argv[0] in ("-h", "--help"):
-        print("usage: mpic-drake validate FILE.yaml\n\nChecks a task file (skills, MPs, spans, "
-              "strategies, constraints, conditions) and prints a summary.",
-              file=sys.stdout if argv[:1] in (["-h"], ["--help"]) else sys.stderr)
-        return 0 if argv[:1] in (["-h"], ["--help"]) else 2
-    try:
-        task = load_task(argv[0])
-    except TaskFileError as e:
-        print(f"mpic-drake validate: error: {e}", file=sys.stderr)
-        return 2
-    print(summarize(task))
-    print(f"{argv[0]}: OK")
-    return 0

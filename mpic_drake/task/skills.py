@@ -15,7 +15,7 @@ The shipped task files (``mpic_drake/task/tasks/*.yaml``) are :func:`snap_assemb
 
 Signs and frames: contact and force limits are stated along the tool's z axis (``frame: tool``),
 which points into the workpiece; the robot pushing the tool onto the board reads a positive
-tool-frame ``f_z`` (world ``f_z < 0``, DESIGN §3).
+tool-frame ``f_z`` (world ``f_z < 0``, docs/architecture.md §3).
 """
 
 from __future__ import annotations
@@ -296,7 +296,7 @@ def retreat(span, *, name: str = "retreat", distance: float = 0.05,
 
 
 # --------------------------------------------------------------------------------------------
-# The paper's tasks (§III, DESIGN §6)
+# The paper's tasks (§III, docs/architecture.md §6)
 # --------------------------------------------------------------------------------------------
 
 
@@ -339,11 +339,11 @@ def snap_assembly_task(connector: str = "ethernet") -> Task:
     return task.validate()
 
 
-# Peg-in-hole tuning (paper §III-B on the station's board, DESIGN §6), see peg_in_hole_task.
-# The slide's goal (the end of its demonstrated reference) is the peg just dropped into the hole:
-# the worker stops sliding once the peg has dropped 3 mm (the teacher's guard,
-# mpic_drake/teaching/worker_scripts.py). Measured on the default board (demonstration taught with
-# seed 0): goal TCP z = 0.03659 m, 3.4 mm below the board's top (z = 0.04 m, the entrance).
+# Peg-in-hole tuning (paper §III-B on the station's board, docs/architecture.md §6), see
+# peg_in_hole_task. The slide's goal (the end of its demonstrated reference) is the peg just
+# dropped into the hole: the worker stops sliding once the peg has dropped 3 mm (the teacher's
+# guard, mpic_drake/teaching/worker_scripts.py). Measured on the default board (demonstration
+# taught with seed 0): goal TCP z = 0.03659 m, 3.4 mm below the board's top (z = 0.04 m, the entrance).
 PEG_SLIDE_GOAL_DEPTH = 0.0034  # the slide's goal below the hole's entrance (m)
 # The TCP this far below the entrance: the peg has dropped in (m). 1 mm was too deep: a peg
 # tilted by the slide's drag (the elbow turned down under a bound, measured) caught the hole's

@@ -1,4 +1,5 @@
-"""Kinesthetic teaching in simulation and the demonstrations it leaves (paper §III, DESIGN §5).
+"""Kinesthetic teaching in simulation and the demonstrations it leaves (paper §III,
+docs/architecture.md §5).
 
 Modules:
 

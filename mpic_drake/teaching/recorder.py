@@ -4,12 +4,12 @@
 further vector ports (the hand's wrench, the contact truth, the insertion depth) at a fixed rate
 (>= 100 Hz; 200 Hz by default) with Drake's ``VectorLogSink``; after the simulation
 :meth:`DemonstrationRecorder.demonstration` turns the logs into a
-:class:`~mpic_drake.teaching.recording.Demonstration` (DESIGN §5).
+:class:`~mpic_drake.teaching.recording.Demonstration` (docs/architecture.md §5).
 
 :class:`ToolContactForce` reads the plant's contact results and sums the contact forces on the
 tool bodies (the bodies beyond the F/T sensor) as the force the robot exerts on the environment
-(DESIGN §3). It is the simulation's ground truth: what the F/T sensor should measure, and when
-contact really begins.
+(docs/architecture.md §3). It is the simulation's ground truth: what the F/T sensor should measure,
+and when contact really begins.
 """
 
 from __future__ import annotations
@@ -55,9 +55,9 @@ def bodies_beyond(plant, body_name: str = "ft_sensor") -> list:
 class ToolContactForce(LeafSystem):
     """Sums the contact forces on the tool: the force the robot exerts on the environment.
 
-    Point-pair and hydroelastic contacts are both read. The output is in DESIGN §3's convention
-    (world axes; pressing down on the board gives ``f_z < 0``). Forces applied outside contact
-    (the snap-fit latch model) are not contacts and are not included.
+    Point-pair and hydroelastic contacts are both read. The output is in docs/architecture.md §3's
+    convention (world axes; pressing down on the board gives ``f_z < 0``). Forces applied outside
+    contact (the snap-fit latch model) are not contacts and are not included.
 
     Input ports:
         contact_results: the plant's ContactResults.
@@ -157,7 +157,7 @@ def add_recorder(builder, robot_state, tcp_pose, ft_wrench, channels: dict | Non
         builder: the DiagramBuilder.
         robot_state: output port ``[q, v]`` (14).
         tcp_pose: output port ``[x, y, z, qw, qx, qy, qz]`` (7).
-        ft_wrench: output port of the F/T wrench (6, DESIGN §3).
+        ft_wrench: output port of the F/T wrench (6, docs/architecture.md §3).
         channels: further vector output ports to log, by channel name.
         rate_hz: sample rate (>= 100 Hz).
 

@@ -1,8 +1,8 @@
 """Demonstration files: the in-memory :class:`Demonstration`, its ``.npz`` format and a CSV import.
 
 A demonstration is what the kinesthetic teacher (or a worker on a real robot) leaves behind
-(DESIGN §5, paper §III): time-stamped joint positions and velocities, the TCP pose and the F/T
-wrench, plus metadata saying which robot, tool, frames, units and scenario it came from.
+(docs/architecture.md §5, paper §III): time-stamped joint positions and velocities, the TCP pose
+and the F/T wrench, plus metadata saying which robot, tool, frames, units and scenario it came from.
 
 ``.npz`` layout (format ``mpic_drake.demonstration/1``), one array per key:
 
@@ -14,8 +14,8 @@ key            shape      content
 ``v``          (K, 7)     joint velocities (rad/s)
 ``tcp_pose``   (K, 7)     TCP pose in world ``[x, y, z, qw, qx, qy, qz]`` (m, unit quaternion)
 ``wrench``     (K, 6)     F/T wrench ``[f_x, f_y, f_z, m_x, m_y, m_z]`` (N, Nm): the wrench the
-                          robot exerts on the environment, world axes, at the TCP (DESIGN §3;
-                          pressing down on the board reads ``f_z < 0``)
+                          robot exerts on the environment, world axes, at the TCP
+                          (docs/architecture.md §3; pressing down on the board reads ``f_z < 0``)
 ``metadata``   ()         JSON text: see :data:`REQUIRED_METADATA`
 ``channel_*``  (K, ...)   optional extra signals (simulation truth such as the contact force)
 =============  =========  ==========================================================================
@@ -54,7 +54,7 @@ NQ = 7
 REQUIRED_METADATA = ("format", "robot", "tool", "frames", "units", "sample_rate_hz", "scenario",
                      "seed")
 
-#: Default frames and units, written into every file (DESIGN §3).
+#: Default frames and units, written into every file (docs/architecture.md §3).
 DEFAULT_FRAMES = {
     "world": "W, robot base (panda_link0)",
     "tcp": "T, tool centre point at the tool tip",
@@ -92,7 +92,7 @@ class Demonstration:
         q: (K, 7) joint positions (rad).
         v: (K, 7) joint velocities (rad/s).
         tcp_pose: (K, 7) TCP pose ``[x, y, z, qw, qx, qy, qz]`` in world.
-        wrench: (K, 6) F/T wrench, DESIGN §3 convention.
+        wrench: (K, 6) F/T wrench, docs/architecture.md §3 convention.
         metadata: robot, tool, frames, units, sample rate, scenario, seed, ... (JSON-able).
         channels: optional extra signals, each of shape (K, ...) (e.g. simulation truth).
     """
@@ -321,7 +321,7 @@ def read_csv(path, columns: dict | None = None, wrench_sign: float = 1.0,
         columns: optional map from the standard column names (:data:`CSV_COLUMNS`) to the
             names used in this file.
         wrench_sign: +1 if the file's wrench is the one the robot exerts on the environment
-            (DESIGN §3), -1 if it is the wrench acting on the robot.
+            (docs/architecture.md §3), -1 if it is the wrench acting on the robot.
         metadata: entries that override or complete the file's ``# key: value`` lines.
 
     Returns:

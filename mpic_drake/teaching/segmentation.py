@@ -1,4 +1,5 @@
-"""Cutting a demonstration into the pieces that the MPs learn from (paper §III, DESIGN §5).
+"""Cutting a demonstration into the pieces that the MPs learn from (paper §III,
+docs/architecture.md §5).
 
 The paper divides each demonstration manually into intervals that need different control
 strategies (motion, force, hybrid) and makes each interval one MP; automating this is named as
@@ -158,7 +159,7 @@ def detect_events(demo: Demonstration, *, contact_threshold: float = 1.5,
     its value is reported as ``"force_peak"``.
 
     Args:
-        demo: the demonstration (its ``wrench``, DESIGN §3).
+        demo: the demonstration (its ``wrench``, docs/architecture.md §3).
         contact_threshold: force magnitude (N) that means contact.
         release_threshold: force magnitude (N) that means free again (default half of
             ``contact_threshold``).

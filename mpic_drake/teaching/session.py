@@ -1,4 +1,5 @@
-"""A teaching session: the station in teaching mode, the virtual worker, the recorder (DESIGN §5).
+"""A teaching session: the station in teaching mode, the virtual worker, the recorder
+(docs/architecture.md §5).
 
 :func:`build_teaching_diagram` wires a station whose low-level controller runs in teaching mode
 (``tau = g(q) - D qdot``: gravity compensation and light joint damping, no position control,

@@ -3,7 +3,7 @@
 The paper's demonstrations are given by a worker who grabs the handle bar above the F/T sensor
 and guides the robot through the task (paper §III, Fig. 2). In simulation the robot runs in
 teaching mode (gravity compensation, light joint damping, no position control) and
-:class:`KinestheticTeacher` stands in for the worker (DESIGN §5):
+:class:`KinestheticTeacher` stands in for the worker (docs/architecture.md §5):
 
 * :class:`HandPath` is the worker's intention: a sequence of :class:`HandSegment` s, each a
   minimum-jerk move of the TCP to a target pose (Flash & Hogan 1985: ``x(τ) = x_0 + (x_1 - x_0)
@@ -19,8 +19,8 @@ teaching mode (gravity compensation, light joint damping, no position control) a
   sensor (flange -> handle -> ft_sensor -> tool), so the sensor measures the task wrench only,
   never the hand's.
 
-Conventions (DESIGN §3): world axes, poses of the TCP ``T`` in world ``W``, the hand wrench is the
-wrench the hand exerts on the robot, expressed at the TCP, ``[f (3); τ (3)]``.
+Conventions (docs/architecture.md §3): world axes, poses of the TCP ``T`` in world ``W``, the hand
+wrench is the wrench the hand exerts on the robot, expressed at the TCP, ``[f (3); τ (3)]``.
 """
 
 from __future__ import annotations

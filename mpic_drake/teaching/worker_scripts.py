@@ -1,4 +1,5 @@
-"""What the virtual worker does in each of the paper's scenarios (paper §III, DESIGN §6).
+"""What the virtual worker does in each of the paper's scenarios (paper §III, docs/architecture.md
+§6).
 
 Each :class:`TeachingPlan` turns the board feature's entrance frame ``E`` (centre of the opening
 on the board's top surface, z out of the socket, from ``Station.feature_pose``) and the robot's
@@ -14,8 +15,8 @@ initial TCP pose into the worker's :class:`~mpic_drake.teaching.teacher.HandSegm
   aligned pose and enters again (up to twice; the metadata's ``retried`` lists it).
 
 Every segment names the demonstration segment it belongs to (``demo_segment``): these are the
-pieces that the task's MPs train on (``Objective.segment`` of :mod:`mpic_drake.task.schema`), the manual
-segmentation of the paper, which the simulated worker knows exactly.
+pieces that the task's MPs train on (``Objective.segment`` of :mod:`mpic_drake.task.schema`), the
+manual segmentation of the paper, which the simulated worker knows exactly.
 
 The TCP's insertion orientation is ``R_WT = R_WE RotX(π)``: the tool's z axis points into the
 socket (``-z_E``), its x axis along the opening's x.

@@ -1,4 +1,4 @@
-# Peg-in-hole (paper §III-B, DESIGN §6): a 12 mm square peg into a 12.6 mm square hole. Check it
+# Peg-in-hole (paper §III-B, docs/architecture.md §6): a 12 mm square peg into a 12.6 mm square hole. Check it
 # with `mpic-drake validate`; the same task is mpic_drake.task.skills.peg_in_hole_task() (which also
 # adds the paper's elbow bound z_elbow in [0.1, 0.55] when asked).
 #

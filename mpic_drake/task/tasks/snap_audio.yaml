@@ -1,5 +1,5 @@
 # Snap assembly of a 3.5 mm audio plug into its socket on the task board (paper §III-A,
-# DESIGN §6). Check it with `mpic-drake validate`; the same task is
+# docs/architecture.md §6). Check it with `mpic-drake validate`; the same task is
 # mpic_drake.task.skills.snap_assembly_task("audio").
 #
 # MPs over the global progress s (eq. (12)):

@@ -1,5 +1,5 @@
 # Snap assembly of an RJ45 (ethernet) plug into its socket on the task board (paper §III-A,
-# DESIGN §6). Check it with `mpic-drake validate`; the same task is
+# docs/architecture.md §6). Check it with `mpic-drake validate`; the same task is
 # mpic_drake.task.skills.snap_assembly_task("ethernet").
 #
 # MPs over the global progress s (eq. (12)):
