@@ -14,6 +14,7 @@ import pytest
 
 from mpic_drake.execution.closed_loop import RunOptions
 from mpic_drake.execution.showcases import SHOWCASES, run_showcase
+from mpic_drake.task.to_spec import to_window
 
 REPORT_KEYS = {"scenario", "success", "sim_time_s", "wall_time_s", "realtime_factor",
                "goal_offset_m", "mpc", "mps", "max_contact_force_N", "insertion_depth_m",
@@ -53,7 +54,7 @@ def test_contact_force_stays_within_the_mp_bound(peg_run):
     report, log, loop, _ = peg_run
     assert report["force_bound_excess_N"] <= 0.0
     # The same from the log, axis by axis, against the bound of the MP that ran.
-    window = loop.task.to_window()
+    window = to_window(loop.task)
     nominal = log.nominal()
     bound = window.stacked("F_max", window.index(log.progress[nominal, 0]))[:, :3]
     assert np.all(np.abs(log.wrench[nominal, :3]) <= bound)

@@ -31,6 +31,8 @@ from mpic_drake.task.schema import (
     Task,
     Threshold,
 )
+from mpic_drake.task.to_spec import to_mp_specs
+from mpic_drake.task.validation import validate_task
 
 POSE = np.array([0.5, 0.1, 0.2, 0.0, 1.0, 0.0, 0.0])  # tool pointing down
 PRESS = np.array([0.0, 0.0, -5.0, 0.0, 0.0, 0.0])  # pressing down on the board (docs/architecture.md §3)
@@ -102,8 +104,8 @@ def _mp(name, span, *, errors=(), thresholds=(), duration_s=None, preset="cartes
 
 
 def _task(*mps_by_skill) -> Task:
-    return Task(name="t", skills=[Skill(name=f"skill{k}", mps=list(mps))
-                                  for k, mps in enumerate(mps_by_skill)]).validate()
+    return validate_task(Task(name="t", skills=[Skill(name=f"skill{k}", mps=list(mps))
+                                                for k, mps in enumerate(mps_by_skill)]))
 
 
 def _error(kind, limit=0.05, reaction="hold", **reaction_args):
@@ -347,7 +349,7 @@ def test_retreat_path_runs_backwards_then_restarts_the_mp():
         assert spec.sdot_ref == -0.2 and spec.sdot_min < 0 and spec.sdot_max == 0
         assert spec.Q_s == 0
     # The hybrid MP keeps its strategy: force control along z while backing off.
-    base = rig.seq.task.to_mp_specs()[1]
+    base = to_mp_specs(rig.seq.task)[1]
     assert w.mps[1].force_axes[2] and np.array_equal(w.mps[1].Q_F, base.Q_F)
     assert np.array_equal(w.mps[1].Q_p, base.Q_p) and np.array_equal(w.mps[1].F_max, base.F_max)
     rig.run(s=0.55)

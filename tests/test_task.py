@@ -10,19 +10,10 @@ import pytest
 
 from mpic_drake.cli import main as cli
 from mpic_drake.task import skills
-from mpic_drake.task.schema import (
-    MP,
-    AxisMap,
-    CartesianBox,
-    ControlStrategy,
-    Objective,
-    Skill,
-    Task,
-    TaskFileError,
-    load_task,
-    loads_task,
-    summarize,
-)
+from mpic_drake.task.load import TaskFileError, load_task, loads_task, save_task, validate_task
+from mpic_drake.task.schema import MP, CartesianBox, ControlStrategy, Objective, Skill, Task
+from mpic_drake.task.summary import summarize
+from mpic_drake.task.to_spec import AxisMap, to_mp_specs, to_window
 
 SHIPPED = {
     "snap_ethernet": skills.snap_assembly_task("ethernet"),
@@ -66,7 +57,7 @@ def test_shipped_snap_tasks_have_the_papers_spans_strategies_and_force_bounds():
     for connector, peak in (("ethernet", 30.0), ("audio", 20.0)):
         task = load_task(skills.task_path(f"snap-{connector}"))
         np.testing.assert_allclose(task.boundaries(), [0.0, 0.2, 0.5, 1.0])
-        move, approach, insert = task.to_mp_specs()
+        move, approach, insert = to_mp_specs(task)
         assert np.all(move.Q_q > 0) and np.all(move.Q_p == 0)
         assert np.all(approach.Q_p > 0) and not np.any(approach.force_axes)
         # Force along tool z = world z (tool points down); motion in the other directions.
@@ -80,7 +71,7 @@ def test_shipped_snap_tasks_have_the_papers_spans_strategies_and_force_bounds():
 def test_shipped_peg_in_hole_has_the_papers_spans_and_strategies():
     task = load_task(skills.task_path("peg_in_hole"))
     np.testing.assert_allclose(task.boundaries(), [0.0, 0.2, 0.5, 0.7, 1.0])
-    specs = task.to_mp_specs()
+    specs = to_mp_specs(task)
     assert [s.force_axes[2] for s in specs] == [False, False, True, False]
     assert [mp.objective.segment for mp in task.mps()] == [None, 0, 1, 2]
     kinds = [[e.reaction.kind for e in mp.conditions.errors] for mp in task.mps()]
@@ -100,12 +91,12 @@ def test_yaml_round_trip_is_exact(tmp_path):
     task.mps()[1].strategy = ControlStrategy(preset="cartesian_motion", frame="tool",
                                              Q_p=[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], Q_s=0.5)
     task.dmp_file = "dmps.npz"
-    task.validate()
+    validate_task(task)
     path = tmp_path / "t.yaml"
-    task.save(path)
+    save_task(task, path)
     first = load_task(path)
     assert first == task
-    first.save(tmp_path / "u.yaml")
+    save_task(first, tmp_path / "u.yaml")
     assert load_task(tmp_path / "u.yaml") == first
     assert (tmp_path / "u.yaml").read_text() == path.read_text()
     # Infinite bounds survive.
@@ -113,7 +104,7 @@ def test_yaml_round_trip_is_exact(tmp_path):
 
 
 def test_elbow_bound_reaches_the_mp_spec():
-    specs = skills.peg_in_hole_task(elbow_z_max=0.55).to_mp_specs()
+    specs = to_mp_specs(skills.peg_in_hole_task(elbow_z_max=0.55))
     assert np.isinf(specs[0].elbow_upper[2])
     for spec in specs[1:]:
         assert spec.elbow_upper[2] == 0.55 and spec.elbow_lower[2] == 0.1
@@ -130,7 +121,7 @@ def test_tool_frame_values_are_mapped_to_world_axes():
     task = loads_task(GOOD.replace("name: t\n", "name: t\ntool_axes: [y, -x, -z]\n").replace(
         "{preset: hybrid_force_motion}",
         "{preset: hybrid_force_motion, frame: tool, Q_p: [1, 2, 0, 4, 5, 6], force_axes: [fx]}"))
-    spec = task.to_mp_specs()[1]
+    spec = to_mp_specs(task)[1]
     np.testing.assert_array_equal(spec.Q_p, [2, 1, 0, 5, 4, 6])
     assert spec.force_axes.tolist() == [False, True, False, False, False, False]
     # Q_F not overridden: the preset's tool z lands on world z.
@@ -139,7 +130,7 @@ def test_tool_frame_values_are_mapped_to_world_axes():
 
 def test_window_maps_progress_at_below_and_above_every_boundary():
     task = load_task(skills.task_path("peg_in_hole"))
-    window = task.to_window()
+    window = to_window(task)
     b = task.boundaries()
     for i in range(1, len(b) - 1):
         assert window.index([b[i] - 1e-9, b[i], b[i] + 1e-9]).tolist() == [i - 1, i, i]
@@ -237,7 +228,7 @@ def test_a_position_threshold_relative_to_the_goal_loads_round_trips_and_is_summ
     (th,) = task.mps()[1].conditions.thresholds
     assert (th.signal, th.axis, th.frame, th.smaller, th.greater) == (
         "position", "z", "goal", 0.0005, None)
-    task.save(tmp_path / "goal.yaml")
+    save_task(task, tmp_path / "goal.yaml")
     assert load_task(tmp_path / "goal.yaml") == task
     assert "position z - goal z < 0.0005 for 0.05 s" in summarize(task)
 
@@ -269,10 +260,10 @@ def test_task_objects_are_validated_too():
     task = Task(name="t", skills=[Skill(name="a", mps=[
         MP(name="m", span=[0.0, 1.0], objective=Objective(segment=0, pose=True),
            strategy=ControlStrategy(preset="cartesian_motion"))])])
-    task.validate()
+    validate_task(task)
     task.mps()[0].constraints.boxes.append(CartesianBox(frame="knee"))
     with pytest.raises(TaskFileError, match=r"skills\[0\]\.mps\[0\]\.constraints\.boxes\[0\]"):
-        task.validate()
+        validate_task(task)
     with pytest.raises(ValueError, match="connector"):
         skills.snap_assembly_task("usb")
 

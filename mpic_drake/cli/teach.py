@@ -156,7 +156,7 @@ def train_main(argv: list[str]) -> int:
     parser.add_argument("--alpha", type=float, default=None, help="DMP gain alpha of eq. (4)")
     args = parser.parse_args(argv)
 
-    from mpic_drake.task.schema import TaskFileError, load_task
+    from mpic_drake.task.load import TaskFileError, load_task, save_task
 
     try:
         options = {"wrench_sign": args.wrench_sign} if args.demo.suffix.lower() == ".csv" else {}
@@ -193,7 +193,7 @@ def train_main(argv: list[str]) -> int:
     dmps.save(out / dmp_name)
     task.demonstration = demo_name
     task.dmp_file = dmp_name
-    task.save(out / task_name)
+    save_task(task, out / task_name)
     record = {"demonstration": demo_name, "source": str(args.demo), "how": how,
               "segments": [{"index": i, "name": s.name, "t_start": s.t_start, "t_end": s.t_end,
                             "samples": s.i_end - s.i_start} for i, s in enumerate(segments)],

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import sys
 
-from mpic_drake.task.schema import TaskFileError, load_task, summarize
+from mpic_drake.task.load import TaskFileError, load_task
+from mpic_drake.task.summary import summarize
 
 
 def validate_main(argv: list[str]) -> int:

@@ -64,7 +64,9 @@ from mpic_drake.robot.ik import elbow_down_ik, solve_tcp_ik, straight_tcp_joint_
 from mpic_drake.sequencer.system import TaskSequencer
 from mpic_drake.so3 import matrix_to_quat, quat_to_matrix
 from mpic_drake.station.build import Station, StationConfig, make_station
-from mpic_drake.task.schema import CartesianBox, Task, load_task
+from mpic_drake.task.load import load_task
+from mpic_drake.task.schema import CartesianBox, Task
+from mpic_drake.task.to_spec import to_mp_specs, to_window
 
 SOLVERS = ("rti", "drake-osqp", "snopt", "ipopt")
 _GENERATED_GRID = 200  # samples of a generated path fitted by a DMP
@@ -347,7 +349,7 @@ def build_closed_loop(task: Task, dmps: TaskDmps, scenario: StationConfig,
 def nominal_duration(task: Task) -> float:
     """Time the task takes at its MPs' nominal path speeds (s)."""
     total = 0.0
-    for spec in task.to_mp_specs():
+    for spec in to_mp_specs(task):
         total += (spec.s_end - spec.s_start) / max(spec.sdot_ref, 1e-3)
     return total
 
@@ -509,7 +511,7 @@ def make_report(loop: ClosedLoop, log: RunLog, timing: dict, options: RunOptions
                 scenario_name: str, insertion_target_m: float | None = None,
                 demo_trace=None) -> dict:
     """The run report (issue 7's keys; external checks read them)."""
-    window = loop.task.to_window()
+    window = to_window(loop.task)
     reference = loop.reference.reference_for(loop.goal)
     solved = log.solve_ms[log.solve_ms > 0]
     # Failed solves as the controller counts them (a hold ordered by the sequencer is none).
@@ -555,7 +557,7 @@ def write_outputs(loop: ClosedLoop, log: RunLog, report: dict, options: RunOptio
 
         plot_run(log, options.plots_dir, title=options.title,
                  reference=loop.reference.reference_for(loop.goal),
-                 window=loop.task.to_window(), demo=demo_trace,
+                 window=to_window(loop.task), demo=demo_trace,
                  elbow_z_limit=options.elbow_z_max)
     if options.html is not None and loop.meshcat is not None:
         from mpic_drake.station.visualization import export_html

@@ -85,7 +85,7 @@ def run_showcase(name: str, options, demo_file: Path | None = None, teach_seed: 
     """
     from mpic_drake.execution.closed_loop import run_trained
     from mpic_drake.station.build import StationConfig
-    from mpic_drake.task.schema import load_task
+    from mpic_drake.task.load import load_task
     from mpic_drake.task.skills import task_path
     from mpic_drake.teaching.recording import load as load_demonstration
     from mpic_drake.teaching.session import teach

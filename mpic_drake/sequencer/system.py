@@ -114,9 +114,9 @@ from mpic_drake.messages import (
     TaskState,
     TaskStatus,
 )
+from mpic_drake.task.presets import PRESETS
 from mpic_drake.task.schema import (
     POSITION_AXES,
-    PRESETS,
     SPAN_TOLERANCE,
     WRENCH_AXES,
     ControlStrategy,
@@ -124,9 +124,10 @@ from mpic_drake.task.schema import (
     Reaction,
     Task,
     Threshold,
-    describe_threshold,
-    resolve_strategy,
 )
+from mpic_drake.task.summary import describe_threshold
+from mpic_drake.task.to_spec import resolve_strategy, to_mp_specs, tool_map
+from mpic_drake.task.validation import validate_task
 
 
 class Mode(str, enum.Enum):
@@ -236,15 +237,15 @@ class TaskSequencer(LeafSystem):
     def __init__(self, task: Task, period: float = 0.01, end_tolerance: float = 1e-3,
                  boundary_tolerance: float = 1e-9):
         super().__init__()
-        task = copy.deepcopy(task).validate()  # later edits of the caller's task do not leak in
+        task = validate_task(copy.deepcopy(task))  # later edits of the caller's task do not leak in
         self._task = task
         self._period = float(period)
         self._end_tol = float(end_tolerance)
         self._boundary_tol = float(boundary_tolerance)
-        self._axes = task.tool_map()
+        self._axes = tool_map(task)
         self._mps = task.mps()
         self._names = [mp.name for mp in self._mps]
-        self._specs = task.to_mp_specs()
+        self._specs = to_mp_specs(task)
         self._b = task.boundaries()
         self._base = MpWindow(self._b, self._specs)
         self._skill_first = [task.skill_first_mp(i) for i in range(len(self._mps))]

@@ -1,14 +1,14 @@
 """A library of reusable skills (paper §II-B) and the paper's tasks built from them (§III).
 
-Each function returns a :class:`~mpic_drake.task.schema.Skill` for a given span of the global progress;
-compose them into a :class:`~mpic_drake.task.schema.Task` whose spans tile [0, 1]::
+Each function returns a :class:`~mpic_drake.task.schema.Skill` for a given span of the global
+progress; compose them into a :class:`~mpic_drake.task.schema.Task` whose spans tile [0, 1]::
 
-    task = Task(name="my_task", skills=[
+    task = validate_task(Task(name="my_task", skills=[
         move_to((0.0, 0.2)),
         approach_until_contact((0.2, 0.5), segment=0),
         insert((0.5, 1.0), segment=1),
-    ]).validate()
-    task.save("my_task.yaml")
+    ]))
+    save_task(task, "my_task.yaml")
 
 The shipped task files (``mpic_drake/task/tasks/*.yaml``) are :func:`snap_assembly_task` and
 :func:`peg_in_hole_task` written out; :func:`task_path` finds them.
@@ -36,6 +36,7 @@ from mpic_drake.task.schema import (
     Task,
     Threshold,
 )
+from mpic_drake.task.validation import validate_task
 
 TASK_DIR = Path(__file__).resolve().parent / "tasks"
 
@@ -336,7 +337,7 @@ def snap_assembly_task(connector: str = "ethernet") -> Task:
             snap_insert((0.5, 1.0), segment=1, connector=connector, name="insert",
                         **_SNAP_SETTINGS[connector]),
         ])
-    return task.validate()
+    return validate_task(task)
 
 
 # Peg-in-hole tuning (paper §III-B on the station's board, docs/architecture.md §6), see
@@ -405,7 +406,7 @@ def peg_in_hole_task(elbow_z_max: float | None = None) -> Task:
         for mp in task.mps()[1:]:
             mp.constraints.boxes.append(CartesianBox(frame="elbow", lower=[-INF, -INF, 0.1],
                                                      upper=[INF, INF, float(elbow_z_max)]))
-    return task.validate()
+    return validate_task(task)
 
 
 def task_path(name: str) -> Path:

@@ -1,0 +1,141 @@
+"""Task files (docs/architecture.md §4.2): loading and saving.
+
+Files are loaded with ``pydrake.common.yaml.yaml_load_typed`` and saved with ``yaml_dump_typed``
+(load, save, load gives an equal :class:`~mpic_drake.task.schema.Task`). Every error -- unknown
+key, wrong type, wrong length, bad value, spans that overlap or leave a gap -- is a
+:class:`~mpic_drake.task.validation.TaskFileError` that names the file, the field path
+(``skills[1].mps[0].strategy.Q_p[2]``) and the value.
+
+A file passes three checks, each raising at its first error:
+
+1. the raw YAML against the dataclasses' field types (:func:`_check_schema`).
+   ``yaml_load_typed`` rejects unknown keys and most wrong scalar types too, but its messages
+   name the field without its path (``The fields ['Qp'] were unknown to the schema``), and it
+   converts where a file is wrong: a string where a list is expected becomes the list of its
+   characters (``tool_axes: xyz`` loads as ``[x, y, z]``), quoted numbers and booleans
+   (``"2.5"``, ``"true"``) load as numbers and booleans, and a scalar or null where a mapping
+   is expected fails with a bare ``AssertionError``;
+2. ``yaml_load_typed`` itself, which builds the dataclasses;
+3. the values (:func:`~mpic_drake.task.validation.validate_task`).
+"""
+
+import dataclasses
+import types
+import typing
+from pathlib import Path
+
+from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
+
+from mpic_drake.task.schema import Task
+from mpic_drake.task.validation import TaskFileError, validate_task
+
+__all__ = ["TaskFileError", "dumps_task", "load_task", "loads_task", "save_task",
+           "validate_task"]
+
+
+def load_task(path: str | Path) -> Task:
+    """Loads and validates a task file.
+
+    Args:
+        path: the YAML file.
+
+    Returns:
+        The validated :class:`Task`.
+
+    Raises:
+        TaskFileError: missing, empty or non-YAML file, schema or value error.
+    """
+    source = str(path)
+    try:
+        text = Path(path).read_text()
+    except FileNotFoundError:
+        raise TaskFileError(source, "", "no such file", show_value=False) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise TaskFileError(source, "", f"cannot read the file: {e}", show_value=False) from None
+    return loads_task(text, source)
+
+
+def loads_task(text: str, source: str = "<string>") -> Task:
+    """Loads and validates a task from YAML text (see :func:`load_task`)."""
+    if not text.strip():
+        raise TaskFileError(source, "", "the file is empty", show_value=False)
+    try:
+        raw = yaml_load(data=text)
+    except Exception as e:  # the YAML parser's errors: no common base class to name
+        first = [line.strip() for line in str(e).strip().splitlines() if line.strip()]
+        raise TaskFileError(source, "", "not valid YAML: " + " ".join(first[:4]),
+                            show_value=False) from None
+    if raw is None:
+        raise TaskFileError(source, "", "the file holds no YAML document", show_value=False)
+    _check_schema(raw, Task, "", source)
+    try:
+        task = yaml_load_typed(schema=Task, data=text)
+    except Exception as e:  # pragma: no cover - the schema check above accepts only loadable
+        raise TaskFileError(source, "", f"cannot load: {e}", show_value=False) from None
+    return validate_task(task, source)
+
+
+def dumps_task(task: Task) -> str:
+    """The task as YAML text (``yaml_dump_typed``)."""
+    return yaml_dump_typed(task)
+
+
+def save_task(task: Task, path: str | Path) -> None:
+    """Validates the task and writes it as YAML; :func:`load_task` reads it back equal.
+
+    Raises:
+        TaskFileError: the task does not validate (nothing is written).
+    """
+    validate_task(task, str(path))
+    Path(path).write_text(dumps_task(task))
+
+
+def _unwrap_optional(tp):
+    """Returns (inner type, True) for ``X | None``, else (tp, False)."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(args) == 1:
+            return args[0], True
+    return tp, False
+
+
+def _check_schema(value, tp, path: str, source: str) -> None:
+    """Checks raw YAML data against a schema type, raising path-named TaskFileErrors."""
+    tp, optional = _unwrap_optional(tp)
+    if value is None:
+        if optional:
+            return
+        raise TaskFileError(source, path or "<root>", "must not be empty (null)", value)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise TaskFileError(source, path or "<root>",
+                                f"expected a mapping of {tp.__name__} fields", value)
+        hints = typing.get_type_hints(tp)
+        known = [f.name for f in dataclasses.fields(tp)]
+        for key, item in value.items():
+            sub = f"{path}.{key}" if path else str(key)
+            if key not in known:
+                raise TaskFileError(source, sub, f"unknown key for {tp.__name__} (known keys: "
+                                    f"{', '.join(known)})", key)
+            _check_schema(item, hints[key], sub, source)
+        return
+    if typing.get_origin(tp) is list:
+        if not isinstance(value, list):
+            raise TaskFileError(source, path, "expected a list", value)
+        (item_tp,) = typing.get_args(tp)
+        for i, item in enumerate(value):
+            _check_schema(item, item_tp, f"{path}[{i}]", source)
+        return
+    if tp is bool:
+        ok = isinstance(value, bool)
+    elif tp is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif tp is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    elif tp is str:
+        ok = isinstance(value, str)
+    else:  # pragma: no cover - the schema uses only the types above
+        raise TypeError(f"unsupported schema type {tp}")
+    if not ok:
+        raise TaskFileError(source, path, f"expected {tp.__name__}", value)

@@ -1,0 +1,270 @@
+"""The checks of a task's values (docs/architecture.md §4.2): names, spans tiling [0, 1]
+(eq. (12)), and each MP's objective, strategy, constraints and conditions (eq. (3)).
+
+Every error is a :class:`TaskFileError` naming the source, the field path and the value. The
+types were checked before (:mod:`mpic_drake.task.load`), or by the dataclasses' users in code.
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+
+from mpic_drake.messages import NQ
+from mpic_drake.robot import panda_params
+from mpic_drake.task.presets import PRESETS
+from mpic_drake.task.schema import (
+    BOX_FRAMES,
+    ERROR_KINDS,
+    FORCE_LIMIT_AXES,
+    FRAMES,
+    GENERATED_PATHS,
+    MP,
+    POSITION_AXES,
+    REACTION_KINDS,
+    SPAN_TOLERANCE,
+    THRESHOLD_FRAMES,
+    THRESHOLD_SIGNALS,
+    WRENCH_AXES,
+    Task,
+)
+from mpic_drake.task.to_spec import AxisMap, mp_to_spec, resolve_strategy
+
+
+class TaskFileError(ValueError):
+    """A bad task file or Task: names the source, the field path and the value.
+
+    Attributes:
+        source: the file name (or ``<task>``).
+        path: the field path, e.g. ``skills[1].mps[0].strategy.Q_p[2]`` (empty for the file).
+        value: the offending value.
+        problem: what is wrong.
+    """
+
+    def __init__(self, source: str, path: str, problem: str, value=None, show_value=True):
+        self.source, self.path, self.problem, self.value = source, path, problem, value
+        where = f"{source}: {path}" if path else source
+        shown = f" (got {value!r})" if show_value else ""
+        super().__init__(f"{where}: {problem}{shown}")
+
+
+class _Checker:
+    """Value checks with field paths; raises :class:`TaskFileError` at the first error."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, path, problem, value=None, show_value=True):
+        """Raises the error at ``path``."""
+        raise TaskFileError(self.source, path, problem, value, show_value)
+
+    def choice(self, path, value, allowed):
+        """``value`` is one of the words ``allowed``."""
+        if value not in allowed:
+            self.fail(path, f"must be one of {', '.join(allowed)}", value)
+
+    def number(self, path, value, *, low=None, strict=False, finite=True):
+        """``value`` (None passes) is a number, finite unless not ``finite``, and >= ``low``
+        (> if ``strict``)."""
+        if value is None:
+            return
+        if math.isnan(value) or (finite and math.isinf(value)):
+            self.fail(path, "must be a finite number", value)
+        if low is not None and (value < low or (strict and value == low)):
+            self.fail(path, f"must be {'>' if strict else '>='} {low}", value)
+
+    def vector(self, path, values, n, *, low=None, strict=False, finite=True):
+        """``values`` (None passes) has ``n`` entries, each a :meth:`number`."""
+        if values is None:
+            return
+        if len(values) != n:
+            self.fail(path, f"must have {n} entries, has {len(values)}", values)
+        for i, v in enumerate(values):
+            if low is not None and v < low and not math.isnan(v):
+                self.fail(f"{path}[{i}]", f"must be >= {low}"
+                          + (" (weights cannot be negative)" if low == 0 else ""), v)
+            self.number(f"{path}[{i}]", v, low=low, strict=strict, finite=finite)
+
+    def axes(self, path, names, allowed):
+        """``names`` are distinct words from ``allowed``."""
+        for i, name in enumerate(names):
+            self.choice(f"{path}[{i}]", name, allowed)
+        if len(set(names)) != len(names):
+            self.fail(path, "names an axis twice", names)
+
+
+def validate_task(task: Task, source: str = "<task>") -> Task:
+    """Checks a task's values: names, spans tiling [0, 1] (eq. (12)), then each MP's parts.
+
+    Args:
+        task: the task (loaded, or built in code as :mod:`mpic_drake.task.skills` does).
+        source: the file name the errors name.
+
+    Returns:
+        The same task, for chaining.
+
+    Raises:
+        TaskFileError: at the first bad value.
+    """
+    ck = _Checker(source)
+    if not task.name:
+        ck.fail("name", "a task needs a name", task.name)
+    try:
+        axes = AxisMap.from_names(task.tool_axes)
+    except ValueError as e:
+        ck.fail("tool_axes", f"must map tool x, y, z to distinct world axes: {e}", task.tool_axes)
+    if not task.skills:
+        ck.fail("skills", "a task needs at least one skill", task.skills)
+    names = {}
+    previous_end, previous_path = 0.0, None
+    for k, skill in enumerate(task.skills):
+        sp = f"skills[{k}]"
+        if not skill.name:
+            ck.fail(f"{sp}.name", "a skill needs a name", skill.name)
+        if not skill.mps:
+            ck.fail(f"{sp}.mps", "a skill needs at least one MP", skill.mps)
+        for j, mp in enumerate(skill.mps):
+            mpath = f"{sp}.mps[{j}]"
+            if not mp.name:
+                ck.fail(f"{mpath}.name", "an MP needs a name", mp.name)
+            if mp.name in names:
+                ck.fail(f"{mpath}.name", f"the name is already used by {names[mp.name]}",
+                        mp.name)
+            names[mp.name] = mpath
+            # Spans tile [0, 1], eq. (12).
+            if len(mp.span) != 2:
+                ck.fail(f"{mpath}.span", "must be [start, end]", mp.span)
+            start, end = mp.span
+            ck.number(f"{mpath}.span[0]", start)
+            ck.number(f"{mpath}.span[1]", end)
+            if not start < end:
+                ck.fail(f"{mpath}.span", "is empty: start must be below end", mp.span)
+            if abs(start - previous_end) > SPAN_TOLERANCE:
+                if previous_path is None:
+                    ck.fail(f"{mpath}.span[0]", "the first MP must start at s = 0", start)
+                kind = "overlaps" if start < previous_end else "leaves a gap after"
+                ck.fail(f"{mpath}.span[0]",
+                        f"{kind} the span of {previous_path} which ends at {previous_end}", start)
+            previous_end, previous_path = end, mpath
+            _validate_mp(ck, mp, mpath, axes)
+    if abs(previous_end - 1.0) > SPAN_TOLERANCE:
+        ck.fail(f"{previous_path}.span[1]", "the last MP must end at s = 1", previous_end)
+    return task
+
+
+def _validate_mp(ck: _Checker, mp: MP, path: str, axes: AxisMap) -> None:
+    o = mp.objective
+    op = f"{path}.objective"
+    if o.segment is not None and o.segment < 0:
+        ck.fail(f"{op}.segment", "must be >= 0", o.segment)
+    ck.choice(f"{op}.generated", o.generated, GENERATED_PATHS)
+    ck.number(f"{op}.lift_m", o.lift_m, low=0.0, strict=True)
+    if not (o.joint or o.pose or o.wrench):
+        ck.fail(op, "tracks nothing: set joint, pose or wrench", dataclasses.asdict(o))
+    if o.segment is None and o.wrench:
+        ck.fail(f"{op}.wrench", "a generated path (segment: null) has no wrench objective",
+                o.wrench)
+
+    s = mp.strategy
+    qp = f"{path}.strategy"
+    ck.choice(f"{qp}.preset", s.preset, tuple(PRESETS))
+    ck.choice(f"{qp}.frame", s.frame, FRAMES)
+    for name, n in (("Q_q", NQ), ("Q_p", 6), ("Q_F", 6), ("R", NQ)):
+        ck.vector(f"{qp}.{name}", getattr(s, name), n, low=0.0)
+    ck.vector(f"{qp}.K_e", s.K_e, 6, low=0.0, strict=True)
+    for name in ("Q_s", "Q_sdot", "R_s", "sdot_ref"):
+        ck.number(f"{qp}.{name}", getattr(s, name), low=0.0)
+    if s.force_axes is not None:
+        ck.axes(f"{qp}.force_axes", s.force_axes, WRENCH_AXES)
+    q = resolve_strategy(s, axes)
+    if np.any(q["Q_q"] > 0) and not o.joint:
+        ck.fail(f"{qp}.Q_q", "weights a joint objective the MP does not track "
+                "(objective.joint is false)", q["Q_q"].tolist())
+    if np.any(q["Q_p"] > 0) and not o.pose:
+        ck.fail(f"{qp}.Q_p", "weights a pose objective the MP does not track "
+                "(objective.pose is false)", q["Q_p"].tolist())
+    if (np.any(q["Q_F"] > 0) or np.any(q["force_axes"])) and not o.wrench:
+        ck.fail(f"{qp}.Q_F", "force control needs a wrench objective "
+                "(objective.wrench is false)", q["Q_F"].tolist())
+
+    c = mp.constraints
+    bp = f"{path}.constraints"
+    for name in ("q_min", "q_max"):
+        ck.vector(f"{bp}.{name}", getattr(c, name), NQ)
+    q_min = panda_params.Q_MIN if c.q_min is None else np.asarray(c.q_min)
+    q_max = panda_params.Q_MAX if c.q_max is None else np.asarray(c.q_max)
+    for i in range(NQ):
+        if not q_min[i] < q_max[i]:
+            ck.fail(f"{bp}.q_max[{i}]", f"must be above q_min[{i}] = {q_min[i]}", q_max[i])
+    for b, box in enumerate(c.boxes):
+        xp = f"{bp}.boxes[{b}]"
+        ck.choice(f"{xp}.frame", box.frame, BOX_FRAMES)
+        ck.vector(f"{xp}.lower", box.lower, 3, finite=False)
+        ck.vector(f"{xp}.upper", box.upper, 3, finite=False)
+        for i in range(3):
+            if not box.lower[i] < box.upper[i]:
+                ck.fail(f"{xp}.upper[{i}]", f"must be above lower[{i}] = {box.lower[i]}",
+                        box.upper[i])
+    ck.vector(f"{bp}.F_max", c.F_max, 6, low=0.0, strict=True, finite=False)
+    ck.choice(f"{bp}.force_frame", c.force_frame, FRAMES)
+    ck.number(f"{bp}.tcp_speed_max", c.tcp_speed_max, low=0.0, strict=True, finite=False)
+    ck.number(f"{bp}.sdot_min", c.sdot_min, low=0.0)
+    ck.number(f"{bp}.sdot_max", c.sdot_max, low=0.0, strict=True)
+    ck.vector(f"{bp}.qdot_d_max", c.qdot_d_max, NQ, low=0.0, strict=True)
+    ck.number(f"{bp}.sddot_max", c.sddot_max, low=0.0, strict=True)
+    spec = mp_to_spec(mp, axes)
+    if spec.sdot_min > spec.sdot_max:
+        ck.fail(f"{bp}.sdot_min", f"must not exceed sdot_max = {spec.sdot_max}", spec.sdot_min)
+    if not spec.sdot_min <= spec.sdot_ref <= spec.sdot_max:
+        ck.fail(f"{qp}.sdot_ref", f"must lie in [sdot_min, sdot_max] = [{spec.sdot_min}, "
+                f"{spec.sdot_max}]", spec.sdot_ref)
+    for frame in BOX_FRAMES:
+        lo, hi = getattr(spec, f"{frame}_lower"), getattr(spec, f"{frame}_upper")
+        if np.any(lo >= hi):
+            ck.fail(f"{bp}.boxes", f"the boxes on '{frame}' do not intersect",
+                    [lo.tolist(), hi.tolist()])
+
+    cond = mp.conditions
+    cp = f"{path}.conditions"
+    for t, th in enumerate(cond.thresholds):
+        tp = f"{cp}.thresholds[{t}]"
+        ck.choice(f"{tp}.signal", th.signal, THRESHOLD_SIGNALS)
+        ck.choice(f"{tp}.axis", th.axis,
+                  WRENCH_AXES if th.signal == "wrench" else POSITION_AXES)
+        ck.choice(f"{tp}.frame", th.frame, THRESHOLD_FRAMES)
+        if th.frame == "goal" and th.signal != "position":
+            ck.fail(f"{tp}.frame", "'goal' is for position thresholds only (a wrench threshold "
+                    "is stated in world or tool)", th.frame)
+        if th.frame == "goal" and not o.pose:
+            ck.fail(f"{tp}.frame", "'goal' needs the MP's pose objective, whose end is the goal "
+                    "(objective.pose is false)", th.frame)
+        if th.greater is None and th.smaller is None:
+            ck.fail(tp, "needs 'greater' or 'smaller'", dataclasses.asdict(th))
+        ck.number(f"{tp}.dwell_s", th.dwell_s, low=0.0)
+        ck.number(f"{tp}.greater", th.greater)
+        ck.number(f"{tp}.smaller", th.smaller)
+        if th.greater is not None and th.smaller is not None and th.greater >= th.smaller:
+            ck.fail(f"{tp}.smaller", f"the band is empty: must be above greater = {th.greater}",
+                    th.smaller)
+    ck.number(f"{cp}.duration_s", cond.duration_s, low=0.0, strict=True)
+    for e, err in enumerate(cond.errors):
+        ep = f"{cp}.errors[{e}]"
+        ck.choice(f"{ep}.kind", err.kind, ERROR_KINDS)
+        if err.kind != "missed":
+            ck.number(f"{ep}.limit", err.limit, low=0.0, strict=True)
+        if err.kind == "missed" and not cond.thresholds:
+            ck.fail(f"{ep}.kind", "'missed' needs at least one threshold in "
+                    "conditions.thresholds", err.kind)
+        ck.choice(f"{ep}.axis", err.axis, FORCE_LIMIT_AXES)
+        ck.choice(f"{ep}.frame", err.frame, FRAMES)
+        ck.number(f"{ep}.min_progress", err.min_progress, low=0.0, strict=True)
+        r, rp = err.reaction, f"{ep}.reaction"
+        ck.choice(f"{rp}.kind", r.kind, REACTION_KINDS)
+        for name in ("distance", "speed", "duration_s", "timeout_s", "spiral_radius",
+                     "spiral_pitch", "spiral_force", "spiral_depth"):
+            ck.number(f"{rp}.{name}", getattr(r, name), low=0.0, strict=True)
+        if r.max_retries < 0:
+            ck.fail(f"{rp}.max_retries", "must be >= 0", r.max_retries)
+        if r.kind == "spiral" and r.spiral_pitch > r.spiral_radius:
+            ck.fail(f"{rp}.spiral_pitch", f"must not exceed spiral_radius = {r.spiral_radius}",
+                    r.spiral_pitch)
