@@ -3,11 +3,12 @@ thresholds that the sequencer's status reasons use."""
 
 import numpy as np
 
-from mpic_drake.task.schema import WRENCH_AXES, ErrorCondition, Task, Threshold
-from mpic_drake.task.to_spec import mp_to_spec, tool_map
+from mpic_drake.task.schema import MP, WRENCH_AXES, ErrorCondition, Task, Threshold
+from mpic_drake.task.to_spec import AxisMap, mp_to_spec, tool_map
 
 
 def _fmt(v) -> str:
+    """A vector as ``[1, 2e+06, inf]`` (``%g`` entries)."""
     a = np.asarray(v, dtype=float)
     return "[" + ", ".join(f"{x:g}" for x in a.reshape(-1)) + "]"
 
@@ -24,38 +25,44 @@ def summarize(task: Task) -> str:
     for skill in task.skills:
         lines.append(f"  skill '{skill.name}'")
         for mp in skill.mps:
-            spec = mp_to_spec(mp, axes)
-            o = mp.objective
-            tracks = [n for n in ("joint", "pose", "wrench") if getattr(o, n)]
-            src = (f"segment {o.segment}" if o.segment is not None
-                   else f"generated path '{o.generated}'")
-            lines.append(f"    MP {index} '{mp.name}'  s in [{mp.span[0]:g}, {mp.span[1]:g}]  "
-                         f"tracks {'+'.join(tracks)} from {src}")
-            force = [WRENCH_AXES[i] for i in np.flatnonzero(spec.force_axes)]
-            lines.append(f"      strategy {mp.strategy.preset}: Q_q {_fmt(spec.Q_q)} Q_p "
-                         f"{_fmt(spec.Q_p)} Q_F {_fmt(spec.Q_F)} sdot_ref {spec.sdot_ref:g}"
-                         f"  force axes (world) {force or 'none'}")
-            b = []
-            c = mp.constraints
-            if c.F_max is not None:
-                b.append(f"|F| <= {_fmt(spec.F_max)}")
-            for box in c.boxes:
-                b.append(f"{box.frame} in {_fmt(box.lower)}..{_fmt(box.upper)}")
-            if c.tcp_speed_max is not None:
-                b.append(f"tcp speed <= {spec.tcp_speed_max:g}")
-            b.append(f"sdot in [{spec.sdot_min:g}, {spec.sdot_max:g}]")
-            lines.append(f"      constraints: {'; '.join(b)}")
-            cond = mp.conditions
-            ends = ["progress reaches " + f"{mp.span[1]:g}"]
-            for th in cond.thresholds:
-                ends.append(describe_threshold(th))
-            if cond.duration_s is not None:
-                ends.append(f"{cond.duration_s:g} s elapsed")
-            lines.append(f"      ends when: {' | '.join(ends)}")
-            for err in cond.errors:
-                lines.append(f"      on {_describe_error(err)} -> {err.reaction.kind}")
+            lines += _describe_mp(index, mp, axes)
             index += 1
     return "\n".join(lines)
+
+
+def _describe_mp(index: int, mp: MP, axes: AxisMap) -> list[str]:
+    """The summary's lines of one MP: span and objective, strategy, constraints, conditions."""
+    spec = mp_to_spec(mp, axes)
+    o = mp.objective
+    tracks = [n for n in ("joint", "pose", "wrench") if getattr(o, n)]
+    src = (f"segment {o.segment}" if o.segment is not None
+           else f"generated path '{o.generated}'")
+    lines = [f"    MP {index} '{mp.name}'  s in [{mp.span[0]:g}, {mp.span[1]:g}]  "
+             f"tracks {'+'.join(tracks)} from {src}"]
+    force = [WRENCH_AXES[i] for i in np.flatnonzero(spec.force_axes)]
+    lines.append(f"      strategy {mp.strategy.preset}: Q_q {_fmt(spec.Q_q)} Q_p "
+                 f"{_fmt(spec.Q_p)} Q_F {_fmt(spec.Q_F)} sdot_ref {spec.sdot_ref:g}"
+                 f"  force axes (world) {force or 'none'}")
+    b = []
+    c = mp.constraints
+    if c.F_max is not None:
+        b.append(f"|F| <= {_fmt(spec.F_max)}")
+    for box in c.boxes:
+        b.append(f"{box.frame} in {_fmt(box.lower)}..{_fmt(box.upper)}")
+    if c.tcp_speed_max is not None:
+        b.append(f"tcp speed <= {spec.tcp_speed_max:g}")
+    b.append(f"sdot in [{spec.sdot_min:g}, {spec.sdot_max:g}]")
+    lines.append(f"      constraints: {'; '.join(b)}")
+    cond = mp.conditions
+    ends = ["progress reaches " + f"{mp.span[1]:g}"]
+    for th in cond.thresholds:
+        ends.append(describe_threshold(th))
+    if cond.duration_s is not None:
+        ends.append(f"{cond.duration_s:g} s elapsed")
+    lines.append(f"      ends when: {' | '.join(ends)}")
+    for err in cond.errors:
+        lines.append(f"      on {_describe_error(err)} -> {err.reaction.kind}")
+    return lines
 
 
 def describe_threshold(th: Threshold) -> str:
@@ -76,6 +83,7 @@ def describe_threshold(th: Threshold) -> str:
 
 
 def _describe_error(err: ErrorCondition) -> str:
+    """An error condition in words, e.g. ``|force| > 50 (world)``."""
     if err.kind == "force_exceeded":
         return f"|{err.axis}| > {err.limit:g} ({err.frame})"
     if err.kind == "stuck":

@@ -26,7 +26,15 @@ from mpic_drake.task.schema import (
     THRESHOLD_FRAMES,
     THRESHOLD_SIGNALS,
     WRENCH_AXES,
+    CartesianBox,
+    Conditions,
+    Constraints,
+    ControlStrategy,
+    ErrorCondition,
+    Objective,
+    Reaction,
     Task,
+    Threshold,
 )
 from mpic_drake.task.to_spec import AxisMap, mp_to_spec, resolve_strategy
 
@@ -131,140 +139,180 @@ def validate_task(task: Task, source: str = "<task>") -> Task:
                 ck.fail(f"{mpath}.name", f"the name is already used by {names[mp.name]}",
                         mp.name)
             names[mp.name] = mpath
-            # Spans tile [0, 1], eq. (12).
-            if len(mp.span) != 2:
-                ck.fail(f"{mpath}.span", "must be [start, end]", mp.span)
-            start, end = mp.span
-            ck.number(f"{mpath}.span[0]", start)
-            ck.number(f"{mpath}.span[1]", end)
-            if not start < end:
-                ck.fail(f"{mpath}.span", "is empty: start must be below end", mp.span)
-            if abs(start - previous_end) > SPAN_TOLERANCE:
-                if previous_path is None:
-                    ck.fail(f"{mpath}.span[0]", "the first MP must start at s = 0", start)
-                kind = "overlaps" if start < previous_end else "leaves a gap after"
-                ck.fail(f"{mpath}.span[0]",
-                        f"{kind} the span of {previous_path} which ends at {previous_end}", start)
-            previous_end, previous_path = end, mpath
+            _validate_span(ck, mp.span, mpath, previous_end, previous_path)
+            previous_end, previous_path = mp.span[1], mpath
             _validate_mp(ck, mp, mpath, axes)
     if abs(previous_end - 1.0) > SPAN_TOLERANCE:
         ck.fail(f"{previous_path}.span[1]", "the last MP must end at s = 1", previous_end)
     return task
 
 
+def _validate_span(ck: _Checker, span: list[float], path: str, previous_end: float,
+                   previous_path: str | None) -> None:
+    """The MP's span is non-empty and starts where the previous MP's ends (eq. (12))."""
+    if len(span) != 2:
+        ck.fail(f"{path}.span", "must be [start, end]", span)
+    start, end = span
+    ck.number(f"{path}.span[0]", start)
+    ck.number(f"{path}.span[1]", end)
+    if not start < end:
+        ck.fail(f"{path}.span", "is empty: start must be below end", span)
+    if abs(start - previous_end) > SPAN_TOLERANCE:
+        if previous_path is None:
+            ck.fail(f"{path}.span[0]", "the first MP must start at s = 0", start)
+        kind = "overlaps" if start < previous_end else "leaves a gap after"
+        ck.fail(f"{path}.span[0]",
+                f"{kind} the span of {previous_path} which ends at {previous_end}", start)
+
+
 def _validate_mp(ck: _Checker, mp: MP, path: str, axes: AxisMap) -> None:
-    o = mp.objective
-    op = f"{path}.objective"
+    """The parts ``(P, Q, B, C)`` of one MP (eq. (3)), in that order."""
+    _validate_objective(ck, mp.objective, f"{path}.objective")
+    _validate_strategy(ck, mp.strategy, mp.objective, f"{path}.strategy", axes)
+    _validate_constraints(ck, mp.constraints, f"{path}.constraints")
+    _validate_resolved_bounds(ck, mp, path, axes)
+    _validate_conditions(ck, mp.conditions, mp.objective, f"{path}.conditions")
+
+
+def _validate_objective(ck: _Checker, o: Objective, path: str) -> None:
+    """P: a segment or a known generated path, and at least one objective tracked."""
     if o.segment is not None and o.segment < 0:
-        ck.fail(f"{op}.segment", "must be >= 0", o.segment)
-    ck.choice(f"{op}.generated", o.generated, GENERATED_PATHS)
-    ck.number(f"{op}.lift_m", o.lift_m, low=0.0, strict=True)
+        ck.fail(f"{path}.segment", "must be >= 0", o.segment)
+    ck.choice(f"{path}.generated", o.generated, GENERATED_PATHS)
+    ck.number(f"{path}.lift_m", o.lift_m, low=0.0, strict=True)
     if not (o.joint or o.pose or o.wrench):
-        ck.fail(op, "tracks nothing: set joint, pose or wrench", dataclasses.asdict(o))
+        ck.fail(path, "tracks nothing: set joint, pose or wrench", dataclasses.asdict(o))
     if o.segment is None and o.wrench:
-        ck.fail(f"{op}.wrench", "a generated path (segment: null) has no wrench objective",
+        ck.fail(f"{path}.wrench", "a generated path (segment: null) has no wrench objective",
                 o.wrench)
 
-    s = mp.strategy
-    qp = f"{path}.strategy"
-    ck.choice(f"{qp}.preset", s.preset, tuple(PRESETS))
-    ck.choice(f"{qp}.frame", s.frame, FRAMES)
+
+def _validate_strategy(ck: _Checker, s: ControlStrategy, o: Objective, path: str,
+                       axes: AxisMap) -> None:
+    """Q: a known preset and frame, non-negative weights, and weights only on the objectives
+    the MP tracks (checked on the resolved, world-aligned numbers)."""
+    ck.choice(f"{path}.preset", s.preset, tuple(PRESETS))
+    ck.choice(f"{path}.frame", s.frame, FRAMES)
     for name, n in (("Q_q", NQ), ("Q_p", 6), ("Q_F", 6), ("R", NQ)):
-        ck.vector(f"{qp}.{name}", getattr(s, name), n, low=0.0)
-    ck.vector(f"{qp}.K_e", s.K_e, 6, low=0.0, strict=True)
+        ck.vector(f"{path}.{name}", getattr(s, name), n, low=0.0)
+    ck.vector(f"{path}.K_e", s.K_e, 6, low=0.0, strict=True)
     for name in ("Q_s", "Q_sdot", "R_s", "sdot_ref"):
-        ck.number(f"{qp}.{name}", getattr(s, name), low=0.0)
+        ck.number(f"{path}.{name}", getattr(s, name), low=0.0)
     if s.force_axes is not None:
-        ck.axes(f"{qp}.force_axes", s.force_axes, WRENCH_AXES)
+        ck.axes(f"{path}.force_axes", s.force_axes, WRENCH_AXES)
     q = resolve_strategy(s, axes)
     if np.any(q["Q_q"] > 0) and not o.joint:
-        ck.fail(f"{qp}.Q_q", "weights a joint objective the MP does not track "
+        ck.fail(f"{path}.Q_q", "weights a joint objective the MP does not track "
                 "(objective.joint is false)", q["Q_q"].tolist())
     if np.any(q["Q_p"] > 0) and not o.pose:
-        ck.fail(f"{qp}.Q_p", "weights a pose objective the MP does not track "
+        ck.fail(f"{path}.Q_p", "weights a pose objective the MP does not track "
                 "(objective.pose is false)", q["Q_p"].tolist())
     if (np.any(q["Q_F"] > 0) or np.any(q["force_axes"])) and not o.wrench:
-        ck.fail(f"{qp}.Q_F", "force control needs a wrench objective "
+        ck.fail(f"{path}.Q_F", "force control needs a wrench objective "
                 "(objective.wrench is false)", q["Q_F"].tolist())
 
-    c = mp.constraints
-    bp = f"{path}.constraints"
+
+def _validate_constraints(ck: _Checker, c: Constraints, path: str) -> None:
+    """B, field by field: lengths, signs, frames, and non-empty joint and Cartesian boxes."""
     for name in ("q_min", "q_max"):
-        ck.vector(f"{bp}.{name}", getattr(c, name), NQ)
+        ck.vector(f"{path}.{name}", getattr(c, name), NQ)
     q_min = panda_params.Q_MIN if c.q_min is None else np.asarray(c.q_min)
     q_max = panda_params.Q_MAX if c.q_max is None else np.asarray(c.q_max)
     for i in range(NQ):
         if not q_min[i] < q_max[i]:
-            ck.fail(f"{bp}.q_max[{i}]", f"must be above q_min[{i}] = {q_min[i]}", q_max[i])
+            ck.fail(f"{path}.q_max[{i}]", f"must be above q_min[{i}] = {q_min[i]}",
+                    float(q_max[i]))
     for b, box in enumerate(c.boxes):
-        xp = f"{bp}.boxes[{b}]"
-        ck.choice(f"{xp}.frame", box.frame, BOX_FRAMES)
-        ck.vector(f"{xp}.lower", box.lower, 3, finite=False)
-        ck.vector(f"{xp}.upper", box.upper, 3, finite=False)
-        for i in range(3):
-            if not box.lower[i] < box.upper[i]:
-                ck.fail(f"{xp}.upper[{i}]", f"must be above lower[{i}] = {box.lower[i]}",
-                        box.upper[i])
-    ck.vector(f"{bp}.F_max", c.F_max, 6, low=0.0, strict=True, finite=False)
-    ck.choice(f"{bp}.force_frame", c.force_frame, FRAMES)
-    ck.number(f"{bp}.tcp_speed_max", c.tcp_speed_max, low=0.0, strict=True, finite=False)
-    ck.number(f"{bp}.sdot_min", c.sdot_min, low=0.0)
-    ck.number(f"{bp}.sdot_max", c.sdot_max, low=0.0, strict=True)
-    ck.vector(f"{bp}.qdot_d_max", c.qdot_d_max, NQ, low=0.0, strict=True)
-    ck.number(f"{bp}.sddot_max", c.sddot_max, low=0.0, strict=True)
+        _validate_box(ck, box, f"{path}.boxes[{b}]")
+    ck.vector(f"{path}.F_max", c.F_max, 6, low=0.0, strict=True, finite=False)
+    ck.choice(f"{path}.force_frame", c.force_frame, FRAMES)
+    ck.number(f"{path}.tcp_speed_max", c.tcp_speed_max, low=0.0, strict=True, finite=False)
+    ck.number(f"{path}.sdot_min", c.sdot_min, low=0.0)
+    ck.number(f"{path}.sdot_max", c.sdot_max, low=0.0, strict=True)
+    ck.vector(f"{path}.qdot_d_max", c.qdot_d_max, NQ, low=0.0, strict=True)
+    ck.number(f"{path}.sddot_max", c.sddot_max, low=0.0, strict=True)
+
+
+def _validate_box(ck: _Checker, box: CartesianBox, path: str) -> None:
+    """One Cartesian box: a known frame, 3 bounds each, lower below upper."""
+    ck.choice(f"{path}.frame", box.frame, BOX_FRAMES)
+    ck.vector(f"{path}.lower", box.lower, 3, finite=False)
+    ck.vector(f"{path}.upper", box.upper, 3, finite=False)
+    for i in range(3):
+        if not box.lower[i] < box.upper[i]:
+            ck.fail(f"{path}.upper[{i}]", f"must be above lower[{i}] = {box.lower[i]}",
+                    box.upper[i])
+
+
+def _validate_resolved_bounds(ck: _Checker, mp: MP, path: str, axes: AxisMap) -> None:
+    """Q and B together, on the MP's :class:`MpSpec` (MPC defaults filled in): the path speed
+    bounds hold the nominal speed, the boxes on each frame intersect."""
     spec = mp_to_spec(mp, axes)
+    bp = f"{path}.constraints"
     if spec.sdot_min > spec.sdot_max:
         ck.fail(f"{bp}.sdot_min", f"must not exceed sdot_max = {spec.sdot_max}", spec.sdot_min)
     if not spec.sdot_min <= spec.sdot_ref <= spec.sdot_max:
-        ck.fail(f"{qp}.sdot_ref", f"must lie in [sdot_min, sdot_max] = [{spec.sdot_min}, "
-                f"{spec.sdot_max}]", spec.sdot_ref)
+        ck.fail(f"{path}.strategy.sdot_ref", f"must lie in [sdot_min, sdot_max] = "
+                f"[{spec.sdot_min}, {spec.sdot_max}]", spec.sdot_ref)
     for frame in BOX_FRAMES:
         lo, hi = getattr(spec, f"{frame}_lower"), getattr(spec, f"{frame}_upper")
         if np.any(lo >= hi):
             ck.fail(f"{bp}.boxes", f"the boxes on '{frame}' do not intersect",
                     [lo.tolist(), hi.tolist()])
 
-    cond = mp.conditions
-    cp = f"{path}.conditions"
+
+def _validate_conditions(ck: _Checker, cond: Conditions, o: Objective, path: str) -> None:
+    """C: the thresholds, the duration, the error conditions and their reactions."""
     for t, th in enumerate(cond.thresholds):
-        tp = f"{cp}.thresholds[{t}]"
-        ck.choice(f"{tp}.signal", th.signal, THRESHOLD_SIGNALS)
-        ck.choice(f"{tp}.axis", th.axis,
-                  WRENCH_AXES if th.signal == "wrench" else POSITION_AXES)
-        ck.choice(f"{tp}.frame", th.frame, THRESHOLD_FRAMES)
-        if th.frame == "goal" and th.signal != "position":
-            ck.fail(f"{tp}.frame", "'goal' is for position thresholds only (a wrench threshold "
-                    "is stated in world or tool)", th.frame)
-        if th.frame == "goal" and not o.pose:
-            ck.fail(f"{tp}.frame", "'goal' needs the MP's pose objective, whose end is the goal "
-                    "(objective.pose is false)", th.frame)
-        if th.greater is None and th.smaller is None:
-            ck.fail(tp, "needs 'greater' or 'smaller'", dataclasses.asdict(th))
-        ck.number(f"{tp}.dwell_s", th.dwell_s, low=0.0)
-        ck.number(f"{tp}.greater", th.greater)
-        ck.number(f"{tp}.smaller", th.smaller)
-        if th.greater is not None and th.smaller is not None and th.greater >= th.smaller:
-            ck.fail(f"{tp}.smaller", f"the band is empty: must be above greater = {th.greater}",
-                    th.smaller)
-    ck.number(f"{cp}.duration_s", cond.duration_s, low=0.0, strict=True)
+        _validate_threshold(ck, th, o, f"{path}.thresholds[{t}]")
+    ck.number(f"{path}.duration_s", cond.duration_s, low=0.0, strict=True)
     for e, err in enumerate(cond.errors):
-        ep = f"{cp}.errors[{e}]"
-        ck.choice(f"{ep}.kind", err.kind, ERROR_KINDS)
-        if err.kind != "missed":
-            ck.number(f"{ep}.limit", err.limit, low=0.0, strict=True)
-        if err.kind == "missed" and not cond.thresholds:
-            ck.fail(f"{ep}.kind", "'missed' needs at least one threshold in "
-                    "conditions.thresholds", err.kind)
-        ck.choice(f"{ep}.axis", err.axis, FORCE_LIMIT_AXES)
-        ck.choice(f"{ep}.frame", err.frame, FRAMES)
-        ck.number(f"{ep}.min_progress", err.min_progress, low=0.0, strict=True)
-        r, rp = err.reaction, f"{ep}.reaction"
-        ck.choice(f"{rp}.kind", r.kind, REACTION_KINDS)
-        for name in ("distance", "speed", "duration_s", "timeout_s", "spiral_radius",
-                     "spiral_pitch", "spiral_force", "spiral_depth"):
-            ck.number(f"{rp}.{name}", getattr(r, name), low=0.0, strict=True)
-        if r.max_retries < 0:
-            ck.fail(f"{rp}.max_retries", "must be >= 0", r.max_retries)
-        if r.kind == "spiral" and r.spiral_pitch > r.spiral_radius:
-            ck.fail(f"{rp}.spiral_pitch", f"must not exceed spiral_radius = {r.spiral_radius}",
-                    r.spiral_pitch)
+        _validate_error(ck, err, cond, f"{path}.errors[{e}]")
+
+
+def _validate_threshold(ck: _Checker, th: Threshold, o: Objective, path: str) -> None:
+    """One threshold: signal, axis and frame known and consistent, a non-empty band."""
+    ck.choice(f"{path}.signal", th.signal, THRESHOLD_SIGNALS)
+    ck.choice(f"{path}.axis", th.axis, WRENCH_AXES if th.signal == "wrench" else POSITION_AXES)
+    ck.choice(f"{path}.frame", th.frame, THRESHOLD_FRAMES)
+    if th.frame == "goal" and th.signal != "position":
+        ck.fail(f"{path}.frame", "'goal' is for position thresholds only (a wrench threshold "
+                "is stated in world or tool)", th.frame)
+    if th.frame == "goal" and not o.pose:
+        ck.fail(f"{path}.frame", "'goal' needs the MP's pose objective, whose end is the goal "
+                "(objective.pose is false)", th.frame)
+    if th.greater is None and th.smaller is None:
+        ck.fail(path, "needs 'greater' or 'smaller'", dataclasses.asdict(th))
+    ck.number(f"{path}.dwell_s", th.dwell_s, low=0.0)
+    ck.number(f"{path}.greater", th.greater)
+    ck.number(f"{path}.smaller", th.smaller)
+    if th.greater is not None and th.smaller is not None and th.greater >= th.smaller:
+        ck.fail(f"{path}.smaller", f"the band is empty: must be above greater = {th.greater}",
+                th.smaller)
+
+
+def _validate_error(ck: _Checker, err: ErrorCondition, cond: Conditions, path: str) -> None:
+    """One error condition: a known kind, axis and frame, a positive limit, its reaction."""
+    ck.choice(f"{path}.kind", err.kind, ERROR_KINDS)
+    if err.kind != "missed":
+        ck.number(f"{path}.limit", err.limit, low=0.0, strict=True)
+    if err.kind == "missed" and not cond.thresholds:
+        ck.fail(f"{path}.kind", "'missed' needs at least one threshold in "
+                "conditions.thresholds", err.kind)
+    ck.choice(f"{path}.axis", err.axis, FORCE_LIMIT_AXES)
+    ck.choice(f"{path}.frame", err.frame, FRAMES)
+    ck.number(f"{path}.min_progress", err.min_progress, low=0.0, strict=True)
+    _validate_reaction(ck, err.reaction, f"{path}.reaction")
+
+
+def _validate_reaction(ck: _Checker, r: Reaction, path: str) -> None:
+    """One reaction: a known kind, positive sizes, a spiral that grows within its radius."""
+    ck.choice(f"{path}.kind", r.kind, REACTION_KINDS)
+    for name in ("distance", "speed", "duration_s", "timeout_s", "spiral_radius",
+                 "spiral_pitch", "spiral_force", "spiral_depth"):
+        ck.number(f"{path}.{name}", getattr(r, name), low=0.0, strict=True)
+    if r.max_retries < 0:
+        ck.fail(f"{path}.max_retries", "must be >= 0", r.max_retries)
+    if r.kind == "spiral" and r.spiral_pitch > r.spiral_radius:
+        ck.fail(f"{path}.spiral_pitch", f"must not exceed spiral_radius = {r.spiral_radius}",
+                r.spiral_pitch)
