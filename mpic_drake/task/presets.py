@@ -40,12 +40,8 @@ PRESETS: dict[str, dict] = {
                             "force_axes": ["fz"], "sdot_ref": 0.05},
     # Snap-fit insertion (paper §III-A, third MP): the hybrid preset with the environment
     # stiffness along the tool's z axis set to the stiffest thing the plug meets, the socket's
-    # hard stop (k_stop = 5e4 N/m, mpic_drake/station/snap_fit.py). The force loop's gain is
-    # inversely proportional to the model's K_e: with the generic 1e4 the MPC underestimates the
-    # stop five times, and once the latch gives the plug chatters on the stop (measured: force
-    # swinging between +5 and -37 N at about 16 Hz, peaks over the 40 N bound). Stated for the
-    # stop, the loop is slower on the latch's soft ramp (about 4e3 N/m), which the path-following
-    # progress absorbs (s waits for the force).
+    # hard stop (k_stop = 5e4 N/m, mpic_drake/station/snap_fit.py): the force loop's gain is
+    # inversely proportional to the model's K_e (why: docs/architecture.md §8.4).
     "snap_insert": {**_COMMON_PRESET, "frame": "tool",
                     "Q_p": [1e5, 1e5, 0.0, 1e4, 1e4, 1e4],
                     "Q_F": [0.0, 0.0, 2e6, 0.0, 0.0, 0.0],

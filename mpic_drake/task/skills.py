@@ -41,8 +41,9 @@ from mpic_drake.task.validation import validate_task
 TASK_DIR = Path(__file__).resolve().parent / "tasks"
 
 # Peak axial insertion forces of the connectors (vendor figures citing IEC 60512-13-1; the
-# snap-fit socket model of the foundation issue uses the same bounds): RJ45 <= 30 N, 3.5 mm
-# audio <= 20 N. Snap MPs bound the force above the peak so the latch can be pushed through.
+# snap-fit socket model, mpic_drake/station/snap_fit.py, uses the same bounds): RJ45 <= 30 N,
+# 3.5 mm audio <= 20 N. Snap MPs bound the force above the peak so the latch can be pushed
+# through.
 CONNECTOR_PEAK_FORCE_N = {"ethernet": 30.0, "audio": 20.0}
 
 
@@ -199,37 +200,24 @@ def snap_insert(span, *, segment: int, connector: str = "ethernet", name: str = 
                 seated_tolerance: float | None = None) -> Skill:
     """Snap-fit insertion in hybrid force/motion control, force along tool z (§III-A).
 
-    Why tracking the demonstrated force alone cannot snap the plug in: the F/T sensor measures
-    the contact force, which while the worker pushes quasi-statically *is* the latch's
-    resistance, so the demonstration's force peak equals the latch's peak; the DMP smooths that
-    peak (RJ45: 22 N measured, about 20 N in F*). Tracking F*(s) the plug stops where the
-    resistance equals F*, just before the latch, and the path-following progress waits there
-    (s creeps at ~1e-3/s). So the MP keeps the paper's strategy (``snap_insert`` preset: the
-    hybrid weights, K_e along z stated for the socket's stop) and adds what a worker does when
-    a connector does not give: an error condition *stuck before the latch* (s advanced by less
-    than 0.006 in ``stuck_s``; nominal progress along the latch's ramp is >= 0.007/s) whose
-    reaction presses through: the sequencer's ``spiral`` reaction with a 0.5 mm wiggle, pressing
-    with 1.1 times the latch's peak (the worker's own push, mpic_drake/teaching/worker_scripts.py),
-    bounded by the MP's ``F_max``. It ends when the plug drops 1.5 mm (the latch gave) and the
-    MP resumes where it stopped; the same press-and-wiggle frees a plug sitting on the socket's
-    rim. Its progress speed (1 / 20 s = 0.05, as the MP's) is what the resumed MP starts
-    with. A TCP speed bound of 30 mm/s brakes the plug's run to the stop once the latch gives
-    (RJ45, measured: impact 65 N without it, 45-47 N with it). Known limit: that impact still
-    exceeds ``F_max`` for a few ms (the PD's stored deflection drives the plug over the free
-    travel behind the latch faster than the 10 ms MPC can brake it).
+    The MP keeps the paper's strategy (``snap_insert`` preset: the hybrid weights, ``K_e``
+    along z stated for the socket's hard stop) and adds what a worker does when a connector
+    does not give. Tracking the demonstrated force alone stalls the plug just before the latch:
+    while the worker pushes quasi-statically the F/T sensor measures the latch's resistance, so
+    the demonstrated force peak equals the latch's peak, and the DMP smooths that peak lower.
+    Hence:
 
-    The speed bound acts on the TCP speed the MPC's model predicts, stored PD deflection
-    included (:mod:`mpic_drake.mpc.sqp`), so the MPC brakes the run to the stop: RJ45 impact
-    30.7 N with 30 mm/s. The 3.5 mm detent gives way at a lower force into a short free travel
-    and needs 15 mm/s (impact 23 N instead of 46 N). ``seated_tolerance`` ends the MP once the
-    plug sits at its stop: the TCP within that distance above the MP's goal height for 50 ms
-    (a ``goal``-frame threshold; the MP's goal is the end of the demonstrated insertion, the
-    plug seated at the stop, so the threshold moves with the workpiece). The rest of the
-    demonstrated reference, recorded while the worker eased off at the stop, would otherwise
-    hold the progress back and fire the press-through against the stop.
+    * an error condition *stuck before the latch* (``s`` advanced by less than 0.006 in
+      ``stuck_s``; nominal progress along the latch's ramp is >= 0.007/s) whose reaction
+      presses through (:func:`_press_through`), bounded by the MP's ``F_max``;
+    * a TCP speed bound (on the speed the MPC's model predicts, stored PD deflection included,
+      :mod:`mpic_drake.mpc.sqp`) that brakes the plug's run to the stop once the latch gives;
+      the impact may still exceed ``F_max`` for a few ms (the PD's stored deflection drives the
+      plug over the free travel behind the latch faster than the 10 ms MPC can brake);
+    * a seated threshold (:func:`_seated`) that ends the MP once the plug sits at its stop.
 
     The force bound sits 10 N above the connector's rated peak (:data:`CONNECTOR_PEAK_FORCE_N`);
-    the error fires at 1.25 times the bound (retreat up).
+    the error fires at 1.25 times it (retreat up). Measured reasons: docs/architecture.md §8.4.
 
     Args:
         span: (start, end) of the global progress.
@@ -255,24 +243,46 @@ def snap_insert(span, *, segment: int, connector: str = "ethernet", name: str = 
     bound = CONNECTOR_PEAK_FORCE_N[connector] + 10.0
     constraints = _tool_force_bound(bound)
     constraints.tcp_speed_max = tcp_speed_max
-    press_through = Reaction(kind="spiral", spiral_force=round(1.1 * latch_peak, 2),
-                             spiral_radius=5e-4, spiral_pitch=2.5e-4, spiral_depth=1.5e-3,
-                             duration_s=20.0, timeout_s=25.0, max_retries=2)
     if seated_tolerance is None:
         seated_tolerance = SNAP_SEATED_TOLERANCE
-    seated = ([] if seated_tolerance == 0 else
-              [Threshold(signal="position", axis="z", frame="goal", smaller=seated_tolerance,
-                         dwell_s=0.05)])
     mp = MP(name=name, span=_span(span),
             objective=Objective(segment=segment, pose=True, wrench=True),
             strategy=ControlStrategy(preset="snap_insert", sdot_ref=sdot_ref),
             constraints=constraints,
-            conditions=Conditions(thresholds=seated, errors=[
+            conditions=Conditions(thresholds=_seated(seated_tolerance), errors=[
                 _retreat_up_above(1.25 * bound),
                 ErrorCondition(kind="stuck", limit=stuck_s, min_progress=0.006,
-                               reaction=press_through),
+                               reaction=_press_through(latch_peak)),
             ]))
     return Skill(name=name, mps=[mp])
+
+
+def _press_through(latch_peak: float) -> Reaction:
+    """A plug stuck before the latch: press through, as a worker does.
+
+    The sequencer's ``spiral`` reaction with a 0.5 mm wiggle, pressing with 1.1 times the
+    latch's peak (the worker's own push, mpic_drake/teaching/worker_scripts.py). It ends when
+    the plug drops 1.5 mm (the latch gave) and the MP resumes where it stopped; the same
+    press-and-wiggle frees a plug sitting on the socket's rim. Its progress speed (1 / 20 s =
+    0.05, as the MP's) is what the resumed MP starts with. Twice at most.
+    """
+    return Reaction(kind="spiral", spiral_force=round(1.1 * latch_peak, 2),
+                    spiral_radius=5e-4, spiral_pitch=2.5e-4, spiral_depth=1.5e-3,
+                    duration_s=20.0, timeout_s=25.0, max_retries=2)
+
+
+def _seated(tolerance: float) -> list[Threshold]:
+    """The plug at its stop: the TCP within ``tolerance`` above the MP's goal height for 50 ms.
+
+    A ``goal``-frame threshold: the MP's goal is the end of the demonstrated insertion, the plug
+    seated at the stop, so the threshold moves with the workpiece. Without it the rest of the
+    demonstrated reference, recorded while the worker eased off at the stop, would hold the
+    progress back and fire the press-through against the stop. No threshold for ``tolerance`` 0.
+    """
+    if tolerance == 0:
+        return []
+    return [Threshold(signal="position", axis="z", frame="goal", smaller=tolerance,
+                      dwell_s=0.05)]
 
 
 def retreat(span, *, name: str = "retreat", distance: float = 0.05,
@@ -301,16 +311,10 @@ def retreat(span, *, name: str = "retreat", distance: float = 0.05,
 # --------------------------------------------------------------------------------------------
 
 
-# Per connector (see snap_insert): the 3.5 mm plug is braked at 15 mm/s. Both plugs count as
-# seated within SNAP_SEATED_TOLERANCE of the demonstrated seated height, the insertion MP's goal.
-# Measured on the default board (demonstrations taught with seed 0): the audio goal's TCP z is
-# 0.02596 m, the plug at its stop 14 mm below the board's top (z = 0.04 m;
-# mpic_drake.station.snap_fit.AUDIO_PROFILE) pressed 0.04 mm into it, so its threshold sits at
-# z = 0.02646 m, 13.5 mm below the top; the RJ45 goal's is 0.02394 m, its stop 16 mm below the
-# top. Without the threshold the RJ45 insertion kept force control on the stop for the rest of
-# its reference (s 0.84 -> 1, 2.5 s), where the plug chattered at 12-16 Hz between the stop
-# and the seating friction (+-0.2 mm, f_z +4 / -8 N, f_y +-20 N; force RMSE 2.1 N instead
-# of 1.05 N).
+# Per connector (see snap_insert): the 3.5 mm detent gives way at a lower force into a short
+# free travel, so its plug is braked at 15 mm/s (the RJ45's at snap_insert's 30 mm/s). Both
+# plugs count as seated within SNAP_SEATED_TOLERANCE of the demonstrated seated height, the
+# insertion MP's goal. Measured reasons: docs/architecture.md §8.4.
 _SNAP_SETTINGS = {"ethernet": {}, "audio": {"tcp_speed_max": 0.015}}
 
 
@@ -341,17 +345,14 @@ def snap_assembly_task(connector: str = "ethernet") -> Task:
 
 
 # Peg-in-hole tuning (paper §III-B on the station's board, docs/architecture.md §6), see
-# peg_in_hole_task. The slide's goal (the end of its demonstrated reference) is the peg just
-# dropped into the hole: the worker stops sliding once the peg has dropped 3 mm (the teacher's
-# guard, mpic_drake/teaching/worker_scripts.py). Measured on the default board (demonstration
-# taught with seed 0): goal TCP z = 0.03659 m, 3.4 mm below the board's top (z = 0.04 m, the entrance).
-PEG_SLIDE_GOAL_DEPTH = 0.0034  # the slide's goal below the hole's entrance (m)
-# The TCP this far below the entrance: the peg has dropped in (m). 1 mm was too deep: a peg
-# tilted by the slide's drag (the elbow turned down under a bound, measured) caught the hole's
-# far wall 0.8 mm in and 1 mm short of the centre, was pushed on at -22 N and never dropped 1 mm;
-# from 0.5 mm the insertion takes over and the hole's walls guide the peg (soft lateral weights).
+# peg_in_hole_task; the measured reasons: docs/architecture.md §8.4. The slide's goal (the end
+# of its demonstrated reference) is the peg just dropped into the hole: the worker stops sliding
+# once the peg has dropped 3 mm (the teacher's guard, mpic_drake/teaching/worker_scripts.py).
+PEG_SLIDE_GOAL_DEPTH = 0.0034  # the slide's goal below the hole's entrance (m), demonstrated
+# The TCP this far below the entrance: the peg has dropped in (m); from there the insertion
+# takes over and the hole's walls guide the peg (soft lateral weights).
 PEG_DROP_DEPTH = 0.0005
-PEG_BOARD_STIFFNESS = 5e4  # N/m, the station's smoothed board contact (station.py)
+PEG_BOARD_STIFFNESS = 5e4  # N/m, the board's point contact stiffness (models/sdf_writer.py)
 PEG_PROGRESS_WEIGHT = 1e3  # Q_sdot of the approach and the slide
 PEG_INSERT_LATERAL_WEIGHT = 1e4  # Q_p on x, y while the hole guides the peg
 
@@ -361,24 +362,22 @@ def peg_in_hole_task(elbow_z_max: float | None = None) -> Task:
     approach and contact (Cartesian motion), [0.5, 0.7] hybrid slide towards the hole with the
     force along tool z, [0.7, 1] insertion as Cartesian motion.
 
-    Tuned against the closed loop on the station (the figures are in the shipped task file):
+    Tuned against the closed loop on the station (measured reasons: docs/architecture.md §8.4):
 
     * approach and slide insist on progress (``Q_sdot`` = :data:`PEG_PROGRESS_WEIGHT` instead of
-      the preset's 10). Knots of the horizon that reach a force-controlled span see a force
-      error that the prediction removes only later (the slide starts at the demonstrated
-      -7.8 N while the approach touches with -1.8 N), and the demonstrated force falls from
-      -6.6 N to 0 over the last 1 % of the slide (the demonstrator's peg tipped in); with the
-      preset's weight the path speed stalled there (s crept at 5e-4/s: ``stuck``);
-    * the slide's force model uses the board's stiffness (``K_e`` z = 5e4 N/m, the preset's
-      1e4 N/m made the force loop overshoot to -30 N when force control started);
+      the preset's 10): knots of the horizon that reach a force-controlled span see a force
+      error that the prediction removes only later, and the demonstrated force falls to 0 over
+      the last 1 % of the slide (the demonstrator's peg tipped in);
+    * the slide's force model uses the board's stiffness (``K_e`` z =
+      :data:`PEG_BOARD_STIFFNESS`);
     * the slide ends early when the peg has dropped in (TCP :data:`PEG_DROP_DEPTH` below the
       entrance for 20 ms): the insertion's reference then starts over the hole, instead of the
-      slide's reference pulling the peg back against the hole's wall (-31 N). The threshold is
-      stated relative to the slide's goal (``frame: goal``), the demonstrated peg dropped
+      slide's reference pulling the peg back against the hole's wall. The threshold is stated
+      relative to the slide's goal (``frame: goal``), the demonstrated peg dropped
       :data:`PEG_SLIDE_GOAL_DEPTH` into the hole: TCP less than ``PEG_SLIDE_GOAL_DEPTH -
-      PEG_DROP_DEPTH`` = 2.9 mm above it, so it moves with the workpiece;
-    * the insertion tracks x, y softly (the hole guides the peg, 0.3 mm clearance; the demonstrated
-      path runs 0.35 mm beside the centre, which stiff tracking pressed into the wall with 36 N).
+      PEG_DROP_DEPTH`` above it, so it moves with the workpiece;
+    * the insertion tracks x, y softly (:data:`PEG_INSERT_LATERAL_WEIGHT`): the hole guides the
+      peg, and stiff tracking of a demonstrated path beside the centre presses it into the wall.
 
     Args:
         elbow_z_max: if given, the paper's elbow constraint ``z_elbow in [0.1, elbow_z_max]``
@@ -410,14 +409,14 @@ def peg_in_hole_task(elbow_z_max: float | None = None) -> Task:
 
 
 def task_path(name: str) -> Path:
-    """The shipped task file of a scenario (``snap_ethernet``, ``snap_audio``, ``peg_in_hole``;
+    """The shipped task file of a showcase (``snap_ethernet``, ``snap_audio``, ``peg_in_hole``;
     dashes are accepted for underscores).
 
     Raises:
-        ValueError: unknown scenario (the message lists the shipped ones).
+        ValueError: unknown task (the message lists the shipped ones).
     """
     path = TASK_DIR / f"{name.replace('-', '_')}.yaml"
     if not path.is_file():
         known = sorted(p.stem for p in TASK_DIR.glob("*.yaml"))
-        raise ValueError(f"unknown scenario {name!r}; shipped: {', '.join(known)}")
+        raise ValueError(f"unknown task {name!r}; shipped: {', '.join(known)}")
     return path

@@ -1,6 +1,7 @@
-# Peg-in-hole (paper §III-B, docs/architecture.md §6): a 12 mm square peg into a 12.6 mm square hole. Check it
-# with `mpic-drake validate`; the same task is mpic_drake.task.skills.peg_in_hole_task() (which also
-# adds the paper's elbow bound z_elbow in [0.1, 0.55] when asked).
+# Peg-in-hole (paper §III-B, docs/architecture.md §6): a 12 mm square peg into a 12.6 mm square
+# hole. Check it with `mpic-drake validate`; the same task is
+# mpic_drake.task.skills.peg_in_hole_task() (which also adds the paper's elbow bound
+# z_elbow in [0.1, 0.55] when asked).
 #
 # MPs over the global progress s (eq. (12)):
 #   [0, 0.2]   move to the start of the demonstration (generated joint path, joint motion)
@@ -10,18 +11,17 @@
 #              ends early when the peg has dropped into the hole
 #   [0.7, 1]   insertion, Cartesian motion along segment 2; a jammed peg triggers a spiral search
 #
-# Tuned in closed loop on the station (default demonstration, seed 0; see peg_in_hole_task):
-# - Q_sdot 1e3 (preset 10) in approach and slide: with 10, knots reaching the force-controlled
-#   slide (demonstrated -7.8 N against -1.8 N at the touch) and the slide's last 1 % (the
-#   demonstrated force falls from -6.6 N to 0 as the demonstrator's peg tipped in) held the
-#   path speed back until the slide was `stuck` at s = 0.69 with the peg 1.7 mm short;
-# - slide K_e z = 5e4 N/m, the board's contact stiffness (the preset's 1e4 overshot to -30 N);
-# - slide ends when the TCP is 0.5 mm below the entrance for 20 ms, stated relative to the
-#   slide's goal (frame: goal), the demonstrated peg dropped 3.4 mm into the hole (measured:
-#   goal z = 0.03659 m, board top z = 0.04): z - goal z < 2.9 mm; it moves with the
-#   workpiece (at 1 mm a peg tilted by the slide's drag caught the far wall 0.8 mm in);
-# - insertion Q_p x, y = 1e4 (preset 1e5): the hole guides the peg (0.3 mm clearance); the
-#   demonstrated path runs 0.35 mm beside the centre and stiff tracking pressed the wall (36 N).
+# Tuned in closed loop on the station (see peg_in_hole_task; the measured reasons are in
+# docs/architecture.md §8.4):
+# - Q_sdot 1e3 (preset 10) in approach and slide: the path speed must not stall where the
+#   horizon reaches into the force-controlled slide, nor over the slide's last 1 %, where the
+#   demonstrated force falls to 0 (the demonstrator's peg tipped in);
+# - slide K_e z = 5e4 N/m, the board's contact stiffness (the preset's 1e4 overshoots);
+# - the slide ends when the TCP is 0.5 mm below the entrance for 20 ms, stated relative to the
+#   slide's goal (frame: goal), the demonstrated peg dropped 3.4 mm into the hole:
+#   z - goal z < 2.9 mm; it moves with the workpiece;
+# - insertion Q_p x, y = 1e4 (preset 1e5): the hole guides the peg (0.3 mm clearance), and
+#   stiff tracking of a demonstrated path beside the centre presses the peg into the wall.
 name: peg_in_hole
 description: Square peg into a square hole after sliding on the board (paper §III-B).
 tool_axes: [x, -y, -z]

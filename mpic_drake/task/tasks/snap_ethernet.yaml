@@ -46,8 +46,7 @@ skills:
       tcp_speed_max: 0.03
     conditions:
       # Seated: the TCP within 0.5 mm of the MP's goal height (frame: goal, world axes), the
-      # demonstrated plug at its stop (measured: goal z = 0.02394 m on the default board, 16 mm
-      # below its top at z = 0.04 m), for 50 ms. Moves with the workpiece (--goal-offset).
+      # demonstrated plug at its stop, for 50 ms. Moves with the workpiece (--goal-offset).
       thresholds:
       - {signal: position, axis: z, frame: goal, smaller: 0.0005, dwell_s: 0.05}
       errors:
