@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pydrake.common.yaml import yaml_load_typed
 
 from mpic_drake.cli import main as cli
 from mpic_drake.task import skills
@@ -78,7 +79,7 @@ def test_shipped_peg_in_hole_has_the_papers_spans_and_strategies():
     assert "spiral" in kinds[3]
 
 
-def test_scenario_path_rejects_an_unknown_name():
+def test_task_path_rejects_an_unknown_name():
     with pytest.raises(ValueError, match="peg_in_hole"):
         skills.task_path("nope")
 
@@ -152,6 +153,25 @@ def test_window_maps_progress_at_below_and_above_every_boundary():
     ("{joint: true, pose: false}", "{joint: 1, pose: false}",
      "skills[0].mps[0].objective.joint", 1),
     ("{segment: 0, pose", "{segment: 0.5, pose", "skills[0].mps[1].objective.segment", 0.5),
+    # wrong types that yaml_load_typed alone would convert or report without a path
+    ("name: t\n", "name: t\ntool_axes: xyz\n", "tool_axes", "xyz"),
+    ("{preset: hybrid_force_motion}", "{preset: hybrid_force_motion, force_axes: fz}",
+     "skills[0].mps[1].strategy.force_axes", "fz"),
+    ("{preset: joint_motion}", '{preset: joint_motion, Q_s: "2.5"}',
+     "skills[0].mps[0].strategy.Q_s", "2.5"),
+    ("{joint: true, pose: false}", '{joint: "true", pose: false}',
+     "skills[0].mps[0].objective.joint", "true"),
+    ("    strategy: {preset: joint_motion}", "    strategy: 3", "skills[0].mps[0].strategy", 3),
+    ("    strategy: {preset: joint_motion}", "    strategy:", "skills[0].mps[0].strategy", None),
+    ("{preset: joint_motion}",
+     "{preset: joint_motion}\n    conditions: {errors: [{kind: stuck, limit: 1.0, "
+     "reaction: {kind: hold, retries: 2}}]}",
+     "skills[0].mps[0].conditions.errors[0].reaction.retries", "retries"),
+    # missing required fields (the dataclasses' defaults are empty)
+    ("name: t\n", "", "name", ""),
+    ("  - name: m0\n    span", "  - span", "skills[0].mps[0].name", ""),
+    # a misspelled required field: the unknown key is named, not the missing MPs
+    ("  mps:\n  - name: m0", "  mpses:\n  - name: m0", "skills[0].mpses", "mpses"),
     # overlapping and gapped spans, tiling of [0, 1]
     ("span: [0.4, 1.0]", "span: [0.3, 1.0]", "skills[0].mps[1].span[0]", 0.3),
     ("span: [0.4, 1.0]", "span: [0.5, 1.0]", "skills[0].mps[1].span[0]", 0.5),
@@ -218,6 +238,31 @@ def test_malformed_files_name_the_field_and_the_value(old, new, path, value):
         assert err.value == value
         assert repr(value) in str(err)
     assert str(err).startswith(f"bad.yaml: {path}: ")
+
+
+@pytest.mark.parametrize("text, path, problem", [
+    ("name: t\n", "skills", "a task needs at least one skill"),
+    ("name: t\nskills:\n- name: a\n", "skills[0].mps", "a skill needs at least one MP"),
+    ("name: t\nskills:\n- mps: []\n", "skills[0].name", "a skill needs a name"),
+    ("name: t\nskills:\n- name: a\n  mps:\n  - {span: [0.0, 1.0]}\n", "skills[0].mps[0].name",
+     "an MP needs a name"),
+])
+def test_missing_required_fields_are_named(text, path, problem):
+    err = _error(text)
+    assert err.path == path and problem in str(err)
+    assert str(err).startswith(f"bad.yaml: {path}: {problem}")
+
+
+def test_the_schema_check_catches_what_yaml_load_typed_converts_silently():
+    """yaml_load_typed alone would load these files (a string as the list of its characters, a
+    quoted number as a number); the task loader rejects them with the field's path."""
+    for old, new, path in (("name: t\n", "name: t\ntool_axes: xyz\n", "tool_axes"),
+                           ("{preset: joint_motion}", '{preset: joint_motion, Q_s: "2.5"}',
+                            "skills[0].mps[0].strategy.Q_s")):
+        text = GOOD.replace(old, new, 1)
+        typed = yaml_load_typed(schema=Task, data=text)
+        assert typed.tool_axes == ["x", "y", "z"] or typed.skills[0].mps[0].strategy.Q_s == 2.5
+        assert _error(text).path == path
 
 
 def test_a_position_threshold_relative_to_the_goal_loads_round_trips_and_is_summarized(tmp_path):
