@@ -1,9 +1,26 @@
 """Rotation maths in one place: unit quaternions ``(w, x, y, z)``, rotation vectors and matrices.
 
-Quaternions follow docs/architecture.md §3 (Hamilton product, ``(w, x, y, z)``). Functions take
-single values or batches along the leading axes where their docstring says so; the batched
-forms serve the MPC's 41 knots and the DMPs' rollout tables, the single forms the teacher and
-the planners.
+Quaternions follow docs/architecture.md §3 (Hamilton product, ``(w, x, y, z)``).
+
+Which function to use:
+
+* Quaternion algebra, batched over the leading axes (the DMPs' rollout tables, the MPC's 41
+  knots): :func:`quat_multiply`, :func:`quat_conjugate`, :func:`quat_to_rotvec` (``2 log q``),
+  :func:`rotvec_to_quat` (``exp(r / 2)``), :func:`so3_left_jacobian_apply`,
+  :func:`make_sign_continuous`, :func:`check_quats`.
+* Matrices, batched ``(K, 3, 3)`` in numpy: :func:`quat_to_rot`, :func:`rot_to_quat`
+  (``w >= 0``), :func:`skew`.
+* Matrices, one at a time: :func:`exp_so3` and :func:`log_so3` (Rodrigues' formula and its
+  inverse, for rotation vectors); through Drake's ``RotationMatrix``: :func:`quat_to_matrix`
+  (normalises the quaternion first), :func:`matrix_to_quat`, and :func:`quat_wxyz`, which first
+  projects the matrix onto SO(3) (for a matrix that may have drifted, e.g. an integrated one)
+  and returns ``w >= 0``.
+
+The numpy and the Drake forms of one conversion agree to rounding but not bitwise
+(:func:`quat_to_rot` and :func:`quat_to_matrix` differ by up to ~1e-15, :func:`rot_to_quat`,
+:func:`quat_wxyz` and :func:`matrix_to_quat` by ~4e-16), so each caller keeps the one its
+published figures were computed with: batched numpy in loops over knots or table rows, Drake
+for single poses.
 """
 
 from __future__ import annotations
@@ -78,6 +95,11 @@ def make_sign_continuous(quats: np.ndarray) -> np.ndarray:
 
 
 def check_quats(q, name: str) -> np.ndarray:
+    """``q`` as (K, 4) unit quaternions (normalised here).
+
+    Raises:
+        ValueError: naming ``name``, for a wrong shape, NaN/inf or a zero quaternion.
+    """
     q = np.asarray(q, dtype=float)
     if q.ndim != 2 or q.shape[1] != 4:
         raise ValueError(f"{name} must have shape (K, 4) (w, x, y, z), got {q.shape}")
@@ -157,7 +179,11 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
 
 
 def log_so3(R: np.ndarray) -> np.ndarray:
-    """Rotation vector of the rotation matrix ``R`` (inverse of :func:`exp_so3`)."""
+    """Rotation vector of the rotation matrix ``R`` (inverse of :func:`exp_so3`).
+
+    The angle is in [0, pi]. Within 1e-4 rad of a half turn the axis is taken from the
+    symmetric part of ``R``, accurate to about ``2 (pi - angle)`` rad.
+    """
     c = np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0)
     th = float(np.arccos(c))
     v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
