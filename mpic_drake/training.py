@@ -85,7 +85,7 @@ def train_task(demo: Demonstration, task, segments: list[DemoSegment],
         The :class:`mpic_drake.dmp.dmp.TaskDmps` (generated MPs hold a placeholder joint DMP at the
         demonstration's first configuration; the run plans their path).
     """
-    from mpic_drake.dmp.dmp import MpDmps, TaskDmps
+    from mpic_drake.dmp import MpDmps, TaskDmps
 
     kw = {}
     if n_basis is not None:

@@ -1,11 +1,12 @@
 """Tests of the DMP library (paper §II-C, eqs. (4)-(6); docs/architecture.md §4.1)."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from mpic_drake.dmp.dmp import Dmp, MpDmps, PoseDmp, QuaternionDmp, TaskDmps
+from mpic_drake.dmp import Dmp, MpDmps, PoseDmp, QuaternionDmp, TaskDmps
 from mpic_drake.so3 import quat_multiply, rotvec_to_quat
 
 
@@ -287,11 +288,94 @@ def test_load_rejects_malformed_files(tmp_path):
     with pytest.raises(ValueError, match="type 'Dmp'"):
         Dmp.load(path)
     s = np.linspace(0.0, 1.0, 50)
-    d = Dmp.fit(s, demo_3d(s), n_basis=10).to_dict()
-    del d["weights"]
-    path.write_text(json.dumps(d))
-    with pytest.raises(ValueError, match="weights"):
-        Dmp.load(path)
+    dmp = Dmp.fit(s, demo_3d(s), n_basis=10)
+    for field in ("weights", "alpha", "n_grid"):
+        d = dmp.to_dict()
+        del d[field]
+        path.write_text(json.dumps(d))
+        with pytest.raises(ValueError, match=f"Dmp record lacks the field '{field}'"):
+            Dmp.load(path)
+    d = dmp.to_dict()
+    d["version"] = 2
+    with pytest.raises(ValueError, match="format version 2"):
+        Dmp.from_dict(d)
+    # a nested record is checked against the field's class
+    quat = QuaternionDmp.fit(s, hemisphere_crossing_demo(s), n_basis=10).to_dict()
+    quat["dmp"] = {**quat["dmp"], "type": "TaskDmps"}
+    with pytest.raises(ValueError, match="expected a record of type 'Dmp', got 'TaskDmps'"):
+        QuaternionDmp.from_dict(quat)
+    with pytest.raises(ValueError, match="QuaternionDmp record lacks the field 'goal'"):
+        QuaternionDmp.from_dict({"type": "QuaternionDmp", "version": 1, "dmp": dmp.to_dict()})
+    # an MP's objectives and name may be absent (None, ""); it still needs one objective
+    mp = MpDmps.from_dict({"type": "MpDmps", "version": 1, "wrench": Dmp.fit(
+        s, force_demo(s), n_basis=10).to_dict()})
+    assert mp.name == "" and mp.joint is None and mp.pose is None and mp.wrench.dim == 6
+    with pytest.raises(ValueError, match="needs at least one of joint, pose, wrench"):
+        MpDmps.from_dict({"type": "MpDmps", "version": 1, "name": "x", "joint": None})
+
+
+def fixture_task():
+    """The task written to tests/data/task_dmps_e9e4f58.json by the code before the DMP package
+    was split (commit e9e4f58): all five record types, nested."""
+    t = np.linspace(0.0, 1.0, 60)
+    mj = min_jerk(t)
+    p = np.stack([0.4 + 0.1 * mj, 0.1 * np.sin(np.pi * t), 0.3 - 0.05 * mj], axis=1)
+    half = 0.25 * mj
+    quat = np.stack([np.cos(half), 0 * t, 0 * t, np.sin(half)], axis=1)
+    wrench = np.zeros((len(t), 6))
+    wrench[:, 2] = -8.0 * np.sin(np.pi * t) ** 2
+    insert = MpDmps.fit_segment(t, p=p, quat=quat, wrench=wrench, n_basis=6, name="insert")
+    move = MpDmps(joint=Dmp.fit(t, np.outer(mj, np.linspace(0.1, 0.7, 7)), n_basis=6),
+                  name="move")
+    return TaskDmps([0.0, 0.4, 1.0], [insert, move])
+
+
+OLD_FILE = Path(__file__).parent / "data" / "task_dmps_e9e4f58.json"
+
+
+def test_a_file_written_by_the_earlier_code_loads_and_saves_unchanged(tmp_path):
+    old = TaskDmps.load(OLD_FILE)
+    assert [m.name for m in old.mps] == ["insert", "move"]
+    old.save(tmp_path / "again.json")
+    assert (tmp_path / "again.json").read_bytes() == OLD_FILE.read_bytes()
+    # and it is the DMPs of that demonstration
+    now = fixture_task()
+    s = np.linspace(0.0, 1.0, 101)
+    a, b = old.mps[0], now.mps[0]
+    for x, y in zip(a.pose.rollout(s), b.pose.rollout(s), strict=True):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.wrench.rollout(s)[0], b.wrench.rollout(s)[0], atol=1e-9)
+    np.testing.assert_allclose(old.mps[1].joint.rollout(s)[0], now.mps[1].joint.rollout(s)[0],
+                               atol=1e-9)
+    assert list(a.wrench.goal_scaled) == list(b.wrench.goal_scaled)
+
+
+def test_save_replaces_a_file_whole_or_not_at_all(tmp_path, monkeypatch):
+    import mpic_drake.files
+
+    s = np.linspace(0.0, 1.0, 50)
+    path = tmp_path / "dmp.json"
+    first = Dmp.fit(s, demo_3d(s), n_basis=10)
+    first.save(path)
+    before = path.read_bytes()
+
+    def crash(fd):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(mpic_drake.files.os, "fsync", crash)
+    with pytest.raises(OSError, match="disk full"):
+        Dmp.fit(s, 2.0 * demo_3d(s), n_basis=10).save(path)
+    assert path.read_bytes() == before  # the old file, intact
+    assert [f.name for f in tmp_path.iterdir()] == ["dmp.json"]  # no temporary file left
+
+
+def test_the_old_import_path_still_works_for_one_release():
+    import mpic_drake.dmp.dmp as old_module
+
+    with pytest.warns(DeprecationWarning, match="import it from mpic_drake.dmp"):
+        assert old_module.TaskDmps is TaskDmps
+    with pytest.raises(AttributeError):
+        old_module.NoSuchDmp  # noqa: B018
 
 
 # ---- absolute floor of the amplitude rule (near-still dimensions) -----------------------------

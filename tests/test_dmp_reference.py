@@ -6,7 +6,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from mpic_drake.dmp.dmp import MpDmps, TaskDmps
+from mpic_drake.dmp import MpDmps, TaskDmps
 from mpic_drake.dmp.reference import DmpPathReference, DmpReference
 from mpic_drake.messages import (
     PORT_GOAL,

@@ -70,7 +70,7 @@ def test_train_fits_every_mp_and_writes_a_runnable_task(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "segments recorded with the demonstration" in text
     assert "segment 1 'insert' [2.000, 3.995] s; pose, wrench" in text
-    from mpic_drake.dmp.dmp import TaskDmps
+    from mpic_drake.dmp import TaskDmps
     from mpic_drake.task.schema import load_task
 
     task = load_task(out / "snap_ethernet.yaml")

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from mpic_drake.dmp.dmp import Dmp, MpDmps, TaskDmps
+from mpic_drake.dmp import Dmp, MpDmps, TaskDmps
 from mpic_drake.dmp.reference import DmpReference
 from mpic_drake.messages import GoalOffset, TabulatedPathReference
 

@@ -1,6 +1,6 @@
 """DmpReference: the task's DMPs as the ``path_reference`` object (docs/architecture.md §2, §4.4).
 
-The system holds the DMPs of every MP of a task (:class:`mpic_drake.dmp.dmp.TaskDmps`) and publishes
+The system holds the DMPs of every MP of a task (:class:`mpic_drake.dmp.task_dmps.TaskDmps`) and publishes
 on the abstract output port ``path_reference`` an immutable :class:`DmpPathReference`: for an array
 of global progress values ``s`` it finds the MP and ``s_loc`` by eq. (12) and interpolates that MP's
 rollout tables (value and slope, slopes divided by the MP's span to be d/ds).
@@ -30,7 +30,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from mpic_drake.dmp.dmp import MpDmps, TaskDmps
+from mpic_drake.dmp.task_dmps import MpDmps, TaskDmps
 from mpic_drake.messages import (
     NQ,
     PORT_GOAL,

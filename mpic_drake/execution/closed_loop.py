@@ -38,7 +38,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource
 
-from mpic_drake.dmp.dmp import Dmp, MpDmps, PoseDmp, QuaternionDmp, TaskDmps
+from mpic_drake.dmp import Dmp, MpDmps, PoseDmp, QuaternionDmp, TaskDmps
 from mpic_drake.dmp.reference import DmpReference
 from mpic_drake.execution.run_log import RunLog, RunLogger, percentile_summary
 from mpic_drake.files import atomic_write
