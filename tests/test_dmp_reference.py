@@ -1,5 +1,5 @@
-"""Tests of the DmpReference LeafSystem and its path_reference object (docs/architecture.md
-§4.4)."""
+"""Tests of the DmpReference LeafSystem and the path_reference objects: the tabulated reference
+and the DmpReference's faster one (docs/architecture.md §4.4)."""
 
 import numpy as np
 import pytest
@@ -8,12 +8,12 @@ from pydrake.systems.framework import DiagramBuilder
 
 from mpic_drake.dmp import MpDmps, TaskDmps
 from mpic_drake.dmp.reference import DmpPathReference, DmpReference
+from mpic_drake.dmp.tabulated import MpTable, TabulatedPathReference
 from mpic_drake.messages import (
     PORT_GOAL,
     PORT_PATH_REFERENCE,
     GoalOffset,
     PathReference,
-    TabulatedPathReference,
     locate,
 )
 
@@ -165,3 +165,47 @@ def test_bad_goal_values_raise(system):
         system.reference_for((0.0, 0.1, 0.0))
     with pytest.raises(ValueError, match="TaskDmps"):
         DmpReference([])
+
+
+# ---- the tabulated reference ----------------------------------------------------------------
+
+LINE_BOUNDARIES = np.array([0.0, 0.2, 0.5, 1.0])
+
+
+def _line_table(p0, p1, grid=101, with_wrench=False):
+    s = np.linspace(0, 1, grid)[:, None]
+    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+    quat = np.tile([1.0, 0, 0, 0], (grid, 1))
+    kw = {}
+    if with_wrench:
+        kw = {"wrench": np.tile([0, 0, -5.0, 0, 0, 0], (grid, 1)), "dwrench": np.zeros((grid, 6))}
+    return MpTable(p=p0 + s * (p1 - p0), dp=np.tile(p1 - p0, (grid, 1)), quat=quat,
+                   omega=np.zeros((grid, 3)), **kw)
+
+
+def test_tabulated_reference_values_and_global_slopes():
+    tables = [_line_table([0, 0, 0], [0.1, 0, 0]),
+              _line_table([0.1, 0, 0], [0.1, 0.3, 0]),
+              _line_table([0.1, 0.3, 0], [0.1, 0.3, -0.05], with_wrench=True)]
+    ref = TabulatedPathReference(LINE_BOUNDARIES, tables)
+    r = ref.evaluate(np.array([0.1, 0.35, 0.75]))
+    np.testing.assert_allclose(r.p[0], [0.05, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(r.p[1], [0.1, 0.15, 0], atol=1e-12)
+    # d/ds = d/ds_loc / span (eq. (12)).
+    np.testing.assert_allclose(r.dp_ds[0], [0.1 / 0.2, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(r.dp_ds[2], [0, 0, -0.05 / 0.5], atol=1e-12)
+    assert r.has_pose.all() and r.has_wrench.tolist() == [False, False, True]
+    assert not r.has_q.any()
+    np.testing.assert_allclose(np.linalg.norm(r.quat, axis=1), 1.0)
+
+
+def test_tabulated_reference_rejects_bad_tables():
+    good = _line_table([0, 0, 0], [1, 0, 0])
+    with pytest.raises(ValueError, match="boundaries"):
+        TabulatedPathReference([0.0, 0.6, 0.5, 1.0], [good, good, good])
+    with pytest.raises(ValueError, match="3 MP tables need 4 boundaries"):
+        TabulatedPathReference([0.0, 1.0], [good, good, good])
+    bad = MpTable(p=np.full((5, 3), np.nan), dp=np.zeros((5, 3)),
+                  quat=np.tile([1.0, 0, 0, 0], (5, 1)), omega=np.zeros((5, 3)))
+    with pytest.raises(ValueError, match="NaN"):
+        TabulatedPathReference([0.0, 1.0], [bad])

@@ -8,7 +8,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from mpic_drake.messages import INF, MpWindow, SolverStatus, TabulatedPathReference
+from mpic_drake.dmp.tabulated import TabulatedPathReference
+from mpic_drake.messages import INF, MpWindow, SolverStatus
 from mpic_drake.mpc.controller import MpicPfController, fixed_reference_loop
 from mpic_drake.mpc.model_plant import ModelPlant, PlaneContact
 from mpic_drake.mpc.problems import hybrid_mp, line_table, single_line, tcp_pose

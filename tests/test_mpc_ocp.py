@@ -5,7 +5,8 @@ inside the horizon (eqs. (9)-(10)) and the RTI closed loop on the MPC's own mode
 import numpy as np
 import pytest
 
-from mpic_drake.messages import MpSpec, MpTable, MpWindow, TabulatedPathReference
+from mpic_drake.dmp.tabulated import MpTable, TabulatedPathReference
+from mpic_drake.messages import MpSpec, MpWindow
 from mpic_drake.mpc.model_plant import ModelStepper
 from mpic_drake.mpc.ocp import (
     IF,

@@ -7,15 +7,14 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
+from mpic_drake.dmp.tabulated import MpTable, TabulatedPathReference
 from mpic_drake.messages import (
     PORT_MP_WINDOW,
     PORT_PATH_REFERENCE,
     PORT_PROGRESS,
     PORT_TASK_STATUS,
     PORT_WRENCH_ESTIMATE,
-    MpTable,
     MpWindow,
-    TabulatedPathReference,
     TaskState,
 )
 from mpic_drake.sequencer.system import PORT_TCP_POSE, Mode, TaskSequencer

@@ -17,7 +17,8 @@ import numpy as np
 
 from mpic_drake.dmp import Dmp, MpDmps, TaskDmps
 from mpic_drake.dmp.reference import DmpReference
-from mpic_drake.messages import GoalOffset, TabulatedPathReference
+from mpic_drake.dmp.tabulated import TabulatedPathReference
+from mpic_drake.messages import GoalOffset
 
 
 def handwriting_demo(rng: np.random.Generator, n: int = 1000, noise: float = 0.003):

@@ -1,9 +1,10 @@
 """DmpReference: the task's DMPs as the ``path_reference`` object (docs/architecture.md §2, §4.4).
 
-The system holds the DMPs of every MP of a task (:class:`mpic_drake.dmp.task_dmps.TaskDmps`) and publishes
-on the abstract output port ``path_reference`` an immutable :class:`DmpPathReference`: for an array
-of global progress values ``s`` it finds the MP and ``s_loc`` by eq. (12) and interpolates that MP's
-rollout tables (value and slope, slopes divided by the MP's span to be d/ds).
+The system holds the DMPs of every MP of a task (:class:`~mpic_drake.dmp.task_dmps.TaskDmps`) and
+publishes on the abstract output port ``path_reference`` an immutable :class:`DmpPathReference`:
+for an array of global progress values ``s`` it finds the MP and ``s_loc`` by eq. (12) and
+interpolates that MP's rollout tables (value and slope, slopes divided by the MP's span to be
+d/ds).
 
 The optional abstract input ``goal`` takes a :class:`mpic_drake.messages.GoalOffset` (or None,
 or nothing connected: the demonstrated goals). A goal offset ``delta`` from MP ``k`` on means the
@@ -30,16 +31,15 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
+from mpic_drake.dmp.tabulated import MpTable, TabulatedPathReference
 from mpic_drake.dmp.task_dmps import MpDmps, TaskDmps
 from mpic_drake.messages import (
     NQ,
     PORT_GOAL,
     PORT_PATH_REFERENCE,
     GoalOffset,
-    MpTable,
     PathReference,
     ReferenceSample,
-    TabulatedPathReference,
 )
 
 # Column layout of the stacked table of DmpPathReference: values, then slopes.

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from mpic_drake.messages import INF, MpSpec, MpTable, MpWindow, TabulatedPathReference
+from mpic_drake.dmp.tabulated import MpTable, TabulatedPathReference
+from mpic_drake.messages import INF, MpSpec, MpWindow
 from mpic_drake.robot.kinematics import PandaKinematics
 from mpic_drake.so3 import rot_to_quat
 

@@ -99,6 +99,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
+from mpic_drake.dmp.tabulated import MpTable, TabulatedPathReference
 from mpic_drake.messages import (
     PORT_MP_WINDOW,
     PORT_PATH_REFERENCE,
@@ -107,10 +108,8 @@ from mpic_drake.messages import (
     PORT_TCP_POSE,
     PORT_WRENCH_ESTIMATE,
     MpSpec,
-    MpTable,
     MpWindow,
     PathReference,
-    TabulatedPathReference,
     TaskState,
     TaskStatus,
 )
