@@ -74,7 +74,7 @@ def main(argv: list[str]) -> int:
     """Runs the benchmark and prints the figures.
 
     Args:
-        argv: command-line options (``--repeats N``, ``--demos N``).
+        argv: command-line options (``--repeats N``, ``--demos N``, ``--n-basis N``).
 
     Returns:
         0.
@@ -84,24 +84,30 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--demos", type=int, default=30, help="handwriting-like demos")
     parser.add_argument("--n-basis", type=int, default=50)
     args = parser.parse_args(argv)
-    rng = np.random.default_rng(0)
+    _bench_fit_and_rollout(args.demos, args.n_basis, args.repeats)
+    _bench_reference(args.repeats)
+    return 0
 
+
+def _bench_fit_and_rollout(demos: int, n_basis: int, repeats: int) -> None:
+    """Prints fit, rollout and reproduction figures of ``demos`` handwriting-like demos."""
+    rng = np.random.default_rng(0)
     fit_ms, roll_ms, eval_us, rmse = [], [], [], []
     s40 = np.linspace(0.0, 1.0, 40)
-    for _ in range(args.demos):
+    for _ in range(demos):
         s, y, y_clean = handwriting_demo(rng)
-        dmp = Dmp.fit(s, y, n_basis=args.n_basis)
-        fit_ms.append(1e3 * _median_time(lambda s=s, y=y: Dmp.fit(s, y, n_basis=args.n_basis),
-                                         max(5, args.repeats // 10)))
+        dmp = Dmp.fit(s, y, n_basis=n_basis)
+        fit_ms.append(1e3 * _median_time(lambda s=s, y=y: Dmp.fit(s, y, n_basis=n_basis),
+                                         max(5, repeats // 10)))
         goal = dmp.goal + 1.0
         roll_ms.append(1e3 * _median_time(lambda d=dmp, g=goal: d.with_goal(g).table(),
-                                          max(5, args.repeats // 10)))
+                                          max(5, repeats // 10)))
         dmp.table()
-        eval_us.append(1e6 * _median_time(lambda d=dmp: d.rollout(s40), args.repeats))
+        eval_us.append(1e6 * _median_time(lambda d=dmp: d.rollout(s40), repeats))
         err = dmp.rollout(s)[0] - y_clean
         rmse.append(np.sqrt(np.mean(np.sum(err**2, axis=1))) / np.max(np.ptp(y_clean, axis=0)))
-    print(f"DMP, 2-D handwriting-like demos ({args.demos} shapes, 1000 irregular noisy samples, "
-          f"{args.n_basis} kernels):")
+    print(f"DMP, 2-D handwriting-like demos ({demos} shapes, 1000 irregular noisy samples, "
+          f"{n_basis} kernels):")
     print(f"  fit                      median {np.median(fit_ms):8.3f} ms")
     print(f"  rollout (new goal)       median {np.median(roll_ms):8.3f} ms  "
           f"({dmp.n_grid}-point table)")
@@ -109,6 +115,9 @@ def main(argv: list[str]) -> int:
     print(f"  reproduction RMSE vs the noise-free shape: median {100 * np.median(rmse):.3f} % "
           f"of range, max {100 * np.max(rmse):.3f} %")
 
+
+def _bench_reference(repeats: int) -> None:
+    """Prints the DmpReference figures of the synthetic 7-MP task."""
     t0 = time.perf_counter()
     task = synthetic_task()
     train_s = time.perf_counter() - t0
@@ -123,15 +132,14 @@ def main(argv: list[str]) -> int:
                                 for g in goals])
     system.get_goal_input_port().FixValue(context, goals[0])
     port.Eval(context)
-    cached_us = 1e6 * _median_time(lambda: port.Eval(context), args.repeats)
+    cached_us = 1e6 * _median_time(lambda: port.Eval(context), repeats)
     print(f"DmpReference, 7-MP task (pose in all, joints in 4, wrench in 3; trained in "
           f"{train_s:.2f} s):")
     print(f"  new goal -> new reference median {build_ms:8.3f} ms")
     print(f"  output Eval, goal unchanged   median {cached_us:8.1f} us (cached, same object)")
     print(f"  evaluate 41 s values          median "
-          f"{1e6 * _median_time(lambda: ref.evaluate(s41), args.repeats):8.1f} us "
+          f"{1e6 * _median_time(lambda: ref.evaluate(s41), repeats):8.1f} us "
           f"(DmpPathReference)")
     print(f"  evaluate 41 s values          median "
-          f"{1e6 * _median_time(lambda: base.evaluate(s41), args.repeats):8.1f} us "
+          f"{1e6 * _median_time(lambda: base.evaluate(s41), repeats):8.1f} us "
           f"(TabulatedPathReference, for comparison)")
-    return 0
