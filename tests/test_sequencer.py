@@ -1,8 +1,6 @@
 """Tests of the TaskSequencer LeafSystem: transitions on progress, early transitions, error
 conditions and every reaction kind, driven through FixValue inputs and Simulator.AdvanceTo."""
 
-import copy
-
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
@@ -12,13 +10,14 @@ from mpic_drake.messages import (
     PORT_PATH_REFERENCE,
     PORT_PROGRESS,
     PORT_TASK_STATUS,
+    PORT_TCP_POSE,
     PORT_WRENCH_ESTIMATE,
     MpTable,
     MpWindow,
     TabulatedPathReference,
     TaskState,
 )
-from mpic_drake.sequencer.system import PORT_TCP_POSE, Mode, TaskSequencer
+from mpic_drake.sequencer.system import TaskSequencer
 from mpic_drake.task import skills
 from mpic_drake.task.schema import (
     MP,
@@ -33,7 +32,8 @@ from mpic_drake.task.schema import (
 )
 
 POSE = np.array([0.5, 0.1, 0.2, 0.0, 1.0, 0.0, 0.0])  # tool pointing down
-PRESS = np.array([0.0, 0.0, -5.0, 0.0, 0.0, 0.0])  # pressing down on the board (docs/architecture.md §3)
+# Pressing down on the board (docs/architecture.md §3).
+PRESS = np.array([0.0, 0.0, -5.0, 0.0, 0.0, 0.0])
 
 
 def line_reference(boundaries, starts, ends, grid: int = 11) -> TabulatedPathReference:
@@ -55,11 +55,12 @@ def board_reference(task: Task) -> TabulatedPathReference:
 
 
 class Rig:
-    """A TaskSequencer in a Simulator with fixed inputs."""
+    """A TaskSequencer in a Simulator with fixed inputs (``seq``: a Context of that one)."""
 
-    def __init__(self, task: Task, connect_pose: bool = True, reference="board"):
-        self.seq = TaskSequencer(task)
-        self.sim = Simulator(self.seq)
+    def __init__(self, task: Task, connect_pose: bool = True, reference="board",
+                 seq: TaskSequencer | None = None):
+        self.seq = seq or TaskSequencer(task)
+        self.sim = Simulator(self.seq, self.seq.CreateDefaultContext())
         self.ctx = self.sim.get_mutable_context()
         self.connect_pose = connect_pose
         self.set(s=0.0, wrench=np.zeros(6), pose=POSE,
@@ -148,7 +149,8 @@ def test_window_object_is_republished_only_on_change():
     a = rig.window
     rig.run(s=0.1)
     assert rig.window is a
-    assert copy.deepcopy(rig.state).window is a
+    # A copy of the Context (Drake deep-copies the state) publishes the same object.
+    assert rig.seq.get_mp_window_output_port().Eval(rig.ctx.Clone()) is a
     rig.run(s=0.25)
     assert rig.window is not a and rig.window.active == 1
 
@@ -231,7 +233,7 @@ def test_goal_threshold_follows_a_moved_reference():
     assert rig.window.active == 1
 
 
-def test_goals_are_evaluated_once_per_reference_object():
+def test_goals_are_evaluated_once_per_reference_object_and_context():
     class Counting(TabulatedPathReference):
         calls = 0
 
@@ -247,6 +249,10 @@ def test_goals_are_evaluated_once_per_reference_object():
     assert rig.window.active == 0 and Counting.calls == 1
     rig.run(s=0.2, reference=Counting(base.boundaries, base.tables))  # a new (moved) object
     assert Counting.calls == 2
+    # The goals are kept in the Context: a new Context evaluates its reference again.
+    again = Rig(_goal_task(), reference=counting, seq=rig.seq)
+    again.run(s=0.1, pose=_at_z(0.2))
+    assert Counting.calls == 3
 
 
 def test_a_goal_threshold_names_the_missing_reference_input():
@@ -341,7 +347,7 @@ def test_retreat_path_runs_backwards_then_restarts_the_mp():
     rig.run(s=0.6)
     rig.run(0.15, s=0.6)
     w = rig.window
-    assert rig.state.mode == Mode.REACTION and w.epoch == 1 and w.s_reset is None
+    assert rig.status.reaction == "retreat_path" and w.epoch == 1 and w.s_reset is None
     assert w.reference is None  # back along the task's own path
     for spec in w.mps:
         assert spec.sdot_ref == -0.2 and spec.sdot_min < 0 and spec.sdot_max == 0
@@ -354,7 +360,7 @@ def test_retreat_path_runs_backwards_then_restarts_the_mp():
     assert rig.window is w
     rig.run(s=0.5)
     w2 = rig.window
-    assert rig.state.mode == Mode.NOMINAL and w2.epoch == 2 and w2.s_reset == 0.5
+    assert rig.status.reaction == "" and w2.epoch == 2 and w2.s_reset == 0.5
     assert w2.mps[1].force_axes[2] and w2.mps[1].sdot_ref > 0
     assert rig.status.state == TaskState.RUNNING and "MP restarts" in rig.status.reason
 
@@ -367,7 +373,7 @@ def test_retreat_up_lifts_from_the_current_pose_then_holds():
     rig.run(s=0.7, wrench=[0, 0, -25.0, 0, 0, 0])
     rig.run(s=0.7)  # the force stays high until the robot lifts: the retreat goes on
     w = rig.window
-    assert rig.state.mode == Mode.REACTION and w.epoch == 1 and w.s_reset == 0.0
+    assert rig.status.reaction == "retreat_up" and w.epoch == 1 and w.s_reset == 0.0
     assert isinstance(w.reference, TabulatedPathReference)
     assert w.num_mps == 1 and w.boundaries.tolist() == [0.0, 1.0]
     ref = w.reference.evaluate(np.array([0.0, 0.5, 1.0]))
@@ -392,7 +398,7 @@ def test_spiral_search_resumes_the_mp_when_the_tcp_drops():
     rig.run(s=0.8)
     rig.run(0.15, s=0.8)
     w = rig.window
-    assert rig.state.mode == Mode.REACTION and w.s_reset == 0.0 and w.epoch == 1
+    assert rig.status.reaction == "spiral" and w.s_reset == 0.0 and w.epoch == 1
     ref = w.reference.evaluate(np.linspace(0.0, 1.0, 201))
     radius = np.linalg.norm(ref.p[:, :2] - POSE[:2], axis=1)
     assert radius[0] == pytest.approx(0.0, abs=1e-12)
@@ -409,10 +415,10 @@ def test_spiral_search_resumes_the_mp_when_the_tcp_drops():
         0.5 * (fine.dp_ds[1:] + fine.dp_ds[:-1]) * np.diff(s)[:, None], axis=0)])
     np.testing.assert_allclose(integral, fine.p - POSE[:3], atol=1e-4)
     rig.run(s=0.3, pose=POSE - [0, 0, 0.001, 0, 0, 0, 0])
-    assert rig.state.mode == Mode.REACTION
+    assert rig.status.reaction == "spiral"
     rig.run(s=0.35, pose=POSE - [0, 0, 0.0025, 0, 0, 0, 0])
     w2 = rig.window
-    assert rig.state.mode == Mode.NOMINAL and w2.reference is None
+    assert rig.status.reaction == "" and w2.reference is None
     assert w2.active == 1 and w2.s_reset == pytest.approx(0.8) and w2.epoch == 2
     assert "found" in rig.status.reason
 
@@ -421,9 +427,9 @@ def test_spiral_without_success_fails_the_task():
     task = _task([_mp("insert", (0.0, 1.0), errors=[_error("stuck", 0.1, "spiral")])])
     rig = Rig(task)
     rig.run(0.15, s=0.5)
-    assert rig.state.mode == Mode.REACTION
+    assert rig.status.reaction == "spiral"
     rig.run(s=1.0)  # not yet acknowledged: the MPC has not jumped to s_reset = 0
-    assert rig.state.mode == Mode.REACTION
+    assert rig.status.reaction == "spiral"
     rig.run(s=0.0)
     rig.run(s=1.0)
     assert rig.status.state == TaskState.FAILED and "nothing found" in rig.status.reason
@@ -435,15 +441,15 @@ def test_reaction_timeout_and_force_during_a_spiral_fail_the_task():
         _error("stuck", 0.1, "retreat_up", timeout_s=0.2)])])
     rig = Rig(task)
     rig.run(0.15, s=0.5)
-    assert rig.state.mode == Mode.REACTION
+    assert rig.status.reaction == "retreat_up"
     rig.run(s=0.1, wrench=[0, 0, -30.0, 0, 0, 0])  # a retreat is not interrupted by force
-    assert rig.state.mode == Mode.REACTION
+    assert rig.status.reaction == "retreat_up"
     rig.run(0.3, s=0.2)
     assert rig.status.state == TaskState.FAILED and "not finished" in rig.status.reason
     task.mps()[0].conditions.errors[1].reaction.kind = "spiral"
     rig = Rig(task)
     rig.run(0.15, s=0.5)
-    assert rig.state.mode == Mode.REACTION
+    assert rig.status.reaction == "spiral"
     rig.run(s=0.1, wrench=[0, 0, -30.0, 0, 0, 0])
     assert rig.status.state == TaskState.FAILED and "exceeds 20" in rig.status.reason
 
@@ -498,3 +504,59 @@ def test_threshold_met_in_the_step_that_reaches_the_boundary_is_a_plain_transiti
         rig.run(dt=0.2, s=s, wrench=PRESS)
     assert rig.status.state == TaskState.RUNNING, rig.status.reason
     assert rig.window.active == 2
+
+
+def _outputs(rig: Rig) -> tuple:
+    """Everything the two output ports publish (the reaction's reference by its samples)."""
+    st, w = rig.status, rig.window
+    ref = None if w.reference is None else w.reference.evaluate(np.array([0.0, 1.0])).p.tolist()
+    return (rig.ctx.get_time(), st.state, st.active_mp, st.active_mp_name, st.reason, st.time,
+            st.reaction, w.active, w.epoch, w.s_reset, w.hold, ref,
+            [(m.name, m.sdot_ref) for m in w.mps])
+
+
+# Two runs of the goal task with a timeout that lifts the TCP (20 ms steps): A descends to its
+# goal and succeeds; B's workpiece moved 2 cm down, so the goal is not met, the MP times out, the
+# TCP lifts from where it is, and the task fails at the top.
+_GUARDED = _task([_mp("a", (0.0, 0.5), errors=[_error("timeout", 0.15, "retreat_up",
+                                                      distance=0.04, duration_s=1.0)],
+                      thresholds=[Threshold(signal="position", axis="z", frame="goal",
+                                            smaller=0.002)]),
+                  _mp("b", (0.5, 1.0))])
+_SCRIPTS = {
+    "A": (_goal_reference(), [dict(s=0.1, pose=_at_z(0.2)), dict(s=0.2), dict(s=0.3),
+                              dict(s=0.3, pose=_at_z(0.101)), dict(s=0.5), dict(s=0.8),
+                              dict(s=1.0)]),
+    "B": (_goal_reference(dz=-0.02), [dict(s=0.1, pose=_at_z(0.2)), dict(s=0.2),
+                                      dict(s=0.3, pose=_at_z(0.101)), dict(s=0.3), dict(s=0.3),
+                                      dict(s=0.3), dict(s=0.3), dict(s=0.3), dict(s=0.3),
+                                      dict(s=0.0), dict(s=0.5), dict(s=1.0), dict(s=1.0)]),
+}
+
+
+def _run_alone(seq: TaskSequencer, name: str) -> list[tuple]:
+    reference, script = _SCRIPTS[name]
+    rig = Rig(_GUARDED, reference=reference, seq=seq)
+    out = []
+    for inputs in script:
+        rig.run(**inputs)
+        out.append(_outputs(rig))
+    return out
+
+
+def test_two_contexts_of_one_sequencer_advanced_interleaved_match_each_alone():
+    alone = {name: _run_alone(TaskSequencer(_GUARDED), name) for name in _SCRIPTS}
+    assert alone["A"][-1][1] == TaskState.SUCCEEDED and "goal" in alone["A"][3][4]
+    assert alone["B"][-1][1] == TaskState.FAILED and "lifted" in alone["B"][-1][4]
+    seq = TaskSequencer(_GUARDED)
+    rigs = {name: Rig(_GUARDED, reference=_SCRIPTS[name][0], seq=seq) for name in _SCRIPTS}
+    interleaved = {name: [] for name in _SCRIPTS}
+    for k in range(max(len(script) for _, script in _SCRIPTS.values())):
+        for name, rig in rigs.items():
+            script = _SCRIPTS[name][1]
+            if k < len(script):
+                rig.run(**script[k])
+                interleaved[name].append(_outputs(rig))
+    assert interleaved == alone
+    # And a new Context of the sequencer that ran both reproduces a run.
+    assert _run_alone(seq, "B") == alone["B"]

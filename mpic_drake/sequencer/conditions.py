@@ -1,0 +1,231 @@
+"""The conditions C of an MP, compiled for the sequencer: thresholds and error conditions.
+
+A task states its thresholds and error conditions per MP in the MP's frames (tool, world, goal;
+:mod:`mpic_drake.task.schema`); here they become world-axis checks on the wrench estimate and the
+TCP pose (paper §II-E, docs/architecture.md §4.2). Everything here is a pure function of the
+inputs and of values the caller keeps in the Context.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mpic_drake.messages import PORT_PATH_REFERENCE, PORT_TCP_POSE, PathReference
+from mpic_drake.task.schema import (
+    MP,
+    POSITION_AXES,
+    SPAN_TOLERANCE,
+    WRENCH_AXES,
+    ErrorCondition,
+    Threshold,
+    describe_threshold,
+)
+
+#: Slack (s) on a threshold's dwell time, so that a dwell of n update periods is met after n.
+DWELL_SLACK = 1e-9
+
+
+@dataclass(frozen=True)
+class CompiledThreshold:
+    """A threshold as one bounded world component of the wrench or the TCP position.
+
+    Attributes:
+        signal: ``"wrench"`` or ``"position"``.
+        dwell_s: how long (s) it must hold without a break.
+        index: the world component (0..5 of a wrench, 0..2 of a position).
+        sign: the value in the threshold's frame is ``sign`` times the world value.
+        greater, smaller: the bounds (None: no bound).
+        text: the threshold as the task states it (for the status reason).
+        relative: a position relative to the MP's goal (frame ``goal``).
+    """
+
+    signal: str
+    dwell_s: float
+    index: int
+    sign: float
+    greater: float | None
+    smaller: float | None
+    text: str
+    relative: bool = False
+
+    def met(self, wrench: np.ndarray, position: np.ndarray | None,
+            goal: np.ndarray | None = None) -> bool:
+        """Whether the bounds hold.
+
+        Args:
+            wrench: (6,) wrench estimate.
+            position: (3,) TCP position in world (position thresholds).
+            goal: (3,) the MP's goal position in world (``relative`` thresholds).
+        """
+        if self.signal == "wrench":
+            v = self.sign * wrench[self.index]
+        else:
+            v = self.sign * (position[self.index] - (goal[self.index] if self.relative else 0.0))
+        return ((self.greater is None or v > self.greater)
+                and (self.smaller is None or v < self.smaller))
+
+
+def compile_threshold(th: Threshold, axes) -> CompiledThreshold:
+    """``th`` as a world-axis check.
+
+    Args:
+        th: the threshold of the task.
+        axes: the task's tool map (:meth:`~mpic_drake.task.schema.Task.tool_map`).
+    """
+    if th.signal == "wrench":
+        index, sign = axes.axis_to_world(WRENCH_AXES.index(th.axis), th.frame)
+    else:  # a position relative to the MP's goal is along world axes
+        frame = "world" if th.frame == "goal" else th.frame
+        index, sign = axes.axis_to_world(POSITION_AXES.index(th.axis), frame)
+    return CompiledThreshold(th.signal, th.dwell_s, index, sign, th.greater, th.smaller,
+                             describe_threshold(th), relative=th.frame == "goal")
+
+
+def require_pose(pose: np.ndarray | None, what: str) -> np.ndarray:
+    """``pose`` itself; an error naming ``what`` needs it if the input is not connected."""
+    if pose is None:
+        raise ValueError(f"TaskSequencer: {what} needs the '{PORT_TCP_POSE}' input, which "
+                         "is not connected")
+    return pose
+
+
+@dataclass(frozen=True)
+class MpConditions:
+    """The compiled conditions of one MP.
+
+    Attributes:
+        name: the MP's name.
+        thresholds: its thresholds, in the task's order.
+        errors: its error conditions, in the order they fire.
+        min_progress: the smallest ``min_progress`` of its ``stuck`` conditions (None: none).
+        duration_s: its ``duration_s`` (None: none).
+        missed: its first ``missed`` condition (None: none).
+    """
+
+    name: str
+    thresholds: tuple[CompiledThreshold, ...]
+    errors: tuple[ErrorCondition, ...]
+    min_progress: float | None
+    duration_s: float | None
+    missed: ErrorCondition | None
+
+    @classmethod
+    def compile(cls, mp: MP, axes) -> MpConditions:
+        """The conditions of ``mp`` with the task's tool map ``axes``."""
+        errors = tuple(mp.conditions.errors)
+        return cls(
+            name=mp.name,
+            thresholds=tuple(compile_threshold(th, axes) for th in mp.conditions.thresholds),
+            errors=errors,
+            min_progress=min((e.min_progress for e in errors if e.kind == "stuck"),
+                             default=None),
+            duration_s=mp.conditions.duration_s,
+            missed=next((e for e in errors if e.kind == "missed"), None))
+
+    @property
+    def goal_relative(self) -> bool:
+        """Whether a threshold compares the TCP with the MP's goal."""
+        return any(c.relative for c in self.thresholds)
+
+    def met_since(self, previous: tuple[float | None, ...], t: float, wrench: np.ndarray,
+                  pose: np.ndarray | None, goal: np.ndarray | None
+                  ) -> tuple[float | None, ...]:
+        """Per threshold, since when it has been met without a break (None: not met now).
+
+        Args:
+            previous: the same tuple of the last update (``()`` on entering the MP).
+            t: time (s).
+            wrench: (6,) wrench estimate.
+            pose: (7,) TCP pose, or None if the input is not connected.
+            goal: (3,) the MP's goal position (goal-relative thresholds), else None.
+        """
+        previous = previous or (None,) * len(self.thresholds)
+        since = []
+        for c, prev in zip(self.thresholds, previous, strict=True):
+            position = (require_pose(pose, f"the threshold '{c.text}'")[:3]
+                        if c.signal == "position" else None)
+            met = c.met(wrench, position, goal)
+            since.append((t if prev is None else prev) if met else None)
+        return tuple(since)
+
+    def met(self, since: tuple[float | None, ...], t: float) -> list[str]:
+        """The thresholds met for their dwell time at ``t`` (their texts, in order)."""
+        return [c.text for c, m in zip(self.thresholds, since, strict=True)
+                if m is not None and t - m >= c.dwell_s - DWELL_SLACK]
+
+
+def error_fired(err: ErrorCondition, axes, t: float, wrench: np.ndarray, *, entry_time: float,
+                anchor_t: float, anchor_s: float) -> str:
+    """A description if ``err`` fires now, else ''. (``missed`` is checked at the span's end.)
+
+    Args:
+        err: the error condition.
+        axes: the task's tool map.
+        t: time (s).
+        wrench: (6,) wrench estimate.
+        entry_time: when the MP was entered (``timeout``).
+        anchor_t, anchor_s: the last time ``s`` advanced by ``min_progress``, and that ``s``
+            (``stuck``).
+    """
+    if err.kind == "force_exceeded":
+        if err.axis == "force":
+            value = float(np.linalg.norm(wrench[:3]))
+        elif err.axis == "torque":
+            value = float(np.linalg.norm(wrench[3:]))
+        else:
+            index, _ = axes.axis_to_world(WRENCH_AXES.index(err.axis), err.frame)
+            value = abs(float(wrench[index]))
+        if value > err.limit:
+            return f"|{err.axis}| = {value:.2f} exceeds {err.limit:g}"
+    elif err.kind == "stuck":
+        if t - anchor_t > err.limit:
+            return (f"stuck: s advanced < {err.min_progress:g} in {t - anchor_t:.2f} "
+                    f"s at s = {anchor_s:.4f}")
+    elif err.kind == "timeout":
+        if t - entry_time > err.limit:
+            return f"timeout: {t - entry_time:.2f} s in the MP (limit {err.limit:g} s)"
+    return ""
+
+
+def no_reference_error(name: str) -> ValueError:
+    """The error for MP ``name``'s goal-relative threshold when ``path_reference`` is missing."""
+    return ValueError(f"TaskSequencer: MP '{name}' has a threshold relative to its goal, which "
+                      f"needs the '{PORT_PATH_REFERENCE}' input; it is not connected")
+
+
+def mp_goals(reference: PathReference, boundaries: np.ndarray, goal_mps: list[int],
+             names: list[str]) -> dict[int, np.ndarray]:
+    """The goal positions of the MPs ``goal_mps`` (those with a goal-relative threshold).
+
+    The goal of MP ``i`` is the reference's TCP position at the MP's end ``s_{i+1}``, taken
+    just below it: ``locate`` (eq. (12)) gives ``s_{i+1}`` itself to MP ``i + 1``, whose
+    reference may start elsewhere (e.g. after a goal offset that moves MPs from ``i + 1`` on).
+    One vectorised evaluation gives them all.
+
+    Args:
+        reference: the ``path_reference`` input.
+        boundaries: (M + 1,) the task's MP boundaries.
+        goal_mps: the MPs whose goals are wanted.
+        names: the names of all MPs (for the messages).
+
+    Returns:
+        MP index -> (3,) goal position in world.
+
+    Raises:
+        ValueError: the reference's boundaries differ from the task's, or an MP's reference
+            has no pose at its end.
+    """
+    b = np.asarray(reference.boundaries, dtype=float)
+    if b.shape != boundaries.shape or np.max(np.abs(b - boundaries)) > SPAN_TOLERANCE:
+        raise ValueError(f"TaskSequencer: the '{PORT_PATH_REFERENCE}' input has MP "
+                         f"boundaries {b.tolist()}, the task {boundaries.tolist()}")
+    ends = np.nextafter(boundaries[np.array(goal_mps) + 1], -np.inf)
+    sample = reference.evaluate(ends)
+    for k, j in enumerate(goal_mps):
+        if sample.mp_index[k] != j or not sample.has_pose[k]:
+            raise ValueError(f"TaskSequencer: MP '{names[j]}' has a threshold relative "
+                             f"to its goal, but the '{PORT_PATH_REFERENCE}' input has no "
+                             "TCP position at the MP's end")
+    return {j: np.array(sample.p[k], dtype=float) for k, j in enumerate(goal_mps)}

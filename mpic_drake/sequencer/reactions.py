@@ -1,0 +1,166 @@
+"""The reaction motions of the sequencer: each reaction to an error condition is itself an MP.
+
+``retreat_path`` runs the task's own MPs backwards; ``retreat_up`` and ``spiral`` are one-MP
+windows over ``s in [0, 1]`` whose references are built here from the current TCP pose
+(docs/architecture.md §4.2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mpic_drake.messages import MpSpec, MpTable, MpWindow, TabulatedPathReference
+from mpic_drake.task.schema import PRESETS, Reaction
+
+#: The reactions that move (the others restart an MP or hold).
+MOTIONS = ("retreat_path", "retreat_up", "spiral")
+
+
+@dataclass(frozen=True)
+class ActiveReaction:
+    """A reaction motion in progress.
+
+    Attributes:
+        reaction: its definition.
+        origin: the MP whose error condition fired.
+        start_time: when it started (s).
+        s_error: the task's progress when the error fired.
+        z_start: the TCP's world z when it started (spiral).
+    """
+
+    reaction: Reaction
+    origin: int
+    start_time: float
+    s_error: float
+    z_start: float
+
+
+def _pose_parts(pose) -> tuple[np.ndarray, np.ndarray]:
+    pose = np.asarray(pose, dtype=float).reshape(-1)
+    if pose.shape != (7,) or not np.all(np.isfinite(pose)):
+        raise ValueError(f"a TCP pose is 7 finite numbers [x, y, z, qw, qx, qy, qz], got {pose}")
+    quat = pose[3:] / np.linalg.norm(pose[3:])
+    return pose[:3], quat
+
+
+def lift_reference(pose, distance: float, grid: int = 21) -> TabulatedPathReference:
+    """A straight line from ``pose`` up (world +z) by ``distance``, orientation held.
+
+    Args:
+        pose: (7,) TCP pose ``[x, y, z, qw, qx, qy, qz]``.
+        distance: the lift (m).
+        grid: samples of the table.
+
+    Returns:
+        A one-MP :class:`TabulatedPathReference` over ``s in [0, 1]`` (pose objective only).
+    """
+    p0, quat = _pose_parts(pose)
+    s = np.linspace(0.0, 1.0, grid)
+    up = np.array([0.0, 0.0, distance])
+    table = MpTable(p=p0 + s[:, None] * up, dp=np.tile(up, (grid, 1)),
+                    quat=np.tile(quat, (grid, 1)), omega=np.zeros((grid, 3)))
+    return TabulatedPathReference([0.0, 1.0], [table])
+
+
+def spiral_reference(pose, reaction: Reaction, samples_per_turn: int = 48
+                     ) -> TabulatedPathReference:
+    """An Archimedean spiral search around the TCP position, pressing down.
+
+    ``r = a theta`` with ``a = pitch / (2 pi)`` and ``theta = theta_max s_loc`` up to
+    ``r = spiral_radius`` in the world xy plane at the current height (world z is force
+    controlled); orientation held; wrench reference ``f_z = -spiral_force`` (docs/architecture.md
+    §3).
+
+    Args:
+        pose: (7,) TCP pose at the start.
+        reaction: the ``spiral`` reaction (radius, pitch, force).
+        samples_per_turn: table resolution.
+
+    Returns:
+        A one-MP :class:`TabulatedPathReference` over ``s in [0, 1]`` (pose and wrench).
+    """
+    p0, quat = _pose_parts(pose)
+    a = reaction.spiral_pitch / (2.0 * np.pi)
+    theta_max = reaction.spiral_radius / a
+    turns = theta_max / (2.0 * np.pi)
+    grid = max(int(np.ceil(turns * samples_per_turn)) + 1, 21)
+    theta = np.linspace(0.0, theta_max, grid)
+    c, sn = np.cos(theta), np.sin(theta)
+    r = a * theta
+    p = p0 + np.stack([r * c, r * sn, np.zeros(grid)], axis=1)
+    # dp/ds_loc = dp/dtheta * theta_max.
+    dp = theta_max * np.stack([a * c - r * sn, a * sn + r * c, np.zeros(grid)], axis=1)
+    wrench = np.zeros((grid, 6))
+    wrench[:, 2] = -reaction.spiral_force
+    table = MpTable(p=p, dp=dp, quat=np.tile(quat, (grid, 1)), omega=np.zeros((grid, 3)),
+                    wrench=wrench, dwrench=np.zeros((grid, 6)))
+    return TabulatedPathReference([0.0, 1.0], [table])
+
+
+def retreat_spec(spec: MpSpec, speed: float) -> MpSpec:
+    """MP ``spec`` run backwards at ``speed`` (``retreat_path``): no pull towards ``s_f``.
+
+    The MP's own strategy is kept: on force-controlled axes the force reference stays tracked
+    while backing off (motion control there would press towards a position reference that may
+    lie inside the surface).
+    """
+    return spec.replace(name=f"{spec.name}/retreat_path", Q_s=0.0, sdot_ref=-speed,
+                        sdot_min=-2.0 * speed, sdot_max=0.0)
+
+
+def lift_spec(spec: MpSpec, r: Reaction, cartesian: dict) -> MpSpec:
+    """The ``retreat_up`` MP after MP ``spec``: motion control (``cartesian``'s weights).
+
+    The lift's own path speed bounds the motion away from the contact; the MP's TCP speed bound
+    (an insertion's braking bound on the predicted speed) is not inherited: with force control
+    off it fights the release of the stored PD deflection.
+    """
+    c = cartesian
+    return spec.replace(name=f"{spec.name}/retreat_up", s_start=0.0, s_end=1.0,
+                        Q_q=np.zeros(7), Q_p=c["Q_p"], Q_F=np.zeros(6),
+                        force_axes=np.zeros(6, dtype=bool), Q_s=c["Q_s"],
+                        sdot_ref=1.0 / r.duration_s, sdot_min=0.0,
+                        sdot_max=max(spec.sdot_max, 2.0 / r.duration_s),
+                        tcp_speed_max=float("inf"))
+
+
+def spiral_spec(spec: MpSpec, r: Reaction) -> MpSpec:
+    """The ``spiral`` MP after MP ``spec``: the hybrid preset's numbers taken as world axes,
+    force control along world z (the spiral presses along world -z)."""
+    h = PRESETS["hybrid_force_motion"]
+    return spec.replace(name=f"{spec.name}/spiral", s_start=0.0, s_end=1.0,
+                        Q_q=np.zeros(7), Q_p=np.array(h["Q_p"]), Q_F=np.array(h["Q_F"]),
+                        force_axes=np.array([False, False, True, False, False, False]),
+                        Q_s=h["Q_s"], sdot_ref=1.0 / r.duration_s, sdot_min=0.0,
+                        sdot_max=max(spec.sdot_max, 2.0 / r.duration_s))
+
+
+def reaction_window(r: Reaction, i: int, boundaries, specs: list[MpSpec], epoch: int,
+                    pose: np.ndarray | None, cartesian: dict) -> MpWindow:
+    """The window of the reaction motion ``r`` (one of :data:`MOTIONS`) for MP ``i``.
+
+    Args:
+        r: the reaction.
+        i: the MP whose error condition fired.
+        boundaries: (M + 1,) the task's MP boundaries.
+        specs: the task's M MP specs.
+        epoch: the window's epoch.
+        pose: (7,) the current TCP pose (``retreat_up``, ``spiral``).
+        cartesian: the ``cartesian_motion`` weights in world axes (``retreat_up``).
+
+    Returns:
+        For ``retreat_path`` the task's window with every MP running backwards; else a one-MP
+        window over ``[0, 1]`` with its own reference and ``s_reset = 0``.
+    """
+    if r.kind == "retreat_path":
+        return MpWindow(boundaries, [retreat_spec(spec, r.speed) for spec in specs],
+                        active=i, epoch=epoch)
+    if r.kind == "retreat_up":
+        reference, spec = lift_reference(pose, r.distance), lift_spec(specs[i], r, cartesian)
+    elif r.kind == "spiral":
+        reference, spec = spiral_reference(pose, r), spiral_spec(specs[i], r)
+    else:
+        raise ValueError(f"'{r.kind}' is not a reaction motion; those are {', '.join(MOTIONS)}")
+    return MpWindow([0.0, 1.0], [spec], epoch=epoch, s_reset=0.0, reference=reference)
