@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from mpic_drake.cli.teach import train_main
-from mpic_drake.teaching.recording import Demonstration, read_csv, save_csv
+from mpic_drake.teaching.csv_log import read_csv, save_csv
+from mpic_drake.teaching.recording import Demonstration
 from mpic_drake.teaching.segmentation import detect_events, suggest_boundaries
 
 

@@ -11,7 +11,8 @@ import pytest
 
 from mpic_drake.cli import teach as cli
 from mpic_drake.teaching import session
-from mpic_drake.teaching.recording import Demonstration, load, load_npz, save_csv, save_npz
+from mpic_drake.teaching.csv_log import save_csv
+from mpic_drake.teaching.recording import Demonstration, load, load_npz, save_npz
 
 TASKS = Path(str(resources.files("mpic_drake.task.tasks")))
 SNAP_TASK = TASKS / "snap_ethernet.yaml"

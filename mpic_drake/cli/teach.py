@@ -75,7 +75,7 @@ def teach_main(argv: list[str]) -> int:
     if not args.rate >= 100.0:
         return _fail("teach", f"--rate {args.rate}: must be >= 100 Hz")
 
-    from mpic_drake.teaching.recording import save_csv
+    from mpic_drake.teaching.csv_log import save_csv
     from mpic_drake.teaching.session import teach
 
     meshcat = None

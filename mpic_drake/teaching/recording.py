@@ -2,44 +2,13 @@
 
 A demonstration is what the kinesthetic teacher (or a worker on a real robot) leaves behind
 (docs/architecture.md §5, paper §III): time-stamped joint positions and velocities, the TCP pose
-and the F/T wrench, plus metadata saying which robot, tool, frames, units and scenario it came from.
-
-``.npz`` layout (format ``mpic_drake.demonstration/1``), one array per key:
-
-=============  =========  ==========================================================================
-key            shape      content
-=============  =========  ==========================================================================
-``t``          (K,)       time (s), strictly increasing
-``q``          (K, 7)     joint positions (rad)
-``v``          (K, 7)     joint velocities (rad/s)
-``tcp_pose``   (K, 7)     TCP pose in world ``[x, y, z, qw, qx, qy, qz]`` (m, unit quaternion)
-``wrench``     (K, 6)     F/T wrench ``[f_x, f_y, f_z, m_x, m_y, m_z]`` (N, Nm): the wrench the
-                          robot exerts on the environment, world axes, at the TCP
-                          (docs/architecture.md §3; pressing down on the board reads ``f_z < 0``)
-``metadata``   ()         JSON text: see :data:`REQUIRED_METADATA`
-``channel_*``  (K, ...)   optional extra signals (simulation truth such as the contact force)
-=============  =========  ==========================================================================
-
-CSV layout (:func:`read_csv`): one header row naming the columns, one row per sample, comma
-separated; lines starting with ``#`` before the header carry metadata as ``# key: <JSON value>``
-(plain text values are read as strings). Required columns (:data:`CSV_COLUMNS`)::
-
-    t, q1..q7, v1..v7, x, y, z, qw, qx, qy, qz, fx, fy, fz, mx, my, mz
-
-Further columns become channels. A log with other column names (for example a libfranka log with
-``O_F_ext_hat_K_0``) maps them with ``columns={"fx": "O_F_ext_hat_K_0", ...}``; a log whose wrench
-is the one acting *on* the robot passes ``wrench_sign=-1``.
-
-Writers never leave a half-written file: they write a temporary file in the target folder and
-rename it over the target (atomic on POSIX).
+and the F/T wrench, plus metadata. Writers never leave a half-written file
+(:func:`mpic_drake.files.atomic_write`).
 """
 
 from __future__ import annotations
 
-import csv
-import io
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -50,7 +19,8 @@ from mpic_drake.files import atomic_write
 FORMAT = "mpic_drake.demonstration/1"
 NQ = 7
 
-#: Metadata every demonstration carries (the readers fill defaults for CSV logs that lack some).
+#: Metadata every demonstration carries (the readers fill defaults for CSV logs that lack some);
+#: ``scenario`` is the name of the showcase it was taught for.
 REQUIRED_METADATA = ("format", "robot", "tool", "frames", "units", "sample_rate_hz", "scenario",
                      "seed")
 
@@ -67,20 +37,17 @@ DEFAULT_UNITS = {"t": "s", "q": "rad", "v": "rad/s", "tcp_pose": "m, unit quater
 # name -> number of columns of each required field (in file order).
 _FIELDS = {"q": NQ, "v": NQ, "tcp_pose": 7, "wrench": 6}
 
-#: CSV column names of the required fields, in order.
-CSV_COLUMNS = (["t"] + [f"q{i}" for i in range(1, NQ + 1)] + [f"v{i}" for i in range(1, NQ + 1)]
-               + ["x", "y", "z", "qw", "qx", "qy", "qz"] + ["fx", "fy", "fz", "mx", "my", "mz"])
-_CSV_FIELD_COLUMNS = {
-    "q": CSV_COLUMNS[1:8], "v": CSV_COLUMNS[8:15], "tcp_pose": CSV_COLUMNS[15:22],
-    "wrench": CSV_COLUMNS[22:28],
-}
-
 #: Tolerance on ``| ||quat|| - 1 |`` accepted by the readers (CSV logs print few digits).
 QUAT_NORM_TOL = 1e-3
 
 
 class DemonstrationError(ValueError):
-    """A demonstration (file or arrays) is malformed; the message names the field and file."""
+    """A demonstration (file or arrays) is malformed; the message names the field and file.
+
+    Samples of arrays (``.npz``) are named by their index from 0 (``t[10]``, ``sample 7``), the
+    data rows of a CSV file by their number from 1 (``row 4``), lines of a file by their line
+    number.
+    """
 
 
 @dataclass(frozen=True)
@@ -108,7 +75,7 @@ class Demonstration:
     def __post_init__(self):
         arrays = {"t": self.t, "q": self.q, "v": self.v, "tcp_pose": self.tcp_pose,
                   "wrench": self.wrench}
-        checked = _validate_arrays(arrays, self.channels, source="demonstration")
+        checked = validate_arrays(arrays, self.channels, source="demonstration")
         for name, a in checked[0].items():
             object.__setattr__(self, name, a)
         object.__setattr__(self, "channels", checked[1])
@@ -155,8 +122,20 @@ class Demonstration:
                              self.wrench[i0:i1], dict(self.metadata), ch)
 
 
-def _validate_arrays(arrays: dict, channels: dict, source: str) -> tuple[dict, dict]:
-    """Checks shapes, finiteness, monotonic time and unit quaternions; returns float copies."""
+def validate_arrays(arrays: dict, channels: dict, source: str) -> tuple[dict, dict]:
+    """Checks shapes, finiteness, monotonic time and unit quaternions; returns float copies.
+
+    Args:
+        arrays: ``t``, ``q``, ``v``, ``tcp_pose`` and ``wrench``.
+        channels: the extra signals.
+        source: the file (or "demonstration"), for the messages.
+
+    Returns:
+        The checked float copies of ``arrays`` and of ``channels``.
+
+    Raises:
+        DemonstrationError: naming the field and the sample.
+    """
     out = {}
     t = np.array(arrays["t"], dtype=float)
     if t.ndim != 1:
@@ -183,8 +162,8 @@ def _validate_arrays(arrays: dict, channels: dict, source: str) -> tuple[dict, d
     if np.any(dt <= 0):
         i = int(np.argmax(dt <= 0))
         raise DemonstrationError(
-            f"{source}: field 't' must increase strictly; t[{i + 1}] = {t[i + 1]!r} follows "
-            f"t[{i}] = {t[i]!r}")
+            f"{source}: field 't' must increase strictly; t[{i + 1}] = {float(t[i + 1])!r} "
+            f"follows t[{i}] = {float(t[i])!r}")
     norms = np.linalg.norm(out["tcp_pose"][:, 3:], axis=1)
     err = np.abs(norms - 1.0)
     if np.any(err > QUAT_NORM_TOL):
@@ -206,19 +185,28 @@ def _validate_arrays(arrays: dict, channels: dict, source: str) -> tuple[dict, d
 
 
 # ------------------------------------------------------------------------------------------------
-# atomic writing
-# ------------------------------------------------------------------------------------------------
-
-
-
-
-# ------------------------------------------------------------------------------------------------
 # npz
 # ------------------------------------------------------------------------------------------------
 
 
 def save_npz(demo: Demonstration, path) -> Path:
-    """Writes ``demo`` to ``path`` in the ``.npz`` format above (atomically).
+    """Writes ``demo`` to ``path`` in the ``.npz`` format (atomically).
+
+    Format ``mpic_drake.demonstration/1``, one array per key:
+
+    =============  =========  ======================================================================
+    key            shape      content
+    =============  =========  ======================================================================
+    ``t``          (K,)       time (s), strictly increasing
+    ``q``          (K, 7)     joint positions (rad)
+    ``v``          (K, 7)     joint velocities (rad/s)
+    ``tcp_pose``   (K, 7)     TCP pose in world ``[x, y, z, qw, qx, qy, qz]`` (m, unit quaternion)
+    ``wrench``     (K, 6)     F/T wrench ``[f_x, f_y, f_z, m_x, m_y, m_z]`` (N, Nm): the wrench the
+                              robot exerts on the environment, world axes, at the TCP
+                              (docs/architecture.md §3; pressing down on the board: ``f_z < 0``)
+    ``metadata``   ()         JSON text: see :data:`REQUIRED_METADATA`
+    ``channel_*``  (K, ...)   optional extra signals (simulation truth such as the contact force)
+    =============  =========  ======================================================================
 
     Args:
         demo: the demonstration.
@@ -275,132 +263,7 @@ def load_npz(path) -> Demonstration:
             raise DemonstrationError(f"{path}: metadata lacks {', '.join(missing_meta)}")
         arrays = {k: data[k] for k in ("t", *_FIELDS)}
         channels = {k[len("channel_"):]: data[k] for k in data.files if k.startswith("channel_")}
-    checked, ch = _validate_arrays(arrays, channels, source=str(path))
-    return Demonstration(metadata=meta, channels=ch, **checked)
-
-
-# ------------------------------------------------------------------------------------------------
-# CSV
-# ------------------------------------------------------------------------------------------------
-
-
-def save_csv(demo: Demonstration, path) -> Path:
-    """Writes ``demo`` as CSV (:data:`CSV_COLUMNS`, then 1-D channels), metadata as comments.
-
-    Values are written with ``repr`` precision, so :func:`read_csv` returns the same numbers.
-
-    Args:
-        demo: the demonstration.
-        path: target file.
-
-    Returns:
-        The path written.
-    """
-    path = Path(path)
-    extra = [k for k, a in demo.channels.items() if a.ndim == 1]
-    buf = io.StringIO()
-    for key, value in demo.metadata.items():
-        buf.write(f"# {key}: {json.dumps(value)}\n")
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(CSV_COLUMNS + extra)
-    table = np.column_stack([demo.t, demo.q, demo.v, demo.tcp_pose, demo.wrench]
-                            + [demo.channels[k] for k in extra])
-    for row in table:
-        w.writerow([repr(float(x)) for x in row])
-    data = buf.getvalue().encode()
-    atomic_write(path, lambda f: f.write(data))
-    return path
-
-
-def read_csv(path, columns: dict | None = None, wrench_sign: float = 1.0,
-             metadata: dict | None = None) -> Demonstration:
-    """Reads and validates a CSV demonstration (for example a log of a real Panda).
-
-    Args:
-        path: the CSV file (layout in the module docstring).
-        columns: optional map from the standard column names (:data:`CSV_COLUMNS`) to the
-            names used in this file.
-        wrench_sign: +1 if the file's wrench is the one the robot exerts on the environment
-            (docs/architecture.md §3), -1 if it is the wrench acting on the robot.
-        metadata: entries that override or complete the file's ``# key: value`` lines.
-
-    Returns:
-        The :class:`Demonstration`.
-
-    Raises:
-        DemonstrationError: a missing column, a non-numeric or non-finite value (the column and
-            row are named), non-increasing time, a non-unit quaternion.
-    """
-    path = Path(path)
-    if wrench_sign not in (1, -1, 1.0, -1.0):
-        raise ValueError(f"wrench_sign must be +1 or -1, got {wrench_sign!r}")
-    columns = dict(columns or {})
-    unknown = set(columns) - set(CSV_COLUMNS)
-    if unknown:
-        raise ValueError(f"columns: unknown standard column(s) {sorted(unknown)}; "
-                         f"known: {', '.join(CSV_COLUMNS)}")
-    meta: dict = {}
-    rows: list[list[str]] = []
-    header: list[str] | None = None
-    with open(path, newline="") as f:
-        for line_no, line in enumerate(f, start=1):
-            if header is None and line.startswith("#"):
-                key, sep, value = line[1:].partition(":")
-                if sep:
-                    value = value.strip()
-                    try:
-                        meta[key.strip()] = json.loads(value)
-                    except json.JSONDecodeError:
-                        meta[key.strip()] = value
-                continue
-            if not line.strip():
-                continue
-            cells = [c.strip() for c in next(csv.reader([line]))]
-            if header is None:
-                header = cells
-                continue
-            if len(cells) != len(header):
-                raise DemonstrationError(f"{path}: line {line_no} has {len(cells)} values, the "
-                                         f"header names {len(header)} columns")
-            rows.append(cells)
-    if header is None:
-        raise DemonstrationError(f"{path}: no header row")
-    index = {name: i for i, name in enumerate(header)}
-    missing = [c for c in CSV_COLUMNS if columns.get(c, c) not in index]
-    if missing:
-        names = [columns.get(c, c) for c in missing]
-        raise DemonstrationError(f"{path}: missing column(s) {', '.join(names)}")
-
-    def column(name: str) -> np.ndarray:
-        j = index[name]
-        out = np.empty(len(rows))
-        for r, cells in enumerate(rows):
-            try:
-                out[r] = float(cells[j])
-            except ValueError:
-                raise DemonstrationError(
-                    f"{path}: column '{name}' row {r + 1}: {cells[j]!r} is not a number") from None
-            if not math.isfinite(out[r]):
-                raise DemonstrationError(
-                    f"{path}: column '{name}' row {r + 1}: non-finite value {cells[j]!r}")
-        return out
-
-    arrays = {"t": column(columns.get("t", "t"))}
-    for fname, cols in _CSV_FIELD_COLUMNS.items():
-        arrays[fname] = np.column_stack([column(columns.get(c, c)) for c in cols])
-    arrays["wrench"] = arrays["wrench"] * float(wrench_sign)
-    used = {columns.get(c, c) for c in CSV_COLUMNS}
-    channels = {name: column(name) for name in header if name not in used}
-    norms = np.linalg.norm(arrays["tcp_pose"][:, 3:], axis=1)
-    if np.any(np.abs(norms - 1.0) > QUAT_NORM_TOL):
-        i = int(np.argmax(np.abs(norms - 1.0)))
-        names = ", ".join(columns.get(c, c) for c in ("qw", "qx", "qy", "qz"))
-        raise DemonstrationError(f"{path}: columns {names} must form a unit quaternion; row "
-                                 f"{i + 1} has norm {norms[i]:.6g}")
-    meta.update(metadata or {})
-    meta.setdefault("format", FORMAT)
-    meta.setdefault("source", str(path))
-    checked, ch = _validate_arrays(arrays, channels, source=str(path))
+    checked, ch = validate_arrays(arrays, channels, source=str(path))
     return Demonstration(metadata=meta, channels=ch, **checked)
 
 
@@ -409,13 +272,15 @@ def load(path, **csv_options) -> Demonstration:
 
     Args:
         path: the file.
-        **csv_options: passed to :func:`read_csv` for CSV files.
+        **csv_options: passed to :func:`~mpic_drake.teaching.csv_log.read_csv` for CSV files.
 
     Returns:
         The :class:`Demonstration`.
     """
     path = Path(path)
     if path.suffix.lower() == ".csv":
+        from mpic_drake.teaching.csv_log import read_csv  # csv_log builds on this module
+
         return read_csv(path, **csv_options)
     if path.suffix.lower() == ".npz":
         return load_npz(path)

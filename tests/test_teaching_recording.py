@@ -1,22 +1,22 @@
-"""Demonstration file format: exact round trips, atomic writes, clear errors on bad files."""
+"""Demonstration files (.npz and CSV logs): exact round trips, atomic writes, clear errors on bad
+files."""
 
 from __future__ import annotations
 
 import json
 import os
+import re
 
 import numpy as np
 import pytest
 
-from mpic_drake.teaching import recording as demo_file
+from mpic_drake.teaching import recording
+from mpic_drake.teaching.csv_log import CSV_COLUMNS, read_csv, save_csv
 from mpic_drake.teaching.recording import (
-    CSV_COLUMNS,
     Demonstration,
     DemonstrationError,
     load,
     load_npz,
-    read_csv,
-    save_csv,
     save_npz,
 )
 
@@ -81,7 +81,7 @@ def test_failed_write_leaves_no_partial_file(tmp_path, monkeypatch):
         f.write(b"half")
         raise OSError("disk full")
 
-    monkeypatch.setattr(demo_file.np, "savez", broken_savez)
+    monkeypatch.setattr(recording.np, "savez", broken_savez)
     with pytest.raises(OSError, match="disk full"):
         save_npz(make_demo(seed=2), target)
     assert target.read_bytes() == before
@@ -120,7 +120,10 @@ def test_nan_non_monotonic_and_non_unit_quaternion_are_rejected(tmp_path):
         load_npz(write_npz(tmp_path / "nan.npz", v=v))
     t = demo.t.copy()
     t[10] = t[9]
-    with pytest.raises(DemonstrationError, match=r"'t' must increase strictly; t\[10\]"):
+    # Array indices from 0, plain numbers (no numpy reprs).
+    with pytest.raises(DemonstrationError, match=re.escape(
+            f"field 't' must increase strictly; t[10] = {float(t[10])!r} follows "
+            f"t[9] = {float(t[9])!r}")):
         load_npz(write_npz(tmp_path / "time.npz", t=t))
     pose = demo.tcp_pose.copy()
     pose[4, 3:] *= 1.1
@@ -190,8 +193,13 @@ def test_bad_csv_fails_naming_the_column(tmp_path):
     rows = good_rows()
     rows[3][0] = 0.0
     path.write_text(csv_text(cols, rows))
-    with pytest.raises(DemonstrationError, match=r"'t' must increase strictly"):
+    # Data rows from 1 (the fourth row is the one that goes back), plain numbers.
+    with pytest.raises(DemonstrationError, match=r"column 't' must increase strictly; row 4 has "
+                                                 r"0\.0 after 0\.02 in row 3$"):
         read_csv(path)
+    path.write_text(csv_text(["time"] + cols[1:], rows))
+    with pytest.raises(DemonstrationError, match=r"column 'time' must increase strictly; row 4"):
+        read_csv(path, columns={"t": "time"})
     path.write_text(csv_text(cols, good_rows())[:-1] + ",1\n")
     with pytest.raises(DemonstrationError, match=r"line 6 has 29 values"):
         read_csv(path)
