@@ -177,65 +177,94 @@ def detect_events(demo: Demonstration, *, contact_threshold: float = 1.5,
     """
     t = demo.t
     f = np.linalg.norm(demo.wrench[:, :3], axis=1)
-    n = len(f)
     dt = float(np.median(np.diff(t)))
-    window = max(1, int(round(confirm_window / dt)))
-    hold = max(1, int(round(release_time / dt)))
     release = 0.5 * contact_threshold if release_threshold is None else release_threshold
     if not 0 < release <= contact_threshold:
         raise ValueError(f"release_threshold {release} must lie in (0, contact_threshold]")
     if confirm_samples < 1:
         raise ValueError(f"confirm_samples must be >= 1, got {confirm_samples}")
-    above, below = f > contact_threshold, f < release
-    events: list[Event] = []
-    phases = []
-    in_contact, i, free_start, onset = False, 0, 0, 0
-    band = contact_threshold
-    while i < n:
-        if not in_contact:
-            if above[i] and int(np.count_nonzero(above[i:i + window])) >= confirm_samples:
-                free = f[free_start:i]
-                if len(free) >= 5:
-                    med = float(np.median(free))
-                    sigma = max(min_noise, 1.4826 * float(np.median(np.abs(free - med))))
-                    band = min(med + noise_sigmas * sigma, contact_threshold)
-                else:
-                    band = min(contact_threshold, noise_sigmas * min_noise)
-                j = i
-                while j > free_start and f[j - 1] > band:
-                    j -= 1
-                events.append(Event(float(t[j]), j, "contact_onset", float(f[j])))
-                in_contact, onset = True, j
-            i += 1
-            continue
-        if below[i] and i + hold <= n and bool(np.all(below[i:i + hold])):
-            j = i
-            while j > onset and f[j - 1] < band:
-                j -= 1
-            events.append(Event(float(t[j]), j, "contact_loss", float(f[j])))
-            phases.append((onset, j))
-            in_contact, free_start = False, j
-            i += hold
-            continue
-        i += 1
-    if in_contact:
-        phases.append((onset, n))
-
+    contacts = _ContactRule(
+        contact=contact_threshold, release=release, window=max(1, int(round(confirm_window / dt))),
+        confirm=confirm_samples, hold=max(1, int(round(release_time / dt))),
+        noise_sigmas=noise_sigmas, min_noise=min_noise)
+    events, phases = contacts.find(t, f)
     w = max(1, int(round(smoothing / dt)))
+    events += _force_peaks(t, f, phases, w, peak_prominence, peak_drop_fraction)
+    return sorted(events, key=lambda e: e.t)
+
+
+@dataclass(frozen=True)
+class _ContactRule:
+    """Contact onset and loss on ``|f|`` (thresholds in N, windows in samples)."""
+
+    contact: float
+    release: float
+    window: int
+    confirm: int
+    hold: int
+    noise_sigmas: float
+    min_noise: float
+
+    def free_band(self, free: np.ndarray) -> float:
+        """Upper edge (N) of the free-motion noise band of the free span ``free``."""
+        if len(free) < 5:
+            return min(self.contact, self.noise_sigmas * self.min_noise)
+        med = float(np.median(free))
+        sigma = max(self.min_noise, 1.4826 * float(np.median(np.abs(free - med))))
+        return min(med + self.noise_sigmas * sigma, self.contact)
+
+    def find(self, t: np.ndarray, f: np.ndarray) -> tuple[list[Event], list[tuple[int, int]]]:
+        """The onset and loss events and the contact phases ``(onset, end)`` as sample ranges."""
+        n = len(f)
+        above, below = f > self.contact, f < self.release
+        events: list[Event] = []
+        phases = []
+        in_contact, i, free_start, onset = False, 0, 0, 0
+        band = self.contact
+        while i < n:
+            if not in_contact:
+                if above[i] and int(np.count_nonzero(above[i:i + self.window])) >= self.confirm:
+                    band = self.free_band(f[free_start:i])
+                    j = i
+                    while j > free_start and f[j - 1] > band:
+                        j -= 1
+                    events.append(Event(float(t[j]), j, "contact_onset", float(f[j])))
+                    in_contact, onset = True, j
+                i += 1
+                continue
+            if below[i] and i + self.hold <= n and bool(np.all(below[i:i + self.hold])):
+                j = i
+                while j > onset and f[j - 1] < band:
+                    j -= 1
+                events.append(Event(float(t[j]), j, "contact_loss", float(f[j])))
+                phases.append((onset, j))
+                in_contact, free_start = False, j
+                i += self.hold
+                continue
+            i += 1
+        if in_contact:
+            phases.append((onset, n))
+        return events, phases
+
+
+def _force_peaks(t: np.ndarray, f: np.ndarray, phases: list[tuple[int, int]], w: int,
+                 prominence: float, drop_fraction: float) -> list[Event]:
+    """The marked peaks of ``|f|`` (moving average over ``w`` samples) inside contact phases."""
     fs = _moving_average(f, w)
+    events = []
     for a, b in phases:
         seg = fs[a:b]
         if len(seg) < 3:
             continue
-        peaks, _ = find_peaks(seg, prominence=peak_prominence)
+        peaks, _ = find_peaks(seg, prominence=prominence)
         for p in peaks:
-            if seg[p:].min() <= (1.0 - peak_drop_fraction) * seg[p]:
+            if seg[p:].min() <= (1.0 - drop_fraction) * seg[p]:
                 # Smoothing moves a skewed peak (slow rise, sudden drop): the event is the raw
                 # maximum within one window of the smoothed one.
                 lo, hi = max(a, a + int(p) - w), min(b, a + int(p) + w + 1)
                 k = lo + int(np.argmax(f[lo:hi]))
                 events.append(Event(float(t[k]), k, "force_peak", float(f[k])))
-    return sorted(events, key=lambda e: e.t)
+    return events
 
 
 def suggest_boundaries(demo: Demonstration, *, n_segments: int | None = None,
