@@ -5,21 +5,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
-from pydrake.multibody.tree import BodyIndex
+from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable
 
 from mpic_drake.robot import panda_params
 from mpic_drake.robot.kinematics import PandaKinematics
 from mpic_drake.so3 import exp_so3, log_so3, quat_wxyz
-from mpic_drake.teaching.teacher import (
+from mpic_drake.station.build import make_controller_plant
+from mpic_drake.teaching.hand_path import (
     RETURN_HOLD,
     Guard,
-    HandImpedance,
     HandPath,
     HandSegment,
-    KinestheticTeacher,
     Tremor,
     min_jerk,
 )
+from mpic_drake.teaching.teacher import HandImpedance, KinestheticTeacher
 
 X_FT = np.eye(4)
 X_FT[2, 3] = 0.1
@@ -49,7 +49,14 @@ def test_so3_helpers_and_min_jerk():
     w = np.array([0.0, np.pi - 1e-6, 0.0])
     np.testing.assert_allclose(log_so3(exp_so3(w)), w, atol=1e-5)
     assert min_jerk(0.0) == (0.0, 0.0) and min_jerk(1.0) == (1.0, 0.0)
+    assert min_jerk(-0.2) == (0.0, 0.0) and min_jerk(1.3) == (1.0, 0.0)  # clipped
     assert min_jerk(0.5)[0] == pytest.approx(0.5) and min_jerk(0.5)[1] == pytest.approx(1.875)
+    # dσ/dτ is the derivative of σ; σ is symmetric about the middle: σ(1 - τ) = 1 - σ(τ).
+    h = 1e-6
+    for tau in (0.1, 0.37, 0.8):
+        fd = (min_jerk(tau + h)[0] - min_jerk(tau - h)[0]) / (2 * h)
+        assert min_jerk(tau)[1] == pytest.approx(fd, rel=1e-8)
+        assert min_jerk(1.0 - tau)[0] == pytest.approx(1.0 - min_jerk(tau)[0], abs=1e-15)
     q = quat_wxyz(exp_so3(np.array([0.0, 0.0, 0.5])))
     np.testing.assert_allclose(q, [np.cos(0.25), 0, 0, np.sin(0.25)], atol=1e-12)
 
@@ -155,19 +162,32 @@ def test_spring_damper_law_and_applied_force():
     np.testing.assert_allclose(pose[:3], X0.translation(), atol=1e-12)
 
 
-
-def test_tcp_kinematics_are_the_chain_s_and_the_wrench_follows_time_and_state():
-    path, X0, X1, _ = two_segment_path(tremor=Tremor())
-    teacher, ctx = make_teacher(path, HandImpedance())
-    kin = PandaKinematics(X_FT)
+def test_the_hand_sees_the_tcp_of_the_plant_it_pushes():
+    """The teacher's TCP pose and Jacobian (its spring-damper's p, R and twist J v) are those of
+    the station's MultibodyPlant with the tool's TCP frame."""
+    plant, models = make_controller_plant("peg")
+    context = plant.CreateDefaultContext()
+    world = plant.world_frame()
+    X_FT = plant.CalcRelativeTransform(context, plant.GetFrameByName("panda_link8"),
+                                       models.tcp_frame)
+    path, *_ = two_segment_path()
+    teacher = KinestheticTeacher(path, X_FT, BodyIndex(5), p_HT=[0.0, 0.0, 0.08])
     rng = np.random.default_rng(3)
-    for _ in range(5):  # the TCP part of PandaKinematics.evaluate, to the bit
+    for _ in range(5):
         q = panda_params.Q_HOME + rng.uniform(-0.5, 0.5, 7)
         p, R, J = teacher.tcp_kinematics(q)
-        k = kin.evaluate(q)
-        np.testing.assert_array_equal(p, k.p_tcp[0])
-        np.testing.assert_array_equal(R, k.R_tcp[0])
-        np.testing.assert_array_equal(J, k.J_tcp[0])
+        plant.SetPositions(context, q)
+        X_WT = plant.CalcRelativeTransform(context, world, models.tcp_frame)
+        np.testing.assert_allclose(p, X_WT.translation(), atol=1e-9)
+        np.testing.assert_allclose(R, X_WT.rotation().matrix(), atol=1e-9)
+        J_plant = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV,
+                                                    models.tcp_frame, np.zeros(3), world, world)
+        np.testing.assert_allclose(J, np.vstack([J_plant[3:], J_plant[:3]]), atol=1e-9)
+
+
+def test_the_wrench_follows_time_and_state():
+    path, X0, X1, _ = two_segment_path(tremor=Tremor())
+    teacher, ctx = make_teacher(path, HandImpedance())
     # Both outputs carry the one wrench; it moves on with the time (the target and the
     # tremor) and with the robot's state.
     teacher.get_input_port(0).FixValue(ctx, np.concatenate([panda_params.Q_HOME, np.zeros(7)]))
@@ -182,6 +202,7 @@ def test_tcp_kinematics_are_the_chain_s_and_the_wrench_follows_time_and_state():
     teacher.get_input_port(0).FixValue(
         ctx, np.concatenate([panda_params.Q_HOME, np.full(7, 0.05)]))
     assert not np.array_equal(teacher.GetOutputPort("hand_wrench").Eval(ctx), w_later)
+
 
 def test_hand_force_saturates_like_a_human_arm():
     path, *_ = two_segment_path()
@@ -201,13 +222,13 @@ def test_script_advances_in_simulation():
     sim = Simulator(teacher)
     ctx = sim.get_mutable_context()
     teacher.get_input_port(0).FixValue(ctx, np.concatenate([panda_params.Q_HOME, np.zeros(7)]))
+    segment = teacher.GetOutputPort("segment")
     sim.AdvanceTo(1.0)
-    assert teacher.path_state(ctx).k == 0
+    assert segment.Eval(ctx)[0] == 0.0
     sim.AdvanceTo(1.25)
-    assert teacher.path_state(ctx).k == 1
-    assert teacher.GetOutputPort("segment").Eval(ctx)[0] == 1.0
+    assert segment.Eval(ctx)[0] == 1.0
     sim.AdvanceTo(1.8)
-    assert teacher.is_done(ctx)
+    assert teacher.is_done(ctx) and segment.Eval(ctx)[0] == -1.0
 
 
 def test_after_the_last_move_the_hand_stays_where_the_script_ended():

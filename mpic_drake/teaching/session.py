@@ -4,14 +4,9 @@
 :func:`build_teaching_diagram` wires a station whose low-level controller runs in teaching mode
 (``tau = g(q) - D qdot``: gravity compensation and light joint damping, no position control,
 like a Panda in hand-guiding mode) with a :class:`~mpic_drake.teaching.teacher.KinestheticTeacher`
-pushing its handle and a recorder; :func:`teach` runs a scenario's :class:`TeachingPlan` to the
-end and returns the :class:`~mpic_drake.teaching.recording.Demonstration`.
-
-Recorded channels besides the demonstration's fields (simulation truth, for tests and plots):
-``hand_wrench`` (6, the worker's wrench at the TCP), ``contact_force`` (4, the contact force the
-tool exerts on the board and the number of contacts, from the plant's contact results),
-``insertion_depth`` (1), ``target_pose`` (7, the worker's target) and ``segment`` (the worker's
-move index).
+pushing its handle and a recorder; :func:`teach` runs a showcase's :class:`TeachingPlan` to the
+end and returns the :class:`~mpic_drake.teaching.recording.Demonstration` (its channels:
+:func:`run_teaching`).
 """
 
 from __future__ import annotations
@@ -25,6 +20,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, EventStatus
 
 from mpic_drake.station import build as station_module
+from mpic_drake.teaching.hand_path import HandPath
 from mpic_drake.teaching.recorder import (
     DEFAULT_RATE_HZ,
     DemonstrationRecorder,
@@ -33,7 +29,7 @@ from mpic_drake.teaching.recorder import (
     bodies_beyond,
 )
 from mpic_drake.teaching.recording import Demonstration
-from mpic_drake.teaching.teacher import HandPath, KinestheticTeacher
+from mpic_drake.teaching.teacher import KinestheticTeacher
 from mpic_drake.teaching.worker_scripts import TeachingPlan, get_plan
 
 #: Time the simulation goes on after the worker's last move (s).
@@ -49,7 +45,7 @@ class TeachingSetup:
         station: the Station inside it.
         teacher: the KinestheticTeacher.
         recorder: the DemonstrationRecorder.
-        plan: the scenario's TeachingPlan.
+        plan: the showcase's TeachingPlan.
         path: the worker's HandPath (seeded).
         seed: the seed.
     """
@@ -64,10 +60,10 @@ class TeachingSetup:
 
 
 def teaching_station_config(plan: TeachingPlan, seed: int = 0, visualize: bool = False):
-    """The station StationConfig of a teaching run: the plan's tool, teaching-mode controller."""
-    scenario = station_module.StationConfig(tool=plan.tool, visualize=visualize, random_seed=seed)
-    scenario.controller.mode = "teaching"
-    return scenario
+    """The station config of a teaching run: the plan's tool, teaching-mode controller."""
+    config = station_module.StationConfig(tool=plan.tool, visualize=visualize, random_seed=seed)
+    config.controller.mode = "teaching"
+    return config
 
 
 def handle_grip(station) -> tuple[Any, np.ndarray]:
@@ -80,7 +76,7 @@ def handle_grip(station) -> tuple[Any, np.ndarray]:
 
 
 def build_teaching_diagram(plan: TeachingPlan | str, seed: int = 0, meshcat=None,
-                           rate_hz: float = DEFAULT_RATE_HZ, scenario=None) -> TeachingSetup:
+                           rate_hz: float = DEFAULT_RATE_HZ, station_config=None) -> TeachingSetup:
     """Builds station (teaching mode) + KinestheticTeacher + recorder for a plan.
 
     Args:
@@ -88,22 +84,22 @@ def build_teaching_diagram(plan: TeachingPlan | str, seed: int = 0, meshcat=None
         seed: seeds the worker's variations and tremor (and the station's sensor noise).
         meshcat: draw into this Meshcat (None: no visualisation).
         rate_hz: recording rate (>= 100 Hz).
-        scenario: a station StationConfig to use instead of :func:`teaching_station_config` (its
-            controller must be in teaching mode).
+        station_config: a StationConfig to use instead of :func:`teaching_station_config`
+            (its controller must be in teaching mode).
 
     Returns:
         The :class:`TeachingSetup`.
     """
     plan = get_plan(plan) if isinstance(plan, str) else plan
-    scenario = teaching_station_config(plan, seed) if scenario is None else scenario
-    if scenario.controller.mode != "teaching":
+    config = teaching_station_config(plan, seed) if station_config is None else station_config
+    if config.controller.mode != "teaching":
         raise ValueError("a teaching run needs the station's controller in 'teaching' mode, got "
-                         f"{scenario.controller.mode!r}")
+                         f"{config.controller.mode!r}")
     builder = DiagramBuilder()
-    station = station_module.make_station(scenario, meshcat=meshcat)
+    station = station_module.make_station(config, meshcat=meshcat)
     builder.AddNamedSystem("station", station.diagram)
     kin = station.kinematics()
-    X_WT0 = RigidTransform(kin.tcp_pose(np.asarray(scenario.q0))[0])
+    X_WT0 = RigidTransform(kin.tcp_pose(np.asarray(config.q0))[0])
     X_WE = station.feature_pose(plan.feature)
     path = HandPath(X_WT0, plan.segments(X_WT0, X_WE), seed=seed, tremor=plan.tremor)
     handle, p_HT = handle_grip(station)
@@ -162,7 +158,11 @@ def run_teaching(setup: TeachingSetup, realtime_rate: float = 0.0,
         max_time: stop here at the latest (default: the path's longest possible duration).
 
     Returns:
-        The :class:`Demonstration` with metadata and channels (module docstring).
+        The :class:`Demonstration` with metadata and, besides its fields, the channels of the
+        simulation truth (for tests and plots): ``hand_wrench`` (6, the worker's wrench at the
+        TCP), ``contact_force`` (4, the contact force the tool exerts on the board and the
+        number of contacts, from the plant's contact results), ``insertion_depth`` (1),
+        ``target_pose`` (7, the worker's target) and ``segment`` (the worker's move index).
     """
     station = setup.station
     sim = Simulator(setup.diagram)
@@ -190,7 +190,7 @@ def run_teaching(setup: TeachingSetup, realtime_rate: float = 0.0,
     meta = {
         "robot": "franka_panda (mpic_drake model)",
         "tool": plan.tool,
-        "scenario": plan.name,
+        "scenario": plan.name,  # the showcase (the file format's key)
         "seed": setup.seed,
         "source": "mpic_drake simulated kinesthetic teaching",
         "feature": plan.feature,
@@ -214,7 +214,7 @@ def _pose7(X: RigidTransform) -> list[float]:
 
 def teach(plan: TeachingPlan | str, seed: int = 0, meshcat=None,
           rate_hz: float = DEFAULT_RATE_HZ, realtime_rate: float = 0.0) -> Demonstration:
-    """Records one simulated kinesthetic demonstration of a scenario.
+    """Records one simulated kinesthetic demonstration for a showcase.
 
     Args:
         plan: ``"peg-in-hole"``, ``"snap-ethernet"``, ``"snap-audio"`` or a TeachingPlan.

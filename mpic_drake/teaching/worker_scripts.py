@@ -1,25 +1,9 @@
-"""What the virtual worker does in each of the paper's scenarios (paper §III, docs/architecture.md
-§6).
+"""What the virtual worker does in each showcase (paper §III, docs/architecture.md §5, §6).
 
-Each :class:`TeachingPlan` turns the board feature's entrance frame ``E`` (centre of the opening
-on the board's top surface, z out of the socket, from ``Station.feature_pose``) and the robot's
-initial TCP pose into the worker's :class:`~mpic_drake.teaching.teacher.HandSegment` s:
-
-* ``peg-in-hole`` -- move above the board beside the hole, touch the board, slide towards the
-  hole pressing down until the peg drops in (a guard: the worker feels it), insert to the bottom,
-  let go. The paper's MPs use the demonstration from "approach and contact" on (§III-B).
-* ``snap-ethernet`` / ``snap-audio`` -- approach above the socket, align the plug with it, push
-  with a rising force until the latch gives way (a guard: the plug passes the latch), seat it at
-  the stop with a lighter push, let go (§III-A). A plug that lands on the socket's rim instead
-  of in the opening does not get past the latch in time: the worker lifts it back to the
-  aligned pose and enters again (up to twice; the metadata's ``retried`` lists it).
-
-Every segment names the demonstration segment it belongs to (``demo_segment``): these are the
-pieces that the task's MPs train on (``Objective.segment`` of :mod:`mpic_drake.task.schema`), the
-manual segmentation of the paper, which the simulated worker knows exactly.
-
-The TCP's insertion orientation is ``R_WT = R_WE RotX(π)``: the tool's z axis points into the
-socket (``-z_E``), its x axis along the opening's x.
+A :class:`TeachingPlan` turns the board feature's entrance frame ``E`` and the robot's initial TCP
+pose into the worker's :class:`~mpic_drake.teaching.hand_path.HandSegment` s. Every segment names
+the demonstration segment it belongs to: the pieces the task's MPs train on (the paper's manual
+segmentation, which the simulated worker knows exactly).
 """
 
 from __future__ import annotations
@@ -30,12 +14,13 @@ import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 
 from mpic_drake.station.snap_fit import FEATURES, SnapFitProfile
-from mpic_drake.teaching.teacher import Guard, HandImpedance, HandSegment, Tremor
+from mpic_drake.teaching.hand_path import Guard, HandSegment, Tremor
+from mpic_drake.teaching.teacher import HandImpedance
 
 
 @dataclass(frozen=True)
 class TeachingPlan:
-    """A scenario's teaching parameters.
+    """A showcase's teaching parameters.
 
     Attributes:
         name: CLI name (``peg-in-hole``, ``snap-ethernet``, ``snap-audio``).
@@ -67,14 +52,20 @@ class TeachingPlan:
     seat_force: float | None = None
 
     def segments(self, X_WT0: RigidTransform, X_WE: RigidTransform) -> list[HandSegment]:
-        """The worker's moves from the start pose ``X_WT0`` for the feature at ``X_WE``."""
+        """The worker's moves from the start pose ``X_WT0`` for the feature at ``X_WE``.
+
+        ``E`` is the centre of the opening on the board's top surface, z out of the socket
+        (``Station.feature_pose``); every segment's ``demo_segment`` indexes
+        :attr:`demo_segments`.
+        """
         if self.feature == "hole":
             return _peg_in_hole(self, X_WT0, X_WE)
         return _snap(self, X_WT0, X_WE)
 
 
 def insertion_rotation(X_WE: RigidTransform) -> RotationMatrix:
-    """TCP orientation for inserting into the feature at ``X_WE``: tool z along ``-z_E``."""
+    """TCP orientation for inserting into the feature at ``X_WE``: ``R_WT = R_WE RotX(π)``, the
+    tool's z axis into the socket (``-z_E``), its x axis along the opening's x."""
     return X_WE.rotation() @ RotationMatrix.MakeXRotation(np.pi)
 
 
@@ -93,6 +84,9 @@ def _down_guard(X_WE: RigidTransform, depth: float, timeout: float,
 
 
 def _peg_in_hole(plan: TeachingPlan, X_WT0: RigidTransform, X_WE: RigidTransform):
+    """Move above the board beside the hole, touch the board, slide towards the hole pressing
+    down until the peg drops in (a guard: the worker feels it), insert to the bottom, let go.
+    The paper's MPs use the demonstration from "approach and contact" on (§III-B)."""
     R = insertion_rotation(X_WE)
     side = -0.03  # touch down 30 mm beside the hole (along -x_E), slide along +x_E
     f = plan.press_force
@@ -118,6 +112,11 @@ def _peg_in_hole(plan: TeachingPlan, X_WT0: RigidTransform, X_WE: RigidTransform
 
 
 def _snap(plan: TeachingPlan, X_WT0: RigidTransform, X_WE: RigidTransform):
+    """Approach above the socket, align the plug with it, push with a rising force until the
+    latch gives way (a guard: the plug passes the latch), seat it at the stop, let go
+    (§III-A). A plug that lands on the socket's rim does not get past the latch in time: the
+    worker lifts it back to the aligned pose and enters again (up to twice; the metadata's
+    ``retried`` lists it)."""
     R = insertion_rotation(X_WE)
     seat = plan.press_force if plan.seat_force is None else plan.seat_force
     return [
@@ -172,7 +171,7 @@ def _snap_plan(name: str, tool: str, press_force: float, description: str,
         latch_depth=_past_latch(profile), description=description, seat_force=seat_force)
 
 
-#: The scenarios the ``teach`` command knows, by CLI name.
+#: The teaching plans of the showcases, by the showcase's CLI name.
 PLANS: dict[str, TeachingPlan] = {
     "peg-in-hole": TeachingPlan(
         name="peg-in-hole", tool="peg", feature="hole",
@@ -192,15 +191,15 @@ PLANS: dict[str, TeachingPlan] = {
         # force after the snap stays above the detent's peak, so the robot tracking it pushes
         # through as the worker did. With a light seat (4 N) the force reference drops below
         # the resistance right after the smoothed peak and the robot's plug stays in front
-        # of the detent (measured: 8.4 mm of 14 mm).
+        # of the detent.
         seat_force=1.1 * _AUDIO.peak_force),
 }
 
 
 def get_plan(name: str) -> TeachingPlan:
-    """The :class:`TeachingPlan` of a scenario; ValueError naming the known ones otherwise."""
+    """The :class:`TeachingPlan` of a showcase; ValueError naming the known ones otherwise."""
     try:
         return PLANS[name]
     except KeyError:
-        raise ValueError(f"unknown teaching scenario {name!r}; known: "
+        raise ValueError(f"no teaching plan for {name!r}; known: "
                          f"{', '.join(PLANS)}") from None
