@@ -494,7 +494,7 @@ def test_a_threshold_with_dwell_must_hold_without_a_break():
 
 def test_threshold_met_in_the_step_that_reaches_the_boundary_is_a_plain_transition():
     """No progress jump when the threshold fires as s crosses the boundary, so the slide's stuck
-    detection sees the real progress (it used to be held at the boundary and fire after 3 s)."""
+    detection sees the real progress (a jump back to the boundary would hold it there)."""
     rig = Rig(skills.peg_in_hole_task())
     rig.run(s=0.3)
     rig.run(s=0.5004, wrench=PRESS)

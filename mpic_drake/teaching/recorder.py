@@ -1,15 +1,9 @@
 """Recording a demonstration from a running Diagram, and the contact truth to judge it by.
 
-:func:`add_recorder` logs the station's outputs -- joint state, TCP pose, F/T wrench -- and any
-further vector ports (the hand's wrench, the contact truth, the insertion depth) at a fixed rate
-(>= 100 Hz; 200 Hz by default) with Drake's ``VectorLogSink``; after the simulation
-:meth:`DemonstrationRecorder.demonstration` turns the logs into a
-:class:`~mpic_drake.teaching.recording.Demonstration` (docs/architecture.md §5).
-
-:class:`ToolContactForce` reads the plant's contact results and sums the contact forces on the
-tool bodies (the bodies beyond the F/T sensor) as the force the robot exerts on the environment
-(docs/architecture.md §3). It is the simulation's ground truth: what the F/T sensor should measure,
-and when contact really begins.
+:func:`add_recorder` logs the station's outputs and further vector ports with Drake's
+``VectorLogSink``; :class:`ToolContactForce` (LeafSystem) sums the plant's contact forces on the
+tool, the simulation's ground truth of what the F/T sensor should measure (docs/architecture.md
+§3, §5).
 """
 
 from __future__ import annotations
@@ -54,6 +48,10 @@ def bodies_beyond(plant, body_name: str = "ft_sensor") -> list:
 
 class ToolContactForce(LeafSystem):
     """Sums the contact forces on the tool: the force the robot exerts on the environment.
+
+    The tool's bodies are those beyond the F/T sensor (:func:`bodies_beyond`). This is the
+    simulation's ground truth: what the F/T sensor should measure, and when contact really
+    begins.
 
     Point-pair and hydroelastic contacts are both read. The output is in docs/architecture.md §3's
     convention (world axes; pressing down on the board gives ``f_z < 0``). Forces applied outside

@@ -2,17 +2,8 @@
 docs/architecture.md §5).
 
 The paper divides each demonstration manually into intervals that need different control
-strategies (motion, force, hybrid) and makes each interval one MP; automating this is named as
-ongoing work. Both are offered here:
-
-* :func:`segment` cuts at manual boundaries given as times (s) or as fractions of the
-  demonstration's duration and returns one :class:`DemoSegment` per MP: its span and its piece of
-  the demonstration with the local phase ``s_loc`` in [0, 1] (eq. (12) on the demonstration's
-  time axis), which is what the DMPs of that MP are fitted to (eqs. (4)-(6)).
-* :func:`detect_events` / :func:`suggest_boundaries` propose boundaries from the F/T wrench:
-  contact onset and loss (force magnitude crossing a threshold, the onset time refined back to
-  where the force leaves its free-motion noise band) and marked force changes inside contact
-  (a peak followed by a drop, e.g. a snap-fit latch giving way or a peg dropping into its hole).
+strategies and makes each interval one MP (:func:`segment`); automating this is named as ongoing
+work, which :func:`detect_events` / :func:`suggest_boundaries` offer from the F/T wrench.
 """
 
 from __future__ import annotations
@@ -82,6 +73,8 @@ def segment(demo: Demonstration, spans: Sequence[tuple[float, float]], *, unit: 
             names: Sequence[str] | None = None) -> list[DemoSegment]:
     """Cuts ``demo`` into the given spans (manual segmentation, as in the paper).
 
+    Each piece carries its local phase ``s_loc`` in [0, 1] (eq. (12) on the demonstration's time
+    axis), which is what the DMPs of that MP are fitted to (eqs. (4)-(6)).
     Spans may leave gaps or overlap (an MP such as "move to the demonstration's start" has no
     demonstration of its own and is simply not listed).
 
