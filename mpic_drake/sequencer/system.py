@@ -46,6 +46,8 @@ from mpic_drake.task.schema import (
 
 
 class Mode(str, enum.Enum):
+    """What the sequencer is doing."""
+
     NOMINAL = "nominal"  # an MP of the task is active
     REACTION = "reaction"  # a reaction motion (retreat_path, retreat_up, spiral) runs
     DONE = "done"  # succeeded or failed; nothing changes any more
