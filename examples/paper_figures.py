@@ -28,7 +28,7 @@ from mpic_drake.execution.closed_loop import (
     run_trained,
 )
 from mpic_drake.execution.showcases import SHOWCASES, demo_trace
-from mpic_drake.station.build import StationConfig
+from mpic_drake.station.config import StationConfig
 from mpic_drake.task.schema import load_task
 from mpic_drake.task.skills import task_path
 from mpic_drake.teaching.session import teach

@@ -26,7 +26,8 @@ from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from mpic_drake.robot.ik import solve_tcp_ik
-from mpic_drake.station.build import load_station_config, make_station
+from mpic_drake.station.build import make_station
+from mpic_drake.station.config import load_station_config
 from mpic_drake.station.visualization import export_html, start_meshcat, start_recording
 
 SCENARIO = """

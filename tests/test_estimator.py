@@ -9,7 +9,8 @@ from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 
 from mpic_drake.robot.ik import solve_tcp_ik
 from mpic_drake.robot.panda_params import Q0_ABOVE_BOARD
-from mpic_drake.station.build import load_station_config, make_station
+from mpic_drake.station.build import make_station
+from mpic_drake.station.config import load_station_config
 from mpic_drake.station.estimator import ContactForceEstimator
 
 Q0 = np.array(Q0_ABOVE_BOARD)

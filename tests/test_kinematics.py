@@ -7,7 +7,8 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.ik import solve_tcp_ik
 from mpic_drake.robot.kinematics import PandaKinematics
-from mpic_drake.station.build import TOOLS, make_controller_plant
+from mpic_drake.station.build import make_controller_plant
+from mpic_drake.station.config import TOOLS
 
 RNG = np.random.default_rng(20190401)
 Q_RANDOM = RNG.uniform(pp.Q_MIN, pp.Q_MAX, size=(25, 7))

@@ -12,9 +12,10 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import RevoluteJoint
 
 from mpic_drake.robot import panda_params as pp
-from mpic_drake.station.build import TOOLS, make_controller_plant
+from mpic_drake.station.board import BOARD_SIZE, FEATURES
+from mpic_drake.station.build import make_controller_plant
+from mpic_drake.station.config import TOOLS
 from mpic_drake.station.resources import models_dir, package_url, register_package
-from mpic_drake.station.snap_fit import BOARD_SIZE, FEATURES
 
 
 def _load_generator(relative: str):

@@ -93,7 +93,8 @@ def test_holds_a_pose_for_five_seconds(peg_station):
 
 def test_without_gravity_compensation_the_pose_sags():
     # The counter-check of the hold test: g(q) is what keeps the steady-state error small.
-    from mpic_drake.station.build import load_station_config, make_station
+    from mpic_drake.station.build import make_station
+    from mpic_drake.station.config import load_station_config
 
     station = make_station(load_station_config("controller: {gravity_compensation: false}"))
     _, logs = run_station(station, Q0, 1.0, q_init=Q0, log_ports=["robot_state"])

@@ -15,7 +15,8 @@ from mpic_drake.execution.closed_loop import (
 )
 from mpic_drake.execution.showcases import SHOWCASES
 from mpic_drake.robot.ik import elbow_down_ik, solve_tcp_ik, straight_tcp_joint_path
-from mpic_drake.station.build import StationConfig, make_station
+from mpic_drake.station.build import make_station
+from mpic_drake.station.config import StationConfig
 from mpic_drake.task import skills
 
 

@@ -19,16 +19,9 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
+from mpic_drake.station.board import AUDIO_PROFILE, FEATURES, RJ45_PROFILE, entrance_in_board
 from mpic_drake.station.resources import package_url, register_package
-from mpic_drake.station.snap_fit import (
-    AUDIO_PROFILE,
-    FEATURES,
-    RJ45_PROFILE,
-    LatchState,
-    SnapFitProfile,
-    SnapFitSocket,
-    entrance_in_board,
-)
+from mpic_drake.station.snap_fit import LatchState, SnapFitProfile, SnapFitSocket
 
 R_DOWN = RotationMatrix.MakeXRotation(np.pi)  # tool z pointing into the socket
 X_WBOARD = RigidTransform([0.6, 0.0, 0.0])
@@ -347,7 +340,8 @@ def test_latch_state_is_reset_by_a_new_context_and_runs_reproduce():
 
 @pytest.mark.parametrize("tool", ["rj45", "peg"])
 def test_station_exports_the_socket_force_and_latch(tool):
-    from mpic_drake.station.build import StationConfig, make_station
+    from mpic_drake.station.build import make_station
+    from mpic_drake.station.config import StationConfig
 
     station = make_station(StationConfig(tool=tool))
     context = station.diagram.CreateDefaultContext()

@@ -14,7 +14,8 @@ from pydrake.systems.analysis import Simulator
 from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.ik import solve_tcp_ik
 from mpic_drake.robot.panda_params import Q0_ABOVE_BOARD
-from mpic_drake.station.build import StationConfig, load_station_config, make_station
+from mpic_drake.station.build import make_station
+from mpic_drake.station.config import StationConfig, load_station_config
 
 SCENARIO_YAML = """
 plant_config:

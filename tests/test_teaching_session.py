@@ -9,8 +9,8 @@ from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.systems.analysis import Simulator
 
+from mpic_drake.station.board import FEATURES
 from mpic_drake.station.build import make_station
-from mpic_drake.station.snap_fit import FEATURES
 from mpic_drake.teaching.recording import load_npz, save_npz
 from mpic_drake.teaching.segmentation import detect_events
 from mpic_drake.teaching.session import (

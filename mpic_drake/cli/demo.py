@@ -41,7 +41,8 @@ def run_station_demo(duration: float = 3.0, html: str | Path | None = None,
     from pydrake.trajectories import PiecewisePolynomial
 
     from mpic_drake.robot.ik import solve_tcp_ik
-    from mpic_drake.station.build import load_station_config, make_station
+    from mpic_drake.station.build import make_station
+    from mpic_drake.station.config import load_station_config
     from mpic_drake.station.visualization import export_html, start_meshcat, start_recording
 
     if duration < 1.5:
@@ -110,7 +111,8 @@ def station_figures(seconds: float = 10.0) -> dict:
 
     from mpic_drake.robot import panda_params as pp
     from mpic_drake.robot.panda_params import Q0_ABOVE_BOARD
-    from mpic_drake.station.build import load_station_config, make_station
+    from mpic_drake.station.build import make_station
+    from mpic_drake.station.config import load_station_config
 
     out = {}
     station = make_station()

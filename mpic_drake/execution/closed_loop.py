@@ -63,7 +63,8 @@ from mpic_drake.mpc.controller import MpicPfController
 from mpic_drake.robot.ik import elbow_down_ik, solve_tcp_ik, straight_tcp_joint_path
 from mpic_drake.sequencer.system import TaskSequencer
 from mpic_drake.so3 import matrix_to_quat, quat_to_matrix
-from mpic_drake.station.build import Station, StationConfig, make_station
+from mpic_drake.station.build import Station, make_station
+from mpic_drake.station.config import StationConfig
 from mpic_drake.task.schema import CartesianBox, Task, load_task
 
 SOLVERS = ("rti", "drake-osqp", "snopt", "ipopt")
@@ -611,7 +612,7 @@ def station_config_for_task(task: Task, base: Path, scenario_file: Path | None =
     ``scenario_file`` if given, else ``scenario.yaml`` beside the task, else the default station
     with the tool recorded in the task's demonstration.
     """
-    from mpic_drake.station.build import load_station_config
+    from mpic_drake.station.config import load_station_config
     from mpic_drake.teaching.recording import load as load_demonstration
 
     if scenario_file is not None:

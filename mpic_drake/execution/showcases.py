@@ -41,7 +41,7 @@ class Showcase:
 
     def insertion_target(self) -> float:
         """Depth the run must reach: 90 % of the hole, or the connector's stop less 1 mm."""
-        from mpic_drake.station.snap_fit import AUDIO_PROFILE, FEATURES, RJ45_PROFILE
+        from mpic_drake.station.board import AUDIO_PROFILE, FEATURES, RJ45_PROFILE
 
         if self.feature == "hole":
             return 0.9 * FEATURES["hole"].depth
@@ -84,7 +84,7 @@ def run_showcase(name: str, options, demo_file: Path | None = None, teach_seed: 
         (report, log, closed loop) of :func:`mpic_drake.execution.closed_loop.run_trained`.
     """
     from mpic_drake.execution.closed_loop import run_trained
-    from mpic_drake.station.build import StationConfig
+    from mpic_drake.station.config import StationConfig
     from mpic_drake.task.schema import load_task
     from mpic_drake.task.skills import task_path
     from mpic_drake.teaching.recording import load as load_demonstration

@@ -38,8 +38,8 @@ from pydrake.systems.framework import LeafSystem
 
 from mpic_drake.messages import PORT_ROBOT_STATE, PORT_WRENCH_ESTIMATE
 from mpic_drake.robot import panda_params as pp
+from mpic_drake.station.config import ESTIMATOR_KINDS as KINDS
 
-KINDS = ("ft_sensor", "momentum_observer")
 PORT_FT_WRENCH = "ft_wrench"
 
 

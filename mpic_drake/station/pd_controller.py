@@ -27,8 +27,8 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from mpic_drake.messages import PORT_DESIRED_STATE, PORT_ROBOT_STATE
 from mpic_drake.robot import panda_params as pp
+from mpic_drake.station.config import CONTROLLER_MODES as MODES
 
-MODES = ("position", "teaching")
 PORT_COMMANDED_TORQUE = "commanded_torque"
 
 

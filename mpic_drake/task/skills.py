@@ -248,7 +248,7 @@ def snap_insert(span, *, segment: int, connector: str = "ethernet", name: str = 
     if connector not in CONNECTOR_PEAK_FORCE_N:
         raise ValueError(f"connector must be one of {sorted(CONNECTOR_PEAK_FORCE_N)}, "
                          f"got {connector!r}")
-    from mpic_drake.station.snap_fit import AUDIO_PROFILE, RJ45_PROFILE
+    from mpic_drake.station.board import AUDIO_PROFILE, RJ45_PROFILE
 
     latch_peak = {"ethernet": RJ45_PROFILE, "audio": AUDIO_PROFILE}[connector].peak_force
     bound = CONNECTOR_PEAK_FORCE_N[connector] + 10.0

@@ -29,7 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 
-from mpic_drake.station.snap_fit import FEATURES, SnapFitProfile
+from mpic_drake.station.board import FEATURES
+from mpic_drake.station.snap_fit import SnapFitProfile
 from mpic_drake.teaching.teacher import Guard, HandImpedance, HandSegment, Tremor
 
 
