@@ -19,14 +19,20 @@ def peg_station():
     return make_station()
 
 
-def run_station(station, q_d, duration, q_init=None, log_ports=(), applied=None):
+@pytest.fixture
+def run_station():
+    """The function :func:`simulate_station` (a fixture, so that tests need not import it)."""
+    return simulate_station
+
+
+def simulate_station(station, q_d, duration, q_init=None, log_ports=(), applied=None):
     """Simulates ``station`` with a constant ``desired_state`` = [q_d, 0] for ``duration`` s.
 
     Args:
         station: a Station.
         q_d: (7,) desired joint positions (or (14,) desired state).
         duration: simulated time (s).
-        q_init: initial configuration (default scenario q0).
+        q_init: initial configuration (default the station config's q0).
         log_ports: names of vector outputs to log at every step.
         applied: a list of ExternallyAppliedSpatialForce for ``applied_spatial_force``, or None.
 

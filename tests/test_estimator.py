@@ -3,14 +3,13 @@ convention."""
 
 import numpy as np
 import pytest
-from conftest import run_station
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 
 from mpic_drake.robot.ik import solve_tcp_ik
 from mpic_drake.robot.panda_params import Q0_ABOVE_BOARD
 from mpic_drake.station.build import make_station
-from mpic_drake.station.config import load_station_config
+from mpic_drake.station.config import EstimatorConfig, load_station_config
 from mpic_drake.station.estimator import ContactForceEstimator
 
 Q0 = np.array(Q0_ABOVE_BOARD)
@@ -31,7 +30,7 @@ def _wrench_on_tool(station, wrench):
 
 
 @pytest.mark.parametrize("kind, tolerance", [("ft_sensor", 0.02), ("momentum_observer", 0.10)])
-def test_recovers_a_known_wrench_on_the_tool(kind, tolerance):
+def test_recovers_a_known_wrench_on_the_tool(kind, tolerance, run_station):
     station = _station(kind)
     context, _ = run_station(station, Q0, 1.0, q_init=Q0,
                              applied=_wrench_on_tool(station, F_ENV))
@@ -44,7 +43,7 @@ def test_recovers_a_known_wrench_on_the_tool(kind, tolerance):
 
 
 @pytest.mark.parametrize("kind", ["ft_sensor", "momentum_observer"])
-def test_pressing_down_on_the_board_reads_negative_fz(kind):
+def test_pressing_down_on_the_board_reads_negative_fz(kind, run_station):
     station = _station(kind)
     kin = station.kinematics()
     p_E = station.feature_pose("hole").translation()
@@ -68,7 +67,7 @@ def test_pressing_down_on_the_board_reads_negative_fz(kind):
     assert np.hypot(*estimate[:2]) <= 0.3 * abs(estimate[2]) * 1.02
 
 
-def test_observer_reads_nothing_during_free_motion():
+def test_observer_reads_nothing_during_free_motion(run_station):
     station = _station("momentum_observer")
     step = np.array([0.3, -0.1, 0.2, 0.1, 0.2, -0.2, 0.3])
     _, logs = run_station(station, Q0 + step, 1.0, q_init=Q0,
@@ -79,7 +78,7 @@ def test_observer_reads_nothing_during_free_motion():
     assert np.abs(w[:3]).max() < 0.5 and np.abs(w[3:]).max() < 0.05
 
 
-def test_ft_noise_is_seeded_and_filtered_and_bias_is_calibrated_out():
+def test_ft_noise_is_seeded_and_filtered_and_bias_is_calibrated_out(run_station):
     yaml = (", noise_std_force: 0.5, noise_std_torque: 0.01, cutoff_hz: 20.0, "
             "bias: [1.0, -2.0, 3.0, 0.1, 0.0, -0.1]")
     runs = []
@@ -119,7 +118,7 @@ def test_bad_kind_is_rejected():
     station = make_station()
     with pytest.raises(ValueError, match="kind"):
         ContactForceEstimator(station.controller_plant, station.models.sensor_joint.index(),
-                              kind="magic")
+                              EstimatorConfig(kind="magic"))
 
 
 
@@ -131,7 +130,8 @@ def test_ft_sensor_alone_needs_no_commanded_torque():
     station = make_station()
     plant = station.controller_plant
     for kind in ("ft_sensor", "momentum_observer"):
-        estimator = ContactForceEstimator(plant, station.models.sensor_joint.index(), kind=kind)
+        estimator = ContactForceEstimator(plant, station.models.sensor_joint.index(),
+                                          EstimatorConfig(kind=kind))
         context = estimator.CreateDefaultContext()
         estimator.GetInputPort("robot_state").FixValue(context, np.concatenate([Q0, np.zeros(7)]))
         estimator.GetInputPort("reaction_forces").FixValue(
@@ -146,3 +146,88 @@ def test_ft_sensor_alone_needs_no_commanded_torque():
         weight = plant.GetBodyByName("peg").default_mass() * plant.gravity_field().gravity_vector()
         np.testing.assert_allclose(estimator.GetOutputPort("ft_wrench").Eval(context)[:3], weight,
                                    rtol=1e-12)
+
+
+NOISY = ("random_seed: 7\nestimator: {kind: momentum_observer, noise_std_force: 0.5, "
+         "noise_std_torque: 0.01}")
+
+
+class _LoggedStation:
+    """One station diagram with its estimates logged; each run is one Context of it."""
+
+    PORTS = ("ft_wrench", "wrench_estimate", "robot_state")
+
+    def __init__(self):
+        from pydrake.systems.framework import DiagramBuilder
+        from pydrake.systems.primitives import LogVectorOutput
+
+        self.station = make_station(load_station_config(NOISY))
+        builder = DiagramBuilder()
+        self.inner = builder.AddSystem(self.station.diagram)
+        self.loggers = [LogVectorOutput(self.inner.GetOutputPort(name), builder, 1e-3)
+                        for name in self.PORTS]
+        self.diagram = builder.Build()
+        self.estimator = self.station.diagram.GetSubsystemByName("estimator")
+
+    def start(self, q_init, noise_seed=None, context=None):
+        """A Simulator on a new Context (or on ``context``, reset to its defaults)."""
+        from pydrake.systems.analysis import Simulator
+
+        if context is None:
+            context = self.diagram.CreateDefaultContext()
+        else:
+            self.diagram.SetDefaultContext(context)
+            context.SetTime(0.0)
+            for logger in self.loggers:
+                logger.FindMutableLog(context).Clear()
+        inner = self.inner.GetMyMutableContextFromRoot(context)
+        self.station.set_initial_state(inner, q_init)
+        self.inner.GetInputPort("desired_state").FixValue(
+            inner, np.concatenate([Q0 + 0.05, np.zeros(7)]))
+        if noise_seed is not None:
+            self.estimator.set_noise_seed(self.estimator.GetMyMutableContextFromRoot(context),
+                                          noise_seed)
+        simulator = Simulator(self.diagram, context)
+        simulator.Initialize()
+        return simulator
+
+    def logs(self, simulator):
+        context = simulator.get_context()
+        return [logger.FindLog(context).data().copy() for logger in self.loggers]
+
+
+def test_two_contexts_advanced_interleaved_match_each_run_alone():
+    # All the estimator's state (the noise stream too) lives in the Context: two runs of one
+    # diagram do not leak into each other, in whatever order they are advanced.
+    logged = _LoggedStation()
+    setups = [dict(q_init=Q0), dict(q_init=Q0 - 0.02, noise_seed=11)]
+    alone = []
+    for setup in setups:
+        simulator = logged.start(**setup)
+        simulator.AdvanceTo(0.2)
+        alone.append(logged.logs(simulator))
+    simulators = [logged.start(**setup) for setup in setups]
+    for t in np.arange(0.01, 0.2 + 1e-9, 0.01):
+        for simulator in simulators:
+            simulator.AdvanceTo(t)
+    for simulator, expected in zip(simulators, alone, strict=True):
+        for log, log_alone in zip(logged.logs(simulator), expected, strict=True):
+            np.testing.assert_array_equal(log, log_alone)
+    # The two streams differ (the test would not see a shared one otherwise), and are noisy.
+    assert not np.array_equal(alone[0][0], alone[1][0])
+    assert np.abs(np.diff(alone[0][0][:3, 50:], axis=1)).max() > 0.01
+
+
+def test_resetting_a_context_reproduces_its_run_bitwise():
+    logged = _LoggedStation()
+    simulator = logged.start(Q0)
+    simulator.AdvanceTo(0.2)
+    first = logged.logs(simulator)
+    simulator = logged.start(Q0, context=simulator.get_mutable_context())
+    simulator.AdvanceTo(0.2)
+    for log, log_first in zip(logged.logs(simulator), first, strict=True):
+        np.testing.assert_array_equal(log, log_first)
+    # A second seed set on one Context moves that Context's noise only.
+    simulator = logged.start(Q0, noise_seed=8)
+    simulator.AdvanceTo(0.2)
+    assert not np.array_equal(logged.logs(simulator)[0], first[0])

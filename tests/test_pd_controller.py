@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from conftest import run_station
 
 from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.panda_params import Q0_ABOVE_BOARD
@@ -81,7 +80,7 @@ def test_bad_arguments_are_rejected(controller_plant):
         PdGravityController(controller_plant, kp=[1.0, 2.0])
 
 
-def test_holds_a_pose_for_five_seconds(peg_station):
+def test_holds_a_pose_for_five_seconds(peg_station, run_station):
     # Start 5 mrad off the pose: the loop pulls the arm in and holds it there.
     q_init = Q0 + 0.005 * np.array([1, -1, 1, -1, 1, -1, 1])
     _, logs = run_station(peg_station, Q0, 5.0, q_init=q_init, log_ports=["robot_state"])
@@ -91,7 +90,7 @@ def test_holds_a_pose_for_five_seconds(peg_station):
     assert error[:, -1].max() <= 1e-4
 
 
-def test_without_gravity_compensation_the_pose_sags():
+def test_without_gravity_compensation_the_pose_sags(run_station):
     # The counter-check of the hold test: g(q) is what keeps the steady-state error small.
     from mpic_drake.station.build import make_station
     from mpic_drake.station.config import load_station_config
@@ -102,7 +101,7 @@ def test_without_gravity_compensation_the_pose_sags():
     assert np.abs(x[:7, -1] - Q0).max() > 1e-2
 
 
-def test_tracks_a_joint_step_without_exceeding_torque_limits(peg_station):
+def test_tracks_a_joint_step_without_exceeding_torque_limits(peg_station, run_station):
     step = np.array([0.4, -0.15, 0.2, 0.15, 0.3, -0.2, 0.5])
     q_d = Q0 + step
     _, logs = run_station(peg_station, q_d, 2.0, q_init=Q0,

@@ -5,7 +5,6 @@ import re
 
 import numpy as np
 import pytest
-from conftest import run_station
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
@@ -37,7 +36,7 @@ VECTOR_OUTPUTS = {"robot_state": 14, "wrench_estimate": 6, "ft_wrench": 6, "tcp_
                   "elbow_position": 3, "commanded_torque": 7, "insertion_depth": 1}
 
 
-def test_builds_from_yaml_and_simulates_one_second():
+def test_builds_from_yaml_and_simulates_one_second(run_station):
     station = make_station(SCENARIO_YAML)
     assert station.diagram.get_name() == "station"
     assert station.config.tool == "rj45" and station.config.estimator.kind == (
@@ -95,7 +94,7 @@ def test_insertion_depth_inside_and_outside_the_hole(peg_station):
     assert station.feature == "hole"
 
 
-def test_teaching_mode_holds_still_and_follows_a_hand_on_the_handle():
+def test_teaching_mode_holds_still_and_follows_a_hand_on_the_handle(run_station):
     station = make_station(load_station_config("controller: {mode: teaching}"))
     q0 = np.array(Q0_ABOVE_BOARD)
     context, logs = run_station(station, q0, 1.0, log_ports=["tcp_pose"])

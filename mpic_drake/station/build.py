@@ -325,12 +325,10 @@ def _add_controller(builder, plant, models: ArmModels, controller_plant,
 def _add_estimator(builder, plant, models: ArmModels, pd, controller_plant,
                    config: StationConfig) -> ContactForceEstimator:
     """The wrench estimator on the arm's state, the PD's torque and the F/T weld's reaction."""
-    est = config.estimator
     estimator = builder.AddNamedSystem("estimator", ContactForceEstimator(
-        controller_plant, models.sensor_joint.index(), tool_body_name=TOOLS[config.tool][1],
-        kind=est.kind, time_step=config.plant_config.time_step, cutoff_hz=est.cutoff_hz,
-        noise_std=(est.noise_std_force, est.noise_std_torque), bias=est.bias,
-        observer_gain=est.observer_gain, seed=config.random_seed))
+        controller_plant, models.sensor_joint.index(), config.estimator,
+        time_step=config.plant_config.time_step, seed=config.random_seed,
+        tool_body_name=TOOLS[config.tool][1]))
     builder.Connect(plant.get_state_output_port(models.panda),
                     estimator.GetInputPort(PORT_ROBOT_STATE))
     builder.Connect(pd.GetOutputPort(PORT_COMMANDED_TORQUE),

@@ -25,7 +25,7 @@ Both estimate the wrench the robot exerts on the environment at the TCP, world a
     force (also a human's hand on the handle).
 
 The system always computes the F/T estimate (output ``ft_wrench``); ``wrench_estimate`` is the
-one selected by ``kind``.
+one selected by ``kind``. All its state is in the Context, the noise generator's too.
 """
 
 from __future__ import annotations
@@ -34,19 +34,63 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.tree import JacobianWrtVariable
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import BasicVector, LeafSystem
 
 from mpic_drake.messages import PORT_ROBOT_STATE, PORT_WRENCH_ESTIMATE
 from mpic_drake.robot import panda_params as pp
 from mpic_drake.station.config import ESTIMATOR_KINDS as KINDS
+from mpic_drake.station.config import EstimatorConfig
 
 PORT_FT_WRENCH = "ft_wrench"
 
 
 def _cross(a, b) -> list:
-    """a x b for 3-vectors given as sequences of floats (np.cross costs ~30 us a call, too much
-    at 1 kHz; the same products and differences as np.cross)."""
+    """a x b for 3-vectors given as sequences of floats: the same products and differences as
+    np.cross, without its per-call overhead, which is large on 3-vectors at 1 kHz."""
     return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+class NormalStream:
+    """numpy's default generator (PCG64) with its whole state in 10 floats, for a Context.
+
+    The state holds the 128-bit PCG64 state and increment as 32-bit words (exact in a double),
+    then the generator's buffered 32-bit word and its flag. :meth:`normal` restores a state,
+    draws and returns the state after the draw, so the draws of one seed are those of
+    ``np.random.default_rng(seed).normal(...)`` called again and again.
+    """
+
+    SIZE = 10
+
+    def __init__(self):
+        # A workspace only: every draw first overwrites its state (not thread-safe).
+        self._generator = np.random.Generator(np.random.PCG64(0))
+
+    @staticmethod
+    def seeded(seed: int) -> list[float]:
+        """The state of ``np.random.default_rng(seed)``."""
+        return NormalStream.encode(np.random.default_rng(seed).bit_generator.state)
+
+    @staticmethod
+    def encode(state: dict) -> list[float]:
+        words = []
+        for value in (state["state"]["state"], state["state"]["inc"]):
+            words += [float((value >> (32 * i)) & 0xFFFFFFFF) for i in range(4)]
+        return words + [float(state["has_uint32"]), float(state["uinteger"])]
+
+    @staticmethod
+    def decode(x) -> dict:
+        w = [int(v) for v in x]
+        state = sum(w[i] << (32 * i) for i in range(4))
+        inc = sum(w[4 + i] << (32 * i) for i in range(4))
+        return {"bit_generator": "PCG64", "state": {"state": state, "inc": inc},
+                "has_uint32": w[8], "uinteger": w[9]}
+
+    def normal(self, x, size: int) -> tuple[np.ndarray, list[float]]:
+        """(``size`` standard normal draws from state ``x``, the state after them)."""
+        bit_generator = self._generator.bit_generator
+        bit_generator.state = self.decode(x)
+        draws = self._generator.normal(0.0, 1.0, size)
+        return draws, self.encode(bit_generator.state)
 
 
 class ContactForceEstimator(LeafSystem):
@@ -61,56 +105,55 @@ class ContactForceEstimator(LeafSystem):
         ft_wrench: (6,) the filtered F/T estimate.
         external_torque: (7,) the observer's residual ``r`` (estimate of tau_ext).
 
+    State (discrete, one group each, updated every ``time_step``): the filtered F/T estimate,
+    the observer's wrench, its residual ``r``, the previous step's ``q``, ``v`` and torque (zero
+    while the observer does not run), an "initialized" flag, and the noise generator's state
+    (:class:`NormalStream`; the default is seeded by ``seed``, :meth:`set_noise_seed` seeds one
+    Context). A new or reset Context starts the noise stream from its seed.
+
     Args:
         controller_plant: finalized plant of the arm + tool stack + tool (7 dofs), with the same
             body names as the simulation plant; used for kinematics, M, C, g (own context).
         sensor_joint_index: JointIndex, in the *simulation* plant, of the weld between the
             F/T sensor (parent) and the tool (child).
+        config: the estimator's settings (default EstimatorConfig()).
+        time_step: update period h (s), the plant's step.
+        seed: seed of the default noise stream.
         tool_body_name: the tool's body (the weld's child).
         tcp_frame_name: the TCP frame on the tool.
-        kind: "ft_sensor" or "momentum_observer".
-        time_step: update period h (s), the plant's step.
-        cutoff_hz: first-order low-pass cutoff of the F/T estimate (Hz).
-        noise_std: (force N, torque N m) standard deviations of the simulated sensor noise.
-        bias: (6,) simulated sensor offset [f, m] in the sensor frame.
-        remove_bias: subtract the calibrated ``bias`` again (a tared sensor).
-        observer_gain: K_O (1/s) of the momentum observer.
-        pinv_damping: lambda of the damped pseudo-inverse.
-        seed: seed of the noise generator (the stream lives in the system, so a second
-            simulation with the same system continues it rather than repeating it).
         run_observer: also run the observer when ``kind`` is "ft_sensor" (default: only when
             selected; ``external_torque`` then stays zero).
     """
 
-    def __init__(self, controller_plant, sensor_joint_index, tool_body_name: str = "peg",
-                 tcp_frame_name: str = "tcp", kind: str = "ft_sensor", time_step: float = 1e-3,
-                 cutoff_hz: float = 50.0, noise_std=(0.0, 0.0), bias=None,
-                 remove_bias: bool = True, observer_gain: float = 100.0,
-                 pinv_damping: float = 0.01, seed: int = 0, run_observer: bool | None = None):
+    def __init__(self, controller_plant, sensor_joint_index, config: EstimatorConfig | None = None,
+                 *, time_step: float = 1e-3, seed: int = 0, tool_body_name: str = "peg",
+                 tcp_frame_name: str = "tcp", run_observer: bool | None = None):
         super().__init__()
-        if kind not in KINDS:
-            raise ValueError(f"ContactForceEstimator: kind '{kind}' is not one of {KINDS}")
-        if time_step <= 0 or cutoff_hz <= 0 or observer_gain <= 0:
+        config = EstimatorConfig() if config is None else config
+        if config.kind not in KINDS:
+            raise ValueError(f"ContactForceEstimator: kind '{config.kind}' is not one of {KINDS}")
+        if time_step <= 0 or config.cutoff_hz <= 0 or config.observer_gain <= 0:
             raise ValueError("ContactForceEstimator: time_step, cutoff_hz and observer_gain must "
                              "be positive")
         n = pp.NUM_JOINTS
-        self._kind = kind
+        self._kind = config.kind
         self._h = float(time_step)
         self._plant = controller_plant
-        self._ctx = controller_plant.CreateDefaultContext()
+        self._ctx = controller_plant.CreateDefaultContext()  # a workspace for M, C, g, J
         self._tool = controller_plant.GetBodyByName(tool_body_name)
         self._tcp = controller_plant.GetFrameByName(tcp_frame_name, self._tool.model_instance())
         self._X_BT = self._tcp.GetFixedPoseInBodyFrame()
         self._joint_index = sensor_joint_index
-        self._alpha_ft = 1.0 - np.exp(-2.0 * np.pi * cutoff_hz * self._h)
-        self._alpha_obs = min(observer_gain * self._h, 1.0)
-        self._noise_std = np.repeat(np.asarray(noise_std, dtype=float).reshape(2), 3)
-        self._bias = np.zeros(6) if bias is None else np.asarray(bias, dtype=float).reshape(6)
-        self._remove_bias = bool(remove_bias)
-        self._lambda2 = float(pinv_damping) ** 2
-        self._rng = np.random.default_rng(seed)
-        self._run_observer = (kind == "momentum_observer") if run_observer is None else bool(
-            run_observer)
+        self._alpha_ft = 1.0 - np.exp(-2.0 * np.pi * config.cutoff_hz * self._h)
+        self._alpha_obs = min(config.observer_gain * self._h, 1.0)
+        self._noise_std = np.repeat([float(config.noise_std_force),
+                                     float(config.noise_std_torque)], 3)
+        self._bias = np.asarray(config.bias, dtype=float).reshape(6)
+        self._remove_bias = bool(config.remove_bias)
+        self._lambda2 = float(config.pinv_damping) ** 2
+        self._stream = NormalStream()
+        self._run_observer = (self._kind == "momentum_observer") if run_observer is None else (
+            bool(run_observer))
         # Tool weight: mass and centre of mass in the tool frame (the sensor's load).
         self._p_Bcm = self._tool.default_com()
         g = np.asarray(controller_plant.gravity_field().gravity_vector(), dtype=float)
@@ -125,21 +168,27 @@ class ContactForceEstimator(LeafSystem):
         self._tau_port = self.DeclareVectorInputPort("commanded_torque", n)
         self._reaction_port = self.DeclareAbstractInputPort(
             "reaction_forces", AbstractValue.Make([SpatialForce()]))
-        # State: [ft (6), observer wrench (6), r (7), q_prev (7), v_prev (7), tau_prev (7), init];
-        # tau_prev stays zero while the observer does not run.
-        self._n_state = 6 + 6 + 4 * n + 1
-        self._xd = self.DeclareDiscreteState(self._n_state)
+        self._ft = self.DeclareDiscreteState(6)
+        self._w_obs = self.DeclareDiscreteState(6)
+        self._r = self.DeclareDiscreteState(n)
+        self._q_prev = self.DeclareDiscreteState(n)
+        self._v_prev = self.DeclareDiscreteState(n)
+        self._tau_prev = self.DeclareDiscreteState(n)
+        self._initialized = self.DeclareDiscreteState(1)
+        self._noise = self.DeclareDiscreteState(BasicVector(NormalStream.seeded(seed)))
         self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
-        self.DeclareVectorOutputPort(PORT_WRENCH_ESTIMATE, 6, self._calc_estimate,
-                                     prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort(PORT_FT_WRENCH, 6, self._calc_ft,
-                                     prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("external_torque", n, self._calc_residual,
-                                     prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareStateOutputPort(PORT_WRENCH_ESTIMATE,
+                                    self._ft if self._kind == "ft_sensor" else self._w_obs)
+        self.DeclareStateOutputPort(PORT_FT_WRENCH, self._ft)
+        self.DeclareStateOutputPort("external_torque", self._r)
 
     @property
     def kind(self) -> str:
         return self._kind
+
+    def set_noise_seed(self, context, seed: int) -> None:
+        """Starts the noise stream of ``context`` (this system's) from ``seed``."""
+        context.SetDiscreteState(self._noise, NormalStream.seeded(seed))
 
     # -- the two estimates ---------------------------------------------------------------------
 
@@ -189,44 +238,49 @@ class ContactForceEstimator(LeafSystem):
 
     def _update(self, context, discrete_state):
         n = pp.NUM_JOINTS
-        xd = context.get_discrete_state(self._xd).get_value().copy()
         x = self._state_port.Eval(context)
         q, v = x[:n], x[n:]
-        ft, w_obs, r = xd[:6], xd[6:12], xd[12:19]
-        q_prev, v_prev, tau_prev = xd[19:26], xd[26:33], xd[33:40]
-        initialized = xd[40] > 0.5
+        initialized = context.get_discrete_state(self._initialized).value()[0] > 0.5
+        ft = context.get_discrete_state(self._ft).value()
 
         if self._reaction_port.HasValue(context):
             F_S_B = self._reaction_port.Eval(context)[int(self._joint_index)]
-            noise = self._rng.normal(0.0, 1.0, 6) * self._noise_std
-            raw = self.ft_raw(q, F_S_B, noise)
+            raw = self.ft_raw(q, F_S_B, self._draw_noise(context, discrete_state))
             ft = raw if not initialized else ft + self._alpha_ft * (raw - ft)
+            discrete_state.get_mutable_vector(self._ft).SetFromVector(ft)
 
         if initialized and self._run_observer:
+            q_prev = context.get_discrete_state(self._q_prev).value()
+            v_prev = context.get_discrete_state(self._v_prev).value()
             self._plant.SetPositions(self._ctx, q_prev)
             self._plant.SetVelocities(self._ctx, v_prev)
             M = self._plant.CalcMassMatrix(self._ctx)
             Cv = self._plant.CalcBiasTerm(self._ctx)
             tau_g = self._plant.CalcGravityGeneralizedForces(self._ctx)
+            tau_prev = context.get_discrete_state(self._tau_prev).value()
             known = tau_prev + tau_g - Cv - self._damping * v
             tau_ext = (M @ (v - v_prev)) / self._h - known
+            r = context.get_discrete_state(self._r).value()
             r = r + self._alpha_obs * (tau_ext - r)
-            w_obs = self.wrench_from_residual(q, r)
+            discrete_state.get_mutable_vector(self._r).SetFromVector(r)
+            discrete_state.get_mutable_vector(self._w_obs).SetFromVector(
+                self.wrench_from_residual(q, r))
 
-        xd[:6], xd[6:12], xd[12:19] = ft, w_obs, r
-        xd[19:26], xd[26:33], xd[40] = q, v, 1.0
+        discrete_state.get_mutable_vector(self._q_prev).SetFromVector(q)
+        discrete_state.get_mutable_vector(self._v_prev).SetFromVector(v)
+        discrete_state.get_mutable_vector(self._initialized).SetFromVector([1.0])
         if self._run_observer:
             # Only the observer needs the torque of the coming step (so the F/T estimate alone
             # leaves the PD's output unevaluated here).
-            xd[33:40] = self._tau_port.Eval(context)
-        discrete_state.get_mutable_vector(self._xd).SetFromVector(xd)
+            discrete_state.get_mutable_vector(self._tau_prev).SetFromVector(
+                self._tau_port.Eval(context))
 
-    def _calc_estimate(self, context, output):
-        xd = context.get_discrete_state(self._xd).get_value()
-        output.SetFromVector(xd[:6] if self._kind == "ft_sensor" else xd[6:12])
-
-    def _calc_ft(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._xd).get_value()[:6])
-
-    def _calc_residual(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._xd).get_value()[12:19])
+    def _draw_noise(self, context, discrete_state) -> np.ndarray:
+        """The sensor noise of this step, [f (3), m (3)], from the Context's stream (advanced in
+        ``discrete_state``); without noise nothing is drawn (adding the zeros a draw would be
+        scaled to changes no reading)."""
+        if not self._noise_std.any():
+            return np.zeros(6)
+        draws, after = self._stream.normal(context.get_discrete_state(self._noise).value(), 6)
+        discrete_state.get_mutable_vector(self._noise).SetFromVector(after)
+        return draws * self._noise_std
