@@ -24,18 +24,47 @@ def _output(system, x, x_d=None):
     return system.GetOutputPort("commanded_torque").Eval(context)
 
 
-def test_law_is_pd_plus_gravity_from_the_controller_plant(controller_plant):
+def _acceleration(plant, q, v, tau):
+    """The arm's joint accelerations under ``tau``: the plant's forward dynamics."""
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, q)
+    plant.SetVelocities(context, v)
+    plant.get_actuation_input_port().FixValue(context, tau)
+    return plant.EvalTimeDerivatives(context).CopyToVector()[7:]
+
+
+ZERO = np.zeros(7)
+POSES = (Q0, Q0 + np.array([0.3, -0.2, 0.4, 0.3, -0.5, 0.2, 0.1]))
+
+
+def test_at_zero_error_gravity_compensation_holds_the_arm(controller_plant):
+    # The torque at zero error is what holds the arm and its tool: no acceleration, while the
+    # unpowered arm falls. Without compensation (the real robot adds g itself) it is zero.
     pd = PdGravityController(controller_plant)
-    plant_context = controller_plant.CreateDefaultContext()
-    controller_plant.SetPositions(plant_context, Q0)
-    g = -controller_plant.CalcGravityGeneralizedForces(plant_context)
-    x = np.concatenate([Q0, 0.01 * np.arange(7)])
-    x_d = np.concatenate([Q0 + 0.001, np.zeros(7)])
-    expected = pp.KP * 0.001 + pp.KD * (-0.01 * np.arange(7)) + g
-    np.testing.assert_allclose(_output(pd, x, x_d), expected, rtol=1e-12, atol=1e-12)
-    # Without gravity compensation (the real robot adds g itself).
     pd_no_g = PdGravityController(controller_plant, gravity_compensation=False)
-    np.testing.assert_allclose(_output(pd_no_g, x, x_d), expected - g, atol=1e-12)
+    for q in POSES:
+        x = np.concatenate([q, ZERO])
+        tau = _output(pd, x, x)
+        np.testing.assert_allclose(_acceleration(controller_plant, q, ZERO, tau), 0.0, atol=1e-9)
+        assert np.abs(_acceleration(controller_plant, q, ZERO, ZERO)).max() > 1.0
+        np.testing.assert_array_equal(_output(pd_no_g, x, x), ZERO)
+
+
+def test_errors_give_the_torques_of_the_authors_gains(controller_plant):
+    # The paper's low-level gains [Gold2022]: K_p = diag(600, 600, 600, 600, 250, 150, 50)
+    # N m/rad, K_d = diag(50, 50, 50, 20, 20, 20, 10) N m s/rad.
+    x = np.concatenate([Q0, ZERO])
+    behind = np.concatenate([Q0 + 1e-3, ZERO])  # 1 mrad behind on every joint
+    slow = np.concatenate([Q0, np.full(7, 0.01)])  # 0.01 rad/s too slow on every joint
+    pd_no_g = PdGravityController(controller_plant, gravity_compensation=False)
+    np.testing.assert_allclose(_output(pd_no_g, x, behind),
+                               [0.6, 0.6, 0.6, 0.6, 0.25, 0.15, 0.05], rtol=1e-9)
+    np.testing.assert_allclose(_output(pd_no_g, x, slow), [0.5, 0.5, 0.5, 0.2, 0.2, 0.2, 0.1],
+                               rtol=1e-9)
+    # With compensation the PD's part adds to the holding torque.
+    pd = PdGravityController(controller_plant)
+    np.testing.assert_allclose(_output(pd, x, behind) - _output(pd, x, x),
+                               [0.6, 0.6, 0.6, 0.6, 0.25, 0.15, 0.05], rtol=1e-9)
 
 
 def test_torques_are_clamped_to_the_panda_limits(controller_plant):
@@ -47,14 +76,19 @@ def test_torques_are_clamped_to_the_panda_limits(controller_plant):
         assert np.all(np.sign(tau) == sign)
 
 
-def test_teaching_mode_is_gravity_minus_damping_and_ignores_desired(controller_plant):
+def test_teaching_mode_floats_the_arm_and_damps_the_hand_guided_motion(controller_plant):
     damping = np.array([3.0, 3.0, 3.0, 3.0, 1.0, 1.0, 1.0])
     pd = PdGravityController(controller_plant, mode="teaching", teaching_damping=damping)
-    plant_context = controller_plant.CreateDefaultContext()
-    controller_plant.SetPositions(plant_context, Q0)
-    g = -controller_plant.CalcGravityGeneralizedForces(plant_context)
+    # desired_state is left unconnected: teaching mode never reads it.
+    for q in POSES:
+        tau_rest = _output(pd, np.concatenate([q, ZERO]))
+        np.testing.assert_allclose(_acceleration(controller_plant, q, ZERO, tau_rest), 0.0,
+                                   atol=1e-9)
+    # Moving, the torque adds D's damping against the motion (it takes energy out).
     v = np.linspace(-0.2, 0.2, 7)
-    np.testing.assert_allclose(_output(pd, np.concatenate([Q0, v])), g - damping * v, atol=1e-12)
+    extra = _output(pd, np.concatenate([q, v])) - tau_rest
+    np.testing.assert_allclose(extra, [0.6, 0.4, 0.2, 0.0, -0.2 / 3, -0.4 / 3, -0.2], atol=1e-12)
+    assert extra @ v < 0.0
 
 
 def test_periodic_variant_holds_the_torque_between_updates(controller_plant):

@@ -5,6 +5,7 @@ import re
 
 import numpy as np
 import pytest
+from pydrake.common.yaml import yaml_dump_typed
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
@@ -14,9 +15,9 @@ from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.ik import solve_tcp_ik
 from mpic_drake.robot.panda_params import Q0_ABOVE_BOARD
 from mpic_drake.station.build import make_station
-from mpic_drake.station.config import StationConfig, load_station_config
+from mpic_drake.station.config import EstimatorConfig, StationConfig, load_station_config
 
-SCENARIO_YAML = """
+STATION_YAML = """
 plant_config:
   time_step: 0.001
   discrete_contact_approximation: sap
@@ -37,7 +38,7 @@ VECTOR_OUTPUTS = {"robot_state": 14, "wrench_estimate": 6, "ft_wrench": 6, "tcp_
 
 
 def test_builds_from_yaml_and_simulates_one_second(run_station):
-    station = make_station(SCENARIO_YAML)
+    station = make_station(STATION_YAML)
     assert station.diagram.get_name() == "station"
     assert station.config.tool == "rj45" and station.config.estimator.kind == (
         "momentum_observer")
@@ -134,23 +135,32 @@ def test_meshcat_recording_exports_an_html_with_the_animation(tmp_path):
     assert b"panda_link7" in animations[0]  # the arm's links are animated tracks
 
 
-def test_scenario_defaults_and_file_loading(tmp_path):
+def test_station_config_defaults_and_file_loading(tmp_path):
     default = load_station_config()
     assert default.tool == "peg" and default.plant_config.time_step == 1e-3
     assert default.plant_config.discrete_contact_approximation == "sap"
     np.testing.assert_allclose(default.controller.kp, pp.KP)
-    path = tmp_path / "scenario.yaml"
-    path.write_text("tool: audio\nvisualize: false\n")
-    assert load_station_config(path).tool == "audio"
-    assert load_station_config(str(path)).tool == "audio"
-    assert isinstance(load_station_config(""), StationConfig)
+    # Empty text or only a comment: every field at its default.
+    for text in ("", "# nothing here\n"):
+        assert yaml_dump_typed(load_station_config(text)) == yaml_dump_typed(StationConfig())
+    # A file sets what it names; the rest, nested fields too, keeps the defaults.
+    path = tmp_path / "station.yaml"
+    path.write_text("tool: audio\nvisualize: false\ncontroller: {mode: teaching}\n")
+    for source in (path, str(path)):
+        config = load_station_config(source)
+        assert config.tool == "audio" and config.controller.mode == "teaching"
+        np.testing.assert_allclose(config.controller.kp, pp.KP)
+        assert config.estimator.cutoff_hz == EstimatorConfig().cutoff_hz
 
 
 @pytest.mark.parametrize("text, field", [
-    ("tol: peg", "tol"),
-    ("controller: {mdoe: teaching}", "controller.mdoe"),
-    ("plant_config: {time_stepp: 0.001}", "plant_config"),
+    ("tol: peg", "unknown field 'tol'"),
+    ("controller: {mdoe: teaching}", "unknown field 'controller.mdoe'"),
+    ("plant_config: {time_stepp: 0.001}", "unknown field 'plant_config.time_stepp'"),
+    ("plant_config: {time_step: fast}", "plant_config.time_step"),
+    ("controller: [1, 2]", "'controller' must be a mapping"),
     ("controller: {kp: 3}", "controller.kp"),
+    ("q0: [true, 0, 0, -1, 0, 1, 0]", "q0"),
     ("random_seed: abc", "random_seed"),
     ("visualize: 3", "visualize"),
     ("estimator: {cutoff_hz: fast}", "estimator.cutoff_hz"),
@@ -161,9 +171,23 @@ def test_scenario_defaults_and_file_loading(tmp_path):
     ("q0: [0, 0, 0, 0, 0, 0, 0]", "q0"),  # joint 4 must be < -0.0698
     ("board_pose: {translation: [1, 2]}", "board_pose.translation"),
 ])
-def test_bad_scenario_fails_naming_the_field(text, field):
+def test_bad_station_config_fails_naming_the_field(text, field):
     with pytest.raises(ValueError, match=re.escape(field)):
         load_station_config(text)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("estimator:\n  kind: ft_sensor\n  cuttof_hz: 30.0\n",
+     "unknown field 'estimator.cuttof_hz' (valid fields of 'estimator': "),
+    ("estimator:\n  cutoff_hz: [30.0]\n", "field 'estimator.cutoff_hz' = [30.0] is not of type "
+     "float"),
+])
+def test_a_bad_file_fails_naming_the_file_and_the_field(tmp_path, text, message):
+    path = tmp_path / "station.yaml"
+    path.write_text(text)
+    with pytest.raises(ValueError) as error:
+        load_station_config(path)
+    assert str(error.value).startswith(f"{path}: StationConfig: {message}")
 
 
 def test_unknown_tool_lists_the_valid_names():
