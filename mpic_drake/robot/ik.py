@@ -1,9 +1,11 @@
 """Inverse kinematics on the DH chain of :mod:`mpic_drake.robot.kinematics`: a TCP pose, a TCP pose
 with the elbow's height, and a joint path along which the TCP moves on a straight line.
 
-Hand-written least squares on the batched numpy chain rather than Drake's
-``InverseKinematics``: the planners call it hundreds of times per task (one solve per point of a
-generated path), and the chain is the model the MPC itself uses.
+Hand-written least squares (scipy) on the numpy chain rather than Drake's ``InverseKinematics``:
+not for speed -- Drake's ``InverseKinematics`` with SNOPT solves the same TCP pose problem much
+faster (docs/architecture.md §8.1) -- but because the chain is the model the MPC itself uses,
+and the planned paths, hence the showcases' figures, are these solutions: another solver lands
+on another point of the arm's self-motion manifold.
 """
 
 from __future__ import annotations
@@ -67,12 +69,11 @@ def straight_tcp_joint_path(kin, q_start, q_goal, n: int = 41) -> np.ndarray:
 
     Why not interpolate the joints: the move to the demonstration's start with the elbow turned
     down under a bound (:func:`elbow_down_ik`) changes the joints by up to ~1 rad, and the
-    straight joint-space line between the two configurations swung the TCP 5 cm down onto the
-    board (measured with an elbow bound of 0.55 m: a 6 N touch half-way). Here each point is the
-    inverse kinematics of its TCP pose and elbow height, seeded by the previous point and drawn
-    towards ``q_goal`` increasingly (``tau^2``), so the path is continuous and ends on ``q_goal``
-    itself, not on another point of the self-motion manifold (that pull bends the TCP's line by
-    up to ~0.4 mm, measured from the station's start to an elbow 5 cm lower).
+    straight joint-space line between the two configurations swings the TCP down onto the
+    board (docs/architecture.md §8.1). Here each point is the inverse kinematics of its TCP pose
+    and elbow height, seeded by the previous point and drawn towards ``q_goal`` increasingly
+    (``tau^2``), so the path is continuous and ends on ``q_goal`` itself, not on another point
+    of the self-motion manifold (that pull bends the TCP's line slightly).
 
     Args:
         kin: the station's kinematics.
@@ -134,12 +135,10 @@ def elbow_down_ik(kin, p_WT, R_WT, q_init, z_target: float) -> np.ndarray:
 
     Why (paper §III-B, the elbow bound): from the station's start the Panda's elbow sits at the
     top of its self-motion circle, where the elbow's z hardly changes along the null space of the
-    TCP Jacobian (``dz_elbow/dq . n`` = 0.004 m/rad for the unit null-space vector ``n`` at the
-    approach). The Gauss-Newton linearisation of the MPC then sees no redundancy to lower the
-    elbow with and trades TCP accuracy for the bound instead (3.7 mm off the approach path with
-    a bound 6 mm under the unconstrained peak). Starting the demonstrated MPs with the elbow
-    ``ELBOW_IK_MARGIN`` below the bound puts it on the circle's flank, where the null space moves
-    it.
+    TCP Jacobian. The Gauss-Newton linearisation of the MPC then sees no redundancy to lower the
+    elbow with and trades TCP accuracy for the bound instead (docs/architecture.md §8.1).
+    Starting the demonstrated MPs with the elbow a margin below the bound puts it on the
+    circle's flank, where the null space moves it.
 
     Args:
         kin: the station's kinematics.

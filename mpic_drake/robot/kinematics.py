@@ -1,8 +1,9 @@
 """Vectorised forward kinematics and Jacobians of the Panda's modified-DH chain.
 
 The MPC evaluates the TCP pose, the elbow position and their Jacobians at every knot of its
-horizon each cycle. A numpy chain over a batch of configurations does this in one pass (DESIGN
-§4.3); ``tests/test_kinematics.py`` checks it against the MultibodyPlant of the bundled model.
+horizon each cycle. A numpy chain over a batch of configurations does this in one pass
+(docs/architecture.md §4.3); ``tests/test_kinematics.py`` checks it against the MultibodyPlant
+of the bundled model.
 
 Frames (docs/architecture.md §3): ``W`` world = robot base (``panda_link0``), link ``i`` frame
 after joint i (Craig's modified DH, :mod:`mpic_drake.robot.panda_params`), ``F`` flange

@@ -272,13 +272,7 @@ def make_station(config: StationConfig | str | None = None, meshcat=None) -> Sta
     for name, port in outputs.items():
         builder.ExportOutput(port, name)
 
-    if meshcat is None and config.visualize:
-        from mpic_drake.station.visualization import start_meshcat
-        meshcat = start_meshcat()
-    if meshcat is not None:
-        from mpic_drake.station.visualization import add_visualization
-        add_visualization(builder, meshcat)
-
+    meshcat = _add_visualization(builder, meshcat, config.visualize)
     diagram = builder.Build()
     diagram.set_name("station")
     return Station(diagram=diagram, plant=plant, scene_graph=scene_graph,
@@ -363,6 +357,17 @@ def _add_applied_forces(builder, plant, models: ArmModels, feature: BoardFeature
                     snap.GetInputPort("body_spatial_velocities"))
     builder.Connect(snap.GetOutputPort("spatial_forces"), combiner.GetInputPort("forces_1"))
     return snap.GetOutputPort(PORT_SNAP_FORCE), snap.GetOutputPort(PORT_SNAP_LATCHED)
+
+
+def _add_visualization(builder, meshcat, visualize: bool):
+    """Draws into ``meshcat`` (started here if None and ``visualize``); returns it or None."""
+    if meshcat is None and visualize:
+        from mpic_drake.station.visualization import start_meshcat
+        meshcat = start_meshcat()
+    if meshcat is not None:
+        from mpic_drake.station.visualization import add_visualization
+        add_visualization(builder, meshcat)
+    return meshcat
 
 
 def _tcp_in_flange(controller_plant) -> np.ndarray:

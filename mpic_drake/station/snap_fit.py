@@ -363,7 +363,8 @@ class SnapFitSocket(LeafSystem):
             return
         # The plug's axis (TCP z) must point into the socket (along -z_E).
         aligned = bool(-M_WT[:, 2] @ self._z_E >= self._cos_tilt)
-        # v_WT = v_WB + w_WB x p_BT_W, on floats (np.cross costs tens of us on 3-vectors).
+        # v_WT = v_WB + w_WB x p_BT_W, on floats (np.cross's per-call overhead is large on
+        # 3-vectors at 1 kHz).
         V_WB = self._velocities_port.Eval(context)[self._body_index]
         vx, vy, vz = V_WB.translational().tolist()
         wx, wy, wz = V_WB.rotational().tolist()

@@ -3,7 +3,7 @@
 Typical use::
 
     meshcat = start_meshcat()                 # headless-safe, any free port
-    station = make_station(scenario, meshcat)  # adds the visualizers
+    station = make_station(config, meshcat)   # adds the visualizers
     start_recording(meshcat)
     simulator.AdvanceTo(T)
     export_html(meshcat, "out/run.html")      # stops, publishes and writes the recording
