@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 
-from mpic_drake.station.snap_fit import FEATURES, SnapFitProfile
+from mpic_drake.station.board import FEATURES
+from mpic_drake.station.snap_fit import SnapFitProfile
 from mpic_drake.teaching.hand_path import Guard, HandSegment, Tremor
 from mpic_drake.teaching.teacher import HandImpedance
 
