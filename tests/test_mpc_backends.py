@@ -7,9 +7,11 @@ import pytest
 from mpic_drake.messages import INF, MpWindow
 from mpic_drake.mpc.backends import BACKENDS, make_solver
 from mpic_drake.mpc.drake_qp import DrakeQpSolver
+from mpic_drake.mpc.linearize import MpcProblem
 from mpic_drake.mpc.ocp import NU, NX, MpicModel, Trajectory
+from mpic_drake.mpc.osqp_workspace import OsqpQpSolver, OsqpSettings
 from mpic_drake.mpc.problems import single_line
-from mpic_drake.mpc.sqp import MpcProblem, OsqpQpSolver, OsqpSettings, SqpSolver
+from mpic_drake.mpc.sqp import SqpSolver
 from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.kinematics import PandaKinematics
 

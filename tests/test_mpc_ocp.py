@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mpic_drake.messages import MpSpec, MpTable, MpWindow, TabulatedPathReference
+from mpic_drake.mpc.linearize import HorizonLinearizer, MpcProblem
 from mpic_drake.mpc.model_plant import ModelStepper
 from mpic_drake.mpc.ocp import (
     IF,
@@ -19,7 +20,7 @@ from mpic_drake.mpc.ocp import (
     tracking_cost,
 )
 from mpic_drake.mpc.problems import line_table, single_line, tcp_pose
-from mpic_drake.mpc.sqp import HorizonLinearizer, MpcProblem, SqpSolver
+from mpic_drake.mpc.sqp import SqpSolver
 from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.kinematics import PandaKinematics
 from mpic_drake.so3 import quat_multiply

@@ -46,7 +46,8 @@ def make_solver(backend: str, model: MpicModel, sqp_iterations: int = 1, **optio
     Raises:
         ValueError: for an unknown backend name.
     """
-    from mpic_drake.mpc.sqp import OsqpQpSolver, SqpSolver
+    from mpic_drake.mpc.osqp_workspace import OsqpQpSolver
+    from mpic_drake.mpc.sqp import SqpSolver
 
     if backend == "rti":
         settings = options.get("osqp_settings")

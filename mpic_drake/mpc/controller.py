@@ -51,8 +51,8 @@ from mpic_drake.messages import (
     SolverStatus,
 )
 from mpic_drake.mpc.backends import make_solver
+from mpic_drake.mpc.linearize import MpcProblem
 from mpic_drake.mpc.ocp import NU, MpicModel, OcpConfig, Trajectory
-from mpic_drake.mpc.sqp import MpcProblem
 from mpic_drake.robot import panda_params
 from mpic_drake.robot.kinematics import PandaKinematics
 

@@ -1,6 +1,6 @@
 """The RTI's QP as a Drake ``MathematicalProgram``, solved by Drake's OsqpSolver or ClarabelSolver.
 
-The same multiple-shooting QP as :class:`~mpic_drake.mpc.sqp.MultipleShootingQp`, built once and
+The same multiple-shooting QP as :class:`~mpic_drake.mpc.qp.MultipleShootingQp`, built once and
 updated in place every cycle: one sparse ``LinearConstraint`` (``UpdateCoefficients`` with the
 new CSC matrix and bounds) and one ``QuadraticCost`` per knot on that knot's state, input and
 slack variables (the Hessian is block diagonal per knot, so the blocks add up to the full QP
@@ -15,7 +15,8 @@ import numpy as np
 import scipy.sparse as sp
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolverOptions
 
-from mpic_drake.mpc.sqp import MultipleShootingQp, OsqpSettings, QpResult, inf_bounds
+from mpic_drake.mpc.osqp_workspace import OsqpSettings, QpResult
+from mpic_drake.mpc.qp import MultipleShootingQp, inf_bounds
 
 
 class DrakeQpSolver:

@@ -30,6 +30,7 @@ import scipy.sparse as sp
 from pydrake.autodiffutils import AutoDiffXd, ExtractValue, InitializeAutoDiff
 from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver, SolverOptions
 
+from mpic_drake.mpc.linearize import HorizonLinearizer, MpcProblem, predicted_speed_terms
 from mpic_drake.mpc.ocp import (
     IF,
     IQ,
@@ -45,21 +46,18 @@ from mpic_drake.mpc.ocp import (
     _slice_knots,
     tracking_cost,
 )
-from mpic_drake.mpc.sqp import (
+from mpic_drake.mpc.qp import (
     GROUP_ELBOW,
     GROUP_FORCE,
     GROUP_PROGRESS,
     GROUP_Q,
     GROUP_SPEED,
     GROUP_TCP,
-    HorizonLinearizer,
-    MpcProblem,
     MultipleShootingQp,
-    SolveResult,
     constraint_groups,
     inf_bounds,
-    predicted_speed_terms,
 )
+from mpic_drake.mpc.sqp import SolveResult
 
 _FD_EPS = 1e-6
 
