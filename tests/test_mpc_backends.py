@@ -109,17 +109,17 @@ def test_reuse_only_for_small_drift_without_force_control():
     qp, _ = _linearised_at(model, ref, win, pp.Q_HOME)
     solver = OsqpQpSolver(qp, reuse_max=5)
     solver._Pf, solver._Af, solver._last_ok = qp.Px.copy(), qp.Ax.copy(), True
-    qp.Px[qp.ppos["Hy"]] *= 1.001  # a Jacobian's drift over a cycle
+    qp.Px[qp.P_pos["Hy"]] *= 1.001  # a Jacobian's drift over a cycle
     assert solver._can_reuse(cold=False)
     assert not solver._can_reuse(cold=True)
     solver._age = 5
     assert not solver._can_reuse(cold=False)  # reuse_max reached
     solver._age = 0
-    hy = qp.ppos["Hy"]
+    hy = qp.P_pos["Hy"]
     qp.Px[hy[7]] *= 10.0  # a heavier MP's weights reach knot 8
     assert not solver._can_reuse(cold=False)
     qp.Px[hy[7]] /= 10.0
-    qp.Ax[qp.apos["G"][30]] = 1e-4  # force control at a late knot
+    qp.Ax[qp.A_pos["G"][30]] = 1e-4  # force control at a late knot
     assert not solver._can_reuse(cold=False)
 
 

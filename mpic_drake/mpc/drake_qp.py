@@ -55,7 +55,7 @@ class DrakeQpSolver:
                                                   self.x)
         # Per-knot variable blocks: z_k, w_{k-1}, sigma_k (k = 1..N); z_0 carries no cost.
         N = qp.N
-        blocks = np.concatenate([qp.Zi[1:], qp.Wi, qp.SGi], axis=1)  # (N, nl)
+        blocks = np.concatenate([qp.z_cols[1:], qp.w_cols, qp.slack_cols], axis=1)  # (N, nl)
         self._blocks = blocks
         nl = blocks.shape[1]
         # Positions of each block's entries in the upper-triangular CSC data of P (or -1);

@@ -17,6 +17,7 @@ from mpic_drake.mpc.ocp import (
     IQ,
     IS,
     ISD,
+    YS,
     CostData,
     KnotData,
     MpicModel,
@@ -101,8 +102,8 @@ class HorizonLinearizer:
         gy = np.einsum("kri,kr->ki", JW, d)
         const = 0.5 * np.einsum("kr,kr->", cd.W, d * d)
         s_bar = z[1:, IS]
-        Hy[:, 13, 13] += cd.s_curv
-        gy[:, 13] += cd.s_grad - cd.s_curv * s_bar
+        Hy[:, YS, YS] += cd.s_curv
+        gy[:, YS] += cd.s_grad - cd.s_curv * s_bar
         hv = cd.value - 0.5 * np.einsum("kr,kr->k", cd.W, cd.r**2) \
             - 0.5 * cd.sd_w * (z[1:, ISD] - cd.sd_ref) ** 2  # Huber value at s_bar
         const += np.sum(hv - cd.s_grad * s_bar + 0.5 * cd.s_curv * s_bar**2)

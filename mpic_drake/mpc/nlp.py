@@ -123,18 +123,18 @@ class NlpSolver:
         prog.AddCost(ev.cost, x[:nzw])
         sig = x[nzw:]
         l1 = qp.qvec[nzw:]
-        l2 = qp.Px[qp.ppos["Hsl"]].ravel()
+        l2 = qp.Px[qp.P_pos["Hsl"]].ravel()
         prog.AddLinearCost(l1, 0.0, sig)
         prog.AddQuadraticCost(np.diag(l2), np.zeros(len(sig)), sig, is_convex=True)
         # Bounding boxes: z_0, q_d box, input box, slacks >= 0 (identity rows of the QP).
         lb = np.full(qp.n, -np.inf)
         ub = np.full(qp.n, np.inf)
-        for name, cols in (("fix0", qp.Zi[0]), ("qd_box", qp.Zi[1:, 7:14]),
-                           ("w_box", qp.Wi), ("slack_pos", qp.SGi)):
+        for name, cols in (("fix0", qp.z_cols[0]), ("qd_box", qp.z_cols[1:, 7:14]),
+                           ("w_box", qp.w_cols), ("slack_pos", qp.slack_cols)):
             rows = qp.rows[name]
             lb[cols.ravel()] = qp.l[rows.ravel()]
             ub[cols.ravel()] = np.minimum(qp.u[rows.ravel()], np.inf)
-        ub[qp.SGi.ravel()] = np.inf
+        ub[qp.slack_cols.ravel()] = np.inf
         prog.AddBoundingBoxConstraint(lb, ub, x)
         # Linear soft rows.
         lin_rows = np.concatenate([qp.soft_rows[g].ravel() for g in groups
@@ -189,7 +189,8 @@ class _Evaluator:
         self.R_w = self.kd0.input_weights()
         self.kin_groups = [g for g in qp.groups if g in (GROUP_ELBOW, GROUP_TCP, GROUP_SPEED)]
         ngr = len(qp.groups)
-        self.slack_col = {g: (qp.SGi[:, j], qp.SGi[:, ngr + j]) for j, g in enumerate(qp.groups)}
+        self.slack_col = {g: (qp.slack_cols[:, j], qp.slack_cols[:, ngr + j])
+                          for j, g in enumerate(qp.groups)}
         self.m_dyn = self.N * NX
         self.m = self.m_dyn + 3 * self.N * len(self.kin_groups)
 
@@ -266,9 +267,9 @@ class _Evaluator:
         rows_dyn = (np.arange(N)[:, None] * NX + np.arange(NX)[None, :])  # (N, 22)
         vals = [(z[1:] - z_next).ravel()]
         # d/dz_{k+1} = I, d/dz_k = -A_k, d/dw_k = -B_k.
-        J[rows_dyn.ravel(), qp.Zi[1:].ravel()] = 1.0
-        J[rows_dyn[:, :, None], qp.Zi[:-1][:, None, :]] = -A
-        J[rows_dyn[:, :, None], qp.Wi[:, None, :]] = -B
+        J[rows_dyn.ravel(), qp.z_cols[1:].ravel()] = 1.0
+        J[rows_dyn[:, :, None], qp.z_cols[:-1][:, None, :]] = -A
+        J[rows_dyn[:, :, None], qp.w_cols[:, None, :]] = -B
         off = self.m_dyn
         if self.kin_groups:
             kin = model.kin.evaluate(z[:, IQ])
@@ -277,7 +278,7 @@ class _Evaluator:
             if g in (GROUP_ELBOW, GROUP_TCP):
                 p = kin.p_elbow[1:] if g == GROUP_ELBOW else kin.p_tcp[1:]
                 Jp = kin.J_elbow[1:] if g == GROUP_ELBOW else kin.J_tcp[1:, :3]
-                cols_q = qp.Zi[1:, :7]
+                cols_q = qp.z_cols[1:, :7]
                 dval_q, val = Jp, p
                 cols_extra, dval_extra = None, None
             else:
@@ -285,15 +286,15 @@ class _Evaluator:
                 Jv, JvF = predicted_speed_terms(model, kin.J_tcp[:-1], kd0.active)
                 val = _predicted_speed(model, kin.J_tcp[:-1], zk, wk, kd0.active)
                 JvKD = Jv * model.K_D
-                cols_extra = np.concatenate([qp.Wi[:, :NQ], qp.Zi[:-1, IQD], qp.Zi[:-1, IF]],
-                                            axis=1)
+                cols_extra = np.concatenate([qp.w_cols[:, :NQ], qp.z_cols[:-1, IQD],
+                                             qp.z_cols[:-1, IF]], axis=1)
                 dval_extra = np.concatenate([Jv, JvKD, JvF], axis=2)
                 # Its q-derivative by central differences (the TCP Jacobian of the FD batch).
                 act2 = np.concatenate([rep(kd0.active)] * 2)
                 jv = _predicted_speed(model, kin_fd.J_tcp, zz, ww, act2)
                 dval_q = np.transpose(((jv[:half] - jv[half:]) / (2 * _FD_EPS))
                                       .reshape(NQ, N, 3), (1, 2, 0))
-                cols_q = qp.Zi[:-1, :7]
+                cols_q = qp.z_cols[:-1, :7]
             # One row per bounded quantity: c - sigma^+ + sigma^- in [lower, upper].
             rows = off + np.arange(3 * N).reshape(N, 3)
             vals.append((val - v[sc[0]][:, None] + v[sc[1]][:, None]).ravel())

@@ -47,23 +47,23 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mpic_drake.messages import MpWindow, PathReference
+from mpic_drake.messages import NQ, MpWindow, PathReference
 from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.kinematics import ChainKinematics, PandaKinematics
 from mpic_drake.so3 import quat_to_rot, rot_to_quat, skew
 
-NQ = 7
-NX = 22
-NU = 8
-# Slices of the state vector z.
-IQ = slice(0, 7)
-IQD = slice(7, 14)
-IF = slice(14, 20)
-IS = 20
-ISD = 21
-# Slices of the input vector w.
-IV = slice(0, 7)
-IA = 7
+NF = 6  # wrench entries
+# Slices of the state vector z = [q, q_d, F, s, sdot].
+IQ = slice(0, NQ)
+IQD = slice(NQ, 2 * NQ)
+IF = slice(2 * NQ, 2 * NQ + NF)
+IS = 2 * NQ + NF
+ISD = IS + 1
+NX = ISD + 1
+# Slices of the input vector w = [qdot_d, sddot].
+IV = slice(0, NQ)
+IA = NQ
+NU = NQ + 1
 
 N_Q = 1.0 / np.pi  # normalisation of the joint error (authors' value)
 N_F = 1.0 / 1370.0  # normalisation of the wrench error (authors' value)
@@ -119,12 +119,6 @@ class OcpConfig:
 # ------------------------------------------------------------------------------------------
 # Small vectorised helpers
 # ------------------------------------------------------------------------------------------
-
-
-
-
-
-
 
 
 def orientation_error(R: np.ndarray, R_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -353,7 +347,10 @@ class MpicModel:
 # ------------------------------------------------------------------------------------------
 
 # Local variables of the tracking residuals at one knot: y = [q (7), F (6), s].
-NY = 14
+YQ = slice(0, NQ)
+YF = slice(NQ, NQ + NF)
+YS = NQ + NF
+NY = YS + 1
 NR = 19  # residuals: r_q (7), r_t (3), r_o (3), r_F (6)
 
 

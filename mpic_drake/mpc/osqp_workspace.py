@@ -86,10 +86,10 @@ class OsqpQpSolver:
         self._age = 0  # cycles since the last factorisation
         self._last_ok = False
         # Blocks the linearisation rewrites each cycle, as (N, entries per knot) positions.
-        self._varying = ([(True, qp.ppos[name].reshape(qp.N, -1)) for name in ("Hy", "Hsd", "Hw")]
-                         + [(False, qp.apos[name].reshape(qp.N, -1)) for name in qp.apos
+        self._varying = ([(True, qp.P_pos[name].reshape(qp.N, -1)) for name in ("Hy", "Hsd", "Hw")]
+                         + [(False, qp.A_pos[name].reshape(qp.N, -1)) for name in qp.A_pos
                             if name in qp.VARYING_A])
-        self._force_pos = np.concatenate([qp.apos["G"].ravel(), qp.apos["KJ"].ravel()])
+        self._force_pos = np.concatenate([qp.A_pos["G"].ravel(), qp.A_pos["KJ"].ravel()])
         self.retry_max_iter = int(retry_max_iter)
         self.max_primal_residual = max_primal_residual
         # Without duals to warm-start from (first solve, new pattern) OSQP needs far more
