@@ -5,7 +5,7 @@ plant (safety fallbacks, sequencer events)."""
 import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import InitializeParams, Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from mpic_drake.messages import INF, MpWindow, SolverStatus, TabulatedPathReference
@@ -275,3 +275,99 @@ def test_desired_state_ramps_between_updates():
     assert np.linalg.norm(a[7:]) > 1e-2
     np.testing.assert_allclose(b[7:], a[7:])
     np.testing.assert_allclose(b[:7], a[:7] + 0.005 * a[7:], atol=1e-12)
+
+
+def _record(ctrl, plant, context):
+    """The controller's outputs and the plant's state in ``context`` (one sample)."""
+    cc = ctrl.GetMyContextFromRoot(context)
+    st = ctrl.get_solver_stats_output_port().Eval(cc)
+    return (np.array(ctrl.get_desired_state_output_port().Eval(cc)),
+            np.array(ctrl.get_progress_output_port().Eval(cc)),
+            np.array(plant.GetOutputPort("robot_state").Eval(
+                plant.GetMyContextFromRoot(context))),
+            (st.iterations, st.status, st.cost, st.total_failures))
+
+
+def _assert_same_run(a, b):
+    assert len(a) == len(b)
+    for ra, rb in zip(a, b, strict=True):
+        for xa, xb in zip(ra[:3], rb[:3], strict=True):
+            np.testing.assert_array_equal(xa, xb)
+        assert ra[3][:2] == rb[3][:2]
+        np.testing.assert_array_equal(ra[3][2:], rb[3][2:])
+
+
+def _start(diagram, plant, dq0=0.0):
+    """A simulator on a new Context of ``diagram``, the arm's joint 1 turned by ``dq0``."""
+    context = diagram.CreateDefaultContext()
+    pc = plant.GetMyMutableContextFromRoot(context)
+    x0 = np.array(pc.get_discrete_state(0).get_value())
+    x0[0] += dq0
+    pc.SetDiscreteState(0, x0)
+    sim = Simulator(diagram, context)
+    sim.Initialize()
+    return sim
+
+
+CYCLES = 40  # 0.4 s of the benchmark's free motion: warm starts and factorisation reuse
+
+
+@pytest.fixture(scope="module")
+def bench_loop():
+    from mpic_drake.cli.bench_mpc import standard_loop
+
+    diagram, plant, ctrl, _, _ = standard_loop()
+    return diagram, plant, ctrl
+
+
+def _advance(sim, ctrl, plant, k):
+    sim.AdvanceTo((k + 1) * ctrl.period)
+    return _record(ctrl, plant, sim.get_context())
+
+
+def test_two_contexts_advanced_interleaved_run_as_each_alone(bench_loop):
+    """The solver's warm start (duals, factorisation) lives in each Context: two runs of one
+    Diagram from different starts, advanced in turns, reproduce each run alone bitwise."""
+    diagram, plant, ctrl = bench_loop
+    alone = []
+    for dq0 in (0.0, 0.05):
+        sim = _start(diagram, plant, dq0)
+        alone.append([_advance(sim, ctrl, plant, k) for k in range(CYCLES)])
+    assert np.max(np.abs(alone[0][-1][0] - alone[1][-1][0])) > 0.01  # two different runs
+    _, _, last = ctrl.last_solve(ctrl.GetMyContextFromRoot(sim.get_context()))
+    assert last.state.qp_state.reused > 0  # the runs reuse factorisations
+    sims = [_start(diagram, plant, dq0) for dq0 in (0.0, 0.05)]
+    together = [[], []]
+    for k in range(CYCLES):
+        for i, sim in enumerate(sims):
+            together[i].append(_advance(sim, ctrl, plant, k))
+    for a, b in zip(alone, together, strict=True):
+        _assert_same_run(a, b)
+
+
+def test_reinitialising_a_context_reproduces_the_run(bench_loop):
+    diagram, plant, ctrl = bench_loop
+    sim = _start(diagram, plant)
+    first = [_advance(sim, ctrl, plant, k) for k in range(CYCLES)]
+    context = sim.get_mutable_context()
+    context.SetTimeStateAndParametersFrom(diagram.CreateDefaultContext())
+    sim.Initialize()
+    second = [_advance(sim, ctrl, plant, k) for k in range(CYCLES)]
+    _assert_same_run(first, second)
+
+
+def test_a_cloned_context_continues_like_its_original(bench_loop):
+    """A clone shares its original's solver state; the one that solves second finds the OSQP
+    workspace moved on and sets up a new one from its own state (rho, duals), so both continue
+    the same plan up to the QP tolerance."""
+    diagram, plant, ctrl = bench_loop
+    sim = _start(diagram, plant)
+    for k in range(CYCLES // 2):
+        _advance(sim, ctrl, plant, k)
+    clone = Simulator(diagram, sim.get_context().Clone())
+    clone.Initialize(InitializeParams(suppress_initialization_events=True))
+    for k in range(CYCLES // 2, CYCLES):
+        a, b = _advance(sim, ctrl, plant, k), _advance(clone, ctrl, plant, k)
+        np.testing.assert_allclose(b[0][:7], a[0][:7], atol=1e-4)  # q_d
+        np.testing.assert_allclose(b[0][7:], a[0][7:], atol=1e-3)  # qdot_d, up to 0.2 rad/s
+        np.testing.assert_allclose(b[1], a[1], atol=1e-3)  # s, sdot, sddot (~1 1/s^2)

@@ -27,8 +27,11 @@ def frozen_problem():
     z = np.zeros(NX)
     z[:7] = z[7:14] = q0
     guess = Trajectory(np.tile(z, (model.cfg.N + 1, 1)), np.zeros((model.cfg.N, NU)))
+    state = None
     for step in range(30):
-        res = rti.solve(MpcProblem(z.copy(), ref, win), guess, 5 if step == 0 else 1)
+        res = rti.solve(MpcProblem(z.copy(), ref, win), guess, 5 if step == 0 else 1,
+                        state=state)
+        state = res.state
         z = res.traj.shifted(0.01, model.h).z[0]  # the model itself as the plant
         guess = res.traj.shifted(0.01, model.h, z)
     return model, MpcProblem(z.copy(), ref, win, guess.z[:, IS].copy()), guess

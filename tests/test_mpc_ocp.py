@@ -9,9 +9,13 @@ from mpic_drake.messages import MpSpec, MpTable, MpWindow, TabulatedPathReferenc
 from mpic_drake.mpc.linearize import HorizonLinearizer, MpcProblem
 from mpic_drake.mpc.model_plant import ModelStepper
 from mpic_drake.mpc.ocp import (
+    IA,
     IF,
     IQ,
+    IQD,
     IS,
+    ISD,
+    IV,
     NU,
     NX,
     KnotData,
@@ -37,7 +41,7 @@ def kin():
 def _state(rng, F=None):
     z = np.zeros(NX)
     z[IQ] = pp.Q_HOME + 0.1 * rng.standard_normal(7)
-    z[7:14] = z[IQ] + 0.01 * rng.standard_normal(7)
+    z[IQD] = z[IQ] + 0.01 * rng.standard_normal(7)
     z[IF] = np.zeros(6) if F is None else F
     z[IS], z[IS + 1] = 0.3, 0.2
     return z
@@ -183,7 +187,7 @@ def test_weight_change_at_mp_boundary_switches_the_cost_at_the_right_knot(kin):
     model = MpicModel(kin)
     N = model.cfg.N
     z = np.zeros(NX)
-    z[IQ] = z[7:14] = q0
+    z[IQ] = z[IQD] = q0
     traj = Trajectory(np.tile(z, (N + 1, 1)), np.zeros((N, NU)))
     traj.z[:, IS] = np.linspace(0.45, 0.55, N + 1)  # predicted s crosses 0.5 at knot 20
     hq = HorizonLinearizer(model).linearize(MpcProblem(z, ref, win), traj)
@@ -207,21 +211,23 @@ def test_rti_tracks_a_line_on_its_own_model(kin):
     solver = SqpSolver(model)
     plant = ModelStepper(kin)
     z = np.zeros(NX)
-    z[IQ] = z[7:14] = q0
+    z[IQ] = z[IQD] = q0
     guess = Trajectory(np.tile(z, (model.cfg.N + 1, 1)), np.zeros((model.cfg.N, NU)))
     errors = []
     q = q0.copy()
+    state = None
     for step in range(260):
         res = solver.solve(MpcProblem(z.copy(), ref, win), guess,
-                           max_sqp_iter=5 if step == 0 else 1)
+                           max_sqp_iter=5 if step == 0 else 1, state=state)
         assert res.ok
+        state = res.state
         w = res.traj.w[0]
         for _ in range(10):  # 10 ms of the 1 kHz plant, q_d advancing with qdot_d
-            z[7:14] += 1e-3 * w[:7]
-            q, _ = plant.step(q, z[7:14] - 1e-3 * w[:7], w[:7])
+            z[IQD] += 1e-3 * w[IV]
+            q, _ = plant.step(q, z[IQD] - 1e-3 * w[IV], w[IV])
         z[IQ] = q
-        z[IS] += 0.01 * z[IS + 1] + 0.5e-4 * w[7]
-        z[IS + 1] += 0.01 * w[7]
+        z[IS] += 0.01 * z[ISD] + 0.5e-4 * w[IA]
+        z[ISD] += 0.01 * w[IA]
         guess = res.traj.shifted(0.01, model.h, z)
         p = kin.evaluate(q[None]).p_tcp[0]
         errors.append(np.linalg.norm(p - ref.evaluate(np.array([z[IS]])).p[0]))
@@ -251,8 +257,8 @@ def test_speed_bound_acts_on_the_predicted_tcp_speed_of_a_stored_deflection(kin,
     dx = np.array([0.0, 0.0, -0.009])
     z = np.zeros(NX)
     z[IQ] = q0
-    z[7:14] = q0 + np.linalg.pinv(J_v) @ dx
-    v_stored = J_v @ (model.K_D * (z[7:14] - q0))
+    z[IQD] = q0 + np.linalg.pinv(J_v) @ dx
+    v_stored = J_v @ (model.K_D * (z[IQD] - q0))
     assert np.max(np.abs(v_stored)) > 0.08
     guess = Trajectory(np.tile(z, (model.cfg.N + 1, 1)), np.zeros((model.cfg.N, NU)))
     res = SqpSolver(model).solve(MpcProblem(z, ref, win), guess, max_sqp_iter=10)

@@ -45,12 +45,16 @@ Z_PLANE_BELOW = 0.08  # the plane lies this far below the start TCP
 ELBOW_Z_MAX = 0.63  # the free path lifts the elbow from 0.61 m to 0.637 m (measured)
 
 
-def run_backend(backend: str, steps: int, check_every: int = 25, verbose: bool = True,
-                **solver_options) -> dict:
-    """Runs the standard problem for ``steps`` controller cycles with ``backend``.
+def standard_loop(backend: str = "rti", **solver_options):
+    """The benchmark's closed loop: the standard problem on the §4.3 model plant.
+
+    Args:
+        backend: the controller's backend.
+        **solver_options: passed to :class:`~mpic_drake.mpc.controller.MpicPfController`.
 
     Returns:
-        The figures of that backend (see the module docstring).
+        (diagram, plant, controller, reference, window), see
+        :func:`~mpic_drake.mpc.controller.fixed_reference_loop`.
     """
     kin = PandaKinematics(X_FT)
     q0 = Q_START.copy()
@@ -60,60 +64,92 @@ def run_backend(backend: str, steps: int, check_every: int = 25, verbose: bool =
     diagram, plant, ctrl = fixed_reference_loop(
         ModelPlant(kin, q0, PlaneContact(z_plane, 1e4)),
         MpicPfController(kin, backend=backend, **solver_options), ref, win)
+    return diagram, plant, ctrl, ref, win
+
+
+def run_backend(backend: str, steps: int, check_every: int = 25, verbose: bool = True,
+                **solver_options) -> dict:
+    """Runs the standard problem for ``steps`` controller cycles with ``backend``.
+
+    Returns:
+        The figures of that backend (see the module docstring).
+    """
+    diagram, plant, ctrl, ref, win = standard_loop(backend, **solver_options)
+    kin = ctrl.model.kin
     sim = Simulator(diagram)
     sim.Initialize()
     ctx = sim.get_mutable_context()
     cc = ctrl.GetMyContextFromRoot(ctx)
     pc = plant.GetMyContextFromRoot(ctx)
-    converged = SqpSolver(ctrl.model, lambda qp: OsqpQpSolver(qp, OsqpSettings(
-        eps_abs=1e-7, eps_rel=1e-7, max_iter=20000, polish=True)), "converged")
-    solve_ms, iters, statuses, gaps, elbow, fz, s_log = [], [], [], [], [], [], []
+    check = _ConvergedCheck(ctrl, ref, win)
+    log = {name: [] for name in ("solve_ms", "iters", "statuses", "gaps", "elbow", "fz", "s")}
     t_wall = time.perf_counter()
     for k in range(steps):
         sim.AdvanceTo((k + 1) * ctrl.period)
         st = ctrl.get_solver_stats_output_port().Eval(cc)
         if k > 0:  # the first cycle is the cold start (several SQP iterations), reported apart
-            solve_ms.append(st.solve_time_ms)
-            iters.append(st.iterations)
-        statuses.append(st.status.value)
+            log["solve_ms"].append(st.solve_time_ms)
+            log["iters"].append(st.iterations)
+        log["statuses"].append(st.status.value)
         x = plant.GetOutputPort("robot_state").Eval(pc)
-        kk = kin.evaluate(np.asarray(x)[None, :7])
-        elbow.append(float(kk.p_elbow[0, 2]))
-        fz.append(float(plant.GetOutputPort("wrench_estimate").Eval(pc)[2]))
-        s_log.append(float(ctrl.get_progress_output_port().Eval(cc)[0]))
-        if check_every and k % check_every == check_every - 1 and ctrl.last_solve:
-            problem, guess, res = ctrl.last_solve
-            if res is not None and res.ok:
-                frozen = MpcProblem(problem.z_init, problem.reference, problem.window,
-                                    guess.z[:, IS].copy())
-                rc = converged.solve(frozen, guess, max_sqp_iter=10, tol=1e-6)
-                cfg, model = ctrl.cfg, ctrl.model
-                c_b = plan_cost(cfg, model, res.traj, ref, win, frozen.mp_index_s)
-                c_c = plan_cost(cfg, model, rc.traj, ref, win, frozen.mp_index_s)
-                gaps.append((c_b - c_c) / max(abs(c_c), 1e-12))
+        log["elbow"].append(float(kin.evaluate(np.asarray(x)[None, :7]).p_elbow[0, 2]))
+        log["fz"].append(float(plant.GetOutputPort("wrench_estimate").Eval(pc)[2]))
+        log["s"].append(float(ctrl.get_progress_output_port().Eval(cc)[0]))
+        if check_every and k % check_every == check_every - 1 and ctrl.last_solve(cc):
+            gap = check.gap(*ctrl.last_solve(cc))
+            if gap is not None:
+                log["gaps"].append(gap)
         if verbose and k % 100 == 99:
-            print(f"  [{backend}] step {k + 1}/{steps}  s = {s_log[-1]:.3f}  "
-                  f"median so far {np.median(solve_ms):.2f} ms", flush=True)
-    wall = time.perf_counter() - t_wall
-    slide = np.array(s_log) > 0.6
-    out = {
+            print(f"  [{backend}] step {k + 1}/{steps}  s = {log['s'][-1]:.3f}  "
+                  f"median so far {np.median(log['solve_ms']):.2f} ms", flush=True)
+    return _figures(backend, steps, log, time.perf_counter() - t_wall)
+
+
+class _ConvergedCheck:
+    """Solves a cycle's problem to convergence (``psi`` frozen as in the cycle) and compares."""
+
+    def __init__(self, ctrl: MpicPfController, reference, window):
+        self.ctrl, self.reference, self.window = ctrl, reference, window
+        self.solver = SqpSolver(ctrl.model, lambda qp: OsqpQpSolver(qp, OsqpSettings(
+            eps_abs=1e-7, eps_rel=1e-7, max_iter=20000, polish=True)), "converged")
+        self.state = None  # the converged solver's own run, warm from check to check
+
+    def gap(self, problem, guess, res) -> float | None:
+        """``(cost - cost_converged) / cost_converged`` of the cycle's plan (None: no plan)."""
+        if res is None or not res.ok:
+            return None
+        frozen = MpcProblem(problem.z_init, problem.reference, problem.window,
+                            guess.z[:, IS].copy())
+        rc = self.solver.solve(frozen, guess, max_sqp_iter=10, tol=1e-6, state=self.state)
+        self.state = rc.state
+        cfg, model = self.ctrl.cfg, self.ctrl.model
+        c_b = plan_cost(cfg, model, res.traj, self.reference, self.window, frozen.mp_index_s)
+        c_c = plan_cost(cfg, model, rc.traj, self.reference, self.window, frozen.mp_index_s)
+        return (c_b - c_c) / max(abs(c_c), 1e-12)
+
+
+def _figures(backend: str, steps: int, log: dict, wall: float) -> dict:
+    """The benchmark's figures of one backend from its per-cycle log."""
+    iters, statuses, gaps = log["iters"], log["statuses"], log["gaps"]
+    slide = np.array(log["s"]) > 0.6
+    fz = np.array(log["fz"])
+    return {
         "backend": backend,
         "steps": steps,
-        "solve_ms": percentile_summary(solve_ms),
+        "solve_ms": percentile_summary(log["solve_ms"]),
         "iterations": {"median": float(np.median(iters)) if iters else None,
                        "max": int(np.max(iters)) if iters else None},
         "status_counts": {s: statuses.count(s) for s in sorted(set(statuses))},
         "cost_gap_vs_converged": {"checks": len(gaps),
                                   "median": float(np.median(gaps)) if gaps else None,
                                   "max": float(np.max(gaps)) if gaps else None},
-        "final_s": s_log[-1],
-        "elbow_z_max_m": float(np.max(elbow)),
+        "final_s": log["s"][-1],
+        "elbow_z_max_m": float(np.max(log["elbow"])),
         "elbow_z_limit_m": ELBOW_Z_MAX,
-        "force_rmse_N_in_slide": (float(np.sqrt(np.mean((np.array(fz)[slide] + 5.0) ** 2)))
+        "force_rmse_N_in_slide": (float(np.sqrt(np.mean((fz[slide] + 5.0) ** 2)))
                                   if slide.any() else None),
         "wall_s": wall,
     }
-    return out
 
 
 def main(argv: list[str]) -> int:

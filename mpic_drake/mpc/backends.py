@@ -1,7 +1,8 @@
 """The solvers of the MPIC-PF problem behind one interface, chosen by a ``backend`` string.
 
-Every backend has ``solve(problem: MpcProblem, guess: Trajectory) -> SolveResult`` and a
-``name``:
+Every backend has ``solve(problem: MpcProblem, guess: Trajectory, state=None) -> SolveResult``
+and a ``name``; the result's ``state`` is what the run's next solve starts from (the controller
+keeps it in its Context):
 
 * ``rti`` (default): one Gauss-Newton SQP step per cycle on the persistent OSQP workspace
   (:mod:`mpic_drake.mpc.sqp`).
@@ -26,8 +27,8 @@ class RtiBackend:
         self.sqp_iterations = int(sqp_iterations)
         self.name = sqp.name
 
-    def solve(self, problem, guess):
-        return self.sqp.solve(problem, guess, max_sqp_iter=self.sqp_iterations)
+    def solve(self, problem, guess, state=None):
+        return self.sqp.solve(problem, guess, max_sqp_iter=self.sqp_iterations, state=state)
 
 
 def make_solver(backend: str, model: MpicModel, sqp_iterations: int = 1, **options):
@@ -41,7 +42,7 @@ def make_solver(backend: str, model: MpicModel, sqp_iterations: int = 1, **optio
             for ``rti``; solver options for the NLP backends).
 
     Returns:
-        An object with ``solve(problem, guess) -> SolveResult`` and ``name``.
+        An object with ``solve(problem, guess, state=None) -> SolveResult`` and ``name``.
 
     Raises:
         ValueError: for an unknown backend name.

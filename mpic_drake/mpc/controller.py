@@ -52,7 +52,7 @@ from mpic_drake.messages import (
 )
 from mpic_drake.mpc.backends import make_solver
 from mpic_drake.mpc.linearize import MpcProblem
-from mpic_drake.mpc.ocp import NU, MpicModel, OcpConfig, Trajectory
+from mpic_drake.mpc.ocp import IA, IF, IS, IV, NU, MpicModel, OcpConfig, Trajectory
 from mpic_drake.robot import panda_params
 from mpic_drake.robot.kinematics import PandaKinematics
 
@@ -67,14 +67,28 @@ _NXD = 32
 
 @dataclass
 class _Memory:
-    """Abstract state: the plan used to warm-start the next solve and the bookkeeping."""
+    """Abstract state: the plan and solver state the next solve starts from, the bookkeeping.
+
+    Attributes:
+        plan: the plan of the last update (warm start of the next, shifted by one period).
+        solver_state: what the backend's next solve starts from (duals, factorisation; see
+            :class:`~mpic_drake.mpc.sqp.SqpState`).
+        epoch: the sequencer's epoch seen last.
+        cycle: updates so far.
+        consecutive_failures, total_failures: failed cycles in a row and in all.
+        stats: the value of the ``solver_stats`` port.
+        last_solve: ``(problem, guess, result)`` of the latest solve (see
+            :meth:`MpicPfController.last_solve`).
+    """
 
     plan: Trajectory | None = None
+    solver_state: object = None
     epoch: int | None = None
     cycle: int = 0
     consecutive_failures: int = 0
     total_failures: int = 0
     stats: SolverStats = SolverStats()
+    last_solve: tuple | None = None
 
     def __deepcopy__(self, memo):
         # Drake deep-copies abstract state on every update. ``_update`` never mutates a stored
@@ -139,8 +153,6 @@ class MpicPfController(LeafSystem):
         if not 0.0 < force_gain <= 1.0:
             raise ValueError(f"MpicPfController: force_gain must be in (0, 1], got {force_gain}")
         self.force_gain = float(force_gain)
-        # (problem, guess, result) of the latest solve, for benchmarks and debugging only.
-        self.last_solve = None
         self._q_d0 = None if q_d0 is None else np.asarray(q_d0, dtype=float).reshape(NQ)
         self._s0 = float(s0)
 
@@ -210,11 +222,10 @@ class MpicPfController(LeafSystem):
         state.get_mutable_abstract_state(0).set_value(_Memory())
 
     def _update(self, context, state):
+        """One controller cycle: propagate, apply the sequencer's events, solve, write."""
         t = context.get_time()
         xd_old = np.array(context.get_discrete_state(0).get_value())
         mem: _Memory = copy.copy(context.get_abstract_state(0).get_value())
-        x = np.asarray(self._state_port.Eval(context))
-        F = np.asarray(self._wrench_port.Eval(context))
         window: MpWindow = self._window_port.Eval(context)
         reference: PathReference = window.reference or self._reference_port.Eval(context)
 
@@ -224,96 +235,119 @@ class MpicPfController(LeafSystem):
         s = xd_old[_S] + dt * xd_old[_SD] + 0.5 * dt * dt * xd_old[_SDD]
         sdot = xd_old[_SD] + dt * xd_old[_SDD]
         plan = None if mem.plan is None else mem.plan.shifted(dt, self.model.h)
-        # Sequencer events (docs/architecture.md §4.2): a new epoch may move s.
+        s = float(np.clip(self._sequencer_event(mem, window, s, plan), 0.0, 1.0))
+        limits = _MpLimits.at(window, s)
+        sdot = float(np.clip(sdot, limits.sdot_min, limits.sdot_max))
+        q_d = np.clip(q_d, limits.q_min, limits.q_max)
+        z_init = self._initial_state(context, q_d, s, sdot, plan)
+        mem.cycle += 1
+        plan, status, solve_ms, iterations, cost = self._plan(mem, plan, z_init, reference,
+                                                              window)
+        w0 = None if plan is None else plan.w[0]
+        if w0 is None or not np.all(np.isfinite(w0)):
+            w0 = np.zeros(NU)
+            sdot = 0.0
+        xd = state.get_mutable_discrete_state().get_mutable_value(0)
+        xd[_QD] = q_d
+        xd[_QDD] = np.clip(w0[IV], -limits.v_max, limits.v_max)
+        xd[_S] = s
+        xd[_SD] = sdot
+        xd[_SDD] = float(np.clip(w0[IA], -limits.a_max, limits.a_max))
+        xd[_T] = t
+        xd[_QMIN] = limits.q_min
+        xd[_QMAX] = limits.q_max
+        mem.plan = plan
+        mem.stats = SolverStats(solve_time_ms=solve_ms, iterations=int(iterations),
+                                status=status, cost=float(cost),
+                                consecutive_failures=mem.consecutive_failures,
+                                total_failures=mem.total_failures, backend=self.backend)
+        state.get_mutable_abstract_state(0).set_value(mem)
+
+    @staticmethod
+    def _sequencer_event(mem: _Memory, window: MpWindow, s: float,
+                         plan: Trajectory | None) -> float:
+        """Applies a new epoch of the sequencer (docs/architecture.md §4.2): ``s_reset`` moves
+        ``s`` and the plan's progress with it. Returns the new ``s``."""
         if mem.epoch is None or window.epoch != mem.epoch:
             if mem.epoch is not None and window.s_reset is not None:
                 ds = float(window.s_reset) - s
                 s = float(window.s_reset)
                 if plan is not None:
-                    plan.z[:, 20] += ds
+                    plan.z[:, IS] += ds
             mem.epoch = window.epoch
-        s = float(np.clip(s, 0.0, 1.0))
-        idx = window.index(np.array([s]))
-        q_min, q_max = window.stacked("q_min", idx)[0], window.stacked("q_max", idx)[0]
-        v_max = window.stacked("qdot_d_max", idx)[0]
-        sdot = float(np.clip(sdot, window.stacked("sdot_min", idx)[0],
-                             window.stacked("sdot_max", idx)[0]))
-        q_d = np.clip(q_d, q_min, q_max)
-        q = x[:NQ]
+        return s
+
+    def _initial_state(self, context, q_d: np.ndarray, s: float, sdot: float,
+                       plan: Trajectory | None) -> np.ndarray:
+        """The OCP's initial state ``z = [q, q_d, F, s, sdot]`` from the measurements.
+
+        Non-finite measurements are replaced (``q`` by ``q_d``, ``F`` by 0); ``F`` passes the
+        observer ``F_pred + L (F_meas - F_pred)`` with the plan's prediction.
+        """
+        q = np.asarray(self._state_port.Eval(context))[:NQ]
+        F = np.asarray(self._wrench_port.Eval(context))
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(F))):
             q = np.where(np.isfinite(q), q, q_d)
             F = np.where(np.isfinite(F), F, 0.0)
         if plan is not None and self.force_gain < 1.0:
-            # Observer on the wrench state: the model's prediction corrected by the measurement.
-            F = plan.z[0, 14:20] + self.force_gain * (F - plan.z[0, 14:20])
-        z_init = np.concatenate([q, q_d, F, [s, sdot]])
-        mem.cycle += 1
+            F_pred = plan.z[0, IF]
+            F = F_pred + self.force_gain * (F - F_pred)
+        return np.concatenate([q, q_d, F, [s, sdot]])
 
-        status = SolverStatus.SOLVED
-        t_ms, iters, cost = 0.0, 0, float("nan")
-        w0 = None
+    def _plan(self, mem: _Memory, plan: Trajectory | None, z_init: np.ndarray,
+              reference: PathReference, window: MpWindow):
+        """The cycle's plan: solved, or the shifted previous one, or None (hold).
+
+        Updates the failure counters, the solver state and ``last_solve`` in ``mem``.
+
+        Returns:
+            (plan or None, status, solve time (ms), QP iterations, cost).
+        """
         if window.hold:
-            status = SolverStatus.HOLD
-            plan = None
-        else:
-            guess = plan if plan is not None else _rest_plan(z_init, self.cfg.N)
-            guess.z[0] = z_init
-            ok = False
-            injected = self.fault_injector is not None and self.fault_injector(mem.cycle)
-            if not injected:
-                t0 = time.perf_counter()
-                problem = MpcProblem(z_init, reference, window)
-                try:
-                    res = self._solve(problem, guess, first=mem.plan is None)  # copied inside
-                except (RuntimeError, ValueError, np.linalg.LinAlgError):
-                    res = None
-                self.last_solve = (problem, guess, res)
-                t_ms = 1e3 * (time.perf_counter() - t0)
-                if res is not None:
-                    iters, cost = res.qp_iterations, res.cost
-                    ok = (res.ok and np.all(np.isfinite(res.traj.z))
-                          and np.all(np.isfinite(res.traj.w))
-                          and (self.overrun_ms is None or t_ms <= self.overrun_ms))
-            if ok:
-                plan = res.traj
-                status = SolverStatus.SOLVED if res.qp_converged else SolverStatus.MAX_ITER
-                mem.consecutive_failures = 0
-            else:
-                mem.consecutive_failures += 1
-                mem.total_failures += 1
-                status = SolverStatus.FALLBACK
-                if mem.consecutive_failures >= self.max_consecutive_failures or plan is None:
-                    status = SolverStatus.HOLD
-                    plan = None
-                else:
-                    plan.z[0] = z_init  # shifted previous plan, from the measured state
-            if plan is not None:
-                w0 = plan.w[0]
-        if w0 is None or not np.all(np.isfinite(w0)):
-            w0 = np.zeros(NU)
-            sdot = 0.0
-        qdot_d = np.clip(w0[:NQ], -v_max, v_max)
-        a_max = window.stacked("sddot_max", idx)[0]
-        sddot = float(np.clip(w0[NQ], -a_max, a_max))
-        xd = state.get_mutable_discrete_state().get_mutable_value(0)
-        xd[_QD] = q_d
-        xd[_QDD] = qdot_d
-        xd[_S] = s
-        xd[_SD] = sdot
-        xd[_SDD] = sddot
-        xd[_T] = t
-        xd[_QMIN] = q_min
-        xd[_QMAX] = q_max
-        mem.plan = plan
-        mem.stats = SolverStats(solve_time_ms=t_ms, iterations=int(iters), status=status,
-                                cost=float(cost), consecutive_failures=mem.consecutive_failures,
-                                total_failures=mem.total_failures, backend=self.backend)
-        state.get_mutable_abstract_state(0).set_value(mem)
+            return None, SolverStatus.HOLD, 0.0, 0, float("nan")
+        guess = plan if plan is not None else _rest_plan(z_init, self.cfg.N)
+        guess.z[0] = z_init
+        res, solve_ms = None, 0.0
+        ok = False
+        if self.fault_injector is None or not self.fault_injector(mem.cycle):
+            res, solve_ms = self._solve(mem, MpcProblem(z_init, reference, window), guess,
+                                        first=mem.plan is None)
+            ok = res is not None and (
+                res.ok and np.all(np.isfinite(res.traj.z)) and np.all(np.isfinite(res.traj.w))
+                and (self.overrun_ms is None or solve_ms <= self.overrun_ms))
+        iterations, cost = (0, float("nan")) if res is None else (res.qp_iterations, res.cost)
+        if ok:
+            mem.consecutive_failures = 0
+            status = SolverStatus.SOLVED if res.qp_converged else SolverStatus.MAX_ITER
+            return res.traj, status, solve_ms, iterations, cost
+        mem.consecutive_failures += 1
+        mem.total_failures += 1
+        if mem.consecutive_failures >= self.max_consecutive_failures or plan is None:
+            return None, SolverStatus.HOLD, solve_ms, iterations, cost
+        plan.z[0] = z_init  # shifted previous plan, from the measured state
+        return plan, SolverStatus.FALLBACK, solve_ms, iterations, cost
 
-    def _solve(self, problem, guess, first):
-        if first and hasattr(self.solver, "sqp"):
-            return self.solver.sqp.solve(problem, guess, max_sqp_iter=self.first_sqp_iterations)
-        return self.solver.solve(problem, guess)
+    def _solve(self, mem: _Memory, problem: MpcProblem, guess: Trajectory, first: bool):
+        """Solves from the run's solver state in ``mem`` and stores the next one there.
+
+        Returns:
+            (the :class:`~mpic_drake.mpc.sqp.SolveResult` or None if the solver raised, the
+            wall time in ms).
+        """
+        t0 = time.perf_counter()
+        try:
+            if first and hasattr(self.solver, "sqp"):
+                res = self.solver.sqp.solve(problem, guess, max_sqp_iter=self.first_sqp_iterations,
+                                            state=mem.solver_state)
+            else:
+                res = self.solver.solve(problem, guess, state=mem.solver_state)  # copies guess
+        except (RuntimeError, ValueError, np.linalg.LinAlgError):
+            res = None
+        solve_ms = 1e3 * (time.perf_counter() - t0)
+        if res is not None:
+            mem.solver_state = res.state
+        mem.last_solve = (problem, guess, res)
+        return res, solve_ms
 
     # Outputs -----------------------------------------------------------------------------------
 
@@ -339,6 +373,31 @@ class MpicPfController(LeafSystem):
     def plan(self, context) -> Trajectory | None:
         """The plan of the last update (knots from the update's time on), or None."""
         return context.get_abstract_state(0).get_value().plan
+
+    def last_solve(self, context) -> tuple | None:
+        """``(problem, guess, result)`` of the latest solve in ``context`` (for benchmarks and
+        debugging: the :class:`~mpic_drake.mpc.linearize.MpcProblem`, the linearisation point
+        and the :class:`~mpic_drake.mpc.sqp.SolveResult`, None if the solver raised), or None
+        before the first."""
+        return context.get_abstract_state(0).get_value().last_solve
+
+
+@dataclass(frozen=True)
+class _MpLimits:
+    """The bounds of the MP that contains the current progress (outputs are clipped to them)."""
+
+    q_min: np.ndarray
+    q_max: np.ndarray
+    v_max: np.ndarray
+    a_max: float
+    sdot_min: float
+    sdot_max: float
+
+    @staticmethod
+    def at(window: MpWindow, s: float) -> _MpLimits:
+        idx = window.index(np.array([s]))
+        names = ("q_min", "q_max", "qdot_d_max", "sddot_max", "sdot_min", "sdot_max")
+        return _MpLimits(*(window.stacked(name, idx)[0] for name in names))
 
 
 def _rest_plan(z: np.ndarray, N: int) -> Trajectory:

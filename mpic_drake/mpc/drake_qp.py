@@ -20,7 +20,8 @@ from mpic_drake.mpc.qp import MultipleShootingQp, inf_bounds
 
 
 class DrakeQpSolver:
-    """Solves the RTI's QP with a Drake solver; same ``solve(x0, y0)`` as the OSQP workspace.
+    """Solves the RTI's QP with a Drake solver; same ``solve(x0, y0, state)`` as the OSQP
+    workspace.
 
     Args:
         qp: the multiple-shooting QP (its ``Px``, ``qvec``, ``Ax``, ``l``, ``u`` are read on
@@ -85,7 +86,9 @@ class DrakeQpSolver:
         Q = Px[self._pos]
         return Q, self.qp.qvec[self._blocks]
 
-    def solve(self, x0: np.ndarray, y0: np.ndarray | None) -> QpResult:
+    def solve(self, x0: np.ndarray, y0: np.ndarray | None, state=None) -> QpResult:
+        """Solves the QP in its current data from ``x0`` (``y0`` and ``state`` unused: Drake
+        sets its solver up anew on every ``Solve``)."""
         qp = self.qp
         self._lin.evaluator().UpdateCoefficients(self._A(), inf_bounds(qp.l), inf_bounds(qp.u))
         Q, b = self._cost_blocks()

@@ -103,8 +103,9 @@ class NlpSolver:
 
     # ---------------------------------------------------------------------------------------
 
-    def solve(self, problem: MpcProblem, guess: Trajectory) -> SolveResult:
-        """Builds and solves the NLP of ``problem`` from ``guess``."""
+    def solve(self, problem: MpcProblem, guess: Trajectory, state=None) -> SolveResult:
+        """Builds and solves the NLP of ``problem`` from ``guess`` (``state`` unused: each solve
+        builds its program anew, warm-started from ``guess`` only)."""
         t0 = time.perf_counter()
         model = self.model
         guess = guess.copy()
