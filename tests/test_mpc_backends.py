@@ -7,6 +7,7 @@ import pytest
 
 from mpic_drake.messages import INF, MpWindow
 from mpic_drake.mpc.backends import BACKENDS, make_solver
+from mpic_drake.mpc.cost import plan_cost
 from mpic_drake.mpc.drake_qp import DrakeQpSolver
 from mpic_drake.mpc.linearize import MpcProblem
 from mpic_drake.mpc.ocp import (
@@ -19,7 +20,6 @@ from mpic_drake.mpc.ocp import (
     MpicModel,
     OcpConfig,
     Trajectory,
-    plan_cost,
 )
 from mpic_drake.mpc.osqp_workspace import OsqpQpSolver, OsqpSettings, WorkspaceState
 from mpic_drake.mpc.problems import hybrid_mp, single_line

@@ -6,8 +6,9 @@ from pydrake.solvers import SnoptSolver
 
 from mpic_drake.messages import INF
 from mpic_drake.mpc.backends import make_solver
+from mpic_drake.mpc.cost import plan_cost
 from mpic_drake.mpc.linearize import MpcProblem
-from mpic_drake.mpc.ocp import IS, NU, NX, MpicModel, Trajectory, plan_cost
+from mpic_drake.mpc.ocp import IS, NU, NX, MpicModel, Trajectory
 from mpic_drake.mpc.osqp_workspace import OsqpQpSolver, OsqpSettings
 from mpic_drake.mpc.problems import single_line
 from mpic_drake.mpc.sqp import SqpSolver

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mpic_drake.messages import MpSpec, MpTable, MpWindow, TabulatedPathReference
+from mpic_drake.mpc.cost import tracking_cost
 from mpic_drake.mpc.linearize import HorizonLinearizer, MpcProblem
 from mpic_drake.mpc.model_plant import ModelStepper
 from mpic_drake.mpc.ocp import (
@@ -21,7 +22,6 @@ from mpic_drake.mpc.ocp import (
     KnotData,
     MpicModel,
     Trajectory,
-    tracking_cost,
 )
 from mpic_drake.mpc.problems import line_table, single_line, tcp_pose
 from mpic_drake.mpc.sqp import SqpSolver

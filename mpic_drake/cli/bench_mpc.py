@@ -28,9 +28,10 @@ from pydrake.systems.analysis import Simulator
 from mpic_drake.execution.run_log import percentile_summary
 from mpic_drake.mpc.backends import BACKENDS
 from mpic_drake.mpc.controller import MpicPfController, fixed_reference_loop
+from mpic_drake.mpc.cost import plan_cost
 from mpic_drake.mpc.linearize import MpcProblem
 from mpic_drake.mpc.model_plant import ModelPlant, PlaneContact
-from mpic_drake.mpc.ocp import IS, plan_cost
+from mpic_drake.mpc.ocp import IS
 from mpic_drake.mpc.osqp_workspace import OsqpQpSolver, OsqpSettings
 from mpic_drake.mpc.problems import standard_sequence, tcp_pose
 from mpic_drake.mpc.sqp import SqpSolver

@@ -1,7 +1,10 @@
 """MPIC-PF: model predictive interaction control for path following (paper §II-A, §II-D, §II-E).
 
-* :mod:`~mpic_drake.mpc.ocp`: the §4.3 model, stage cost (11) and per-knot MP data (9)-(10).
-* :mod:`~mpic_drake.mpc.sqp`: Gauss-Newton real-time iteration on a persistent OSQP QP.
+* :mod:`~mpic_drake.mpc.ocp`: state layout, OCP constants, per-knot MP data (9)-(10), the §4.3
+  model; :mod:`~mpic_drake.mpc.cost`: the stage cost (11).
+* :mod:`~mpic_drake.mpc.linearize`: the Gauss-Newton blocks of one linearisation;
+  :mod:`~mpic_drake.mpc.qp`: the fixed-pattern sparse QP they fill;
+  :mod:`~mpic_drake.mpc.osqp_workspace`: OSQP on it; :mod:`~mpic_drake.mpc.sqp`: the SQP / RTI.
 * :mod:`~mpic_drake.mpc.drake_qp`: the same QP through Drake's OsqpSolver / ClarabelSolver.
 * :mod:`~mpic_drake.mpc.nlp`: the exact multiple-shooting NLP through SNOPT / IPOPT.
 * :mod:`~mpic_drake.mpc.backends`: ``make_solver(backend, model)``, one interface for all.

@@ -4,7 +4,7 @@ Every backend has ``solve(problem: MpcProblem, guess: Trajectory, state=None) ->
 and a ``name``; the result's ``state`` is what the run's next solve starts from (the controller
 keeps it in its Context):
 
-* ``rti`` (default): one Gauss-Newton SQP step per cycle on the persistent OSQP workspace
+* ``rti`` (default): one Gauss-Newton SQP step per cycle on the OSQP workspace
   (:mod:`mpic_drake.mpc.sqp`).
 * ``drake-osqp``, ``drake-clarabel``: the same QP as a Drake ``MathematicalProgram``, updated in
   place and solved by Drake's OsqpSolver / ClarabelSolver (:mod:`mpic_drake.mpc.drake_qp`).

@@ -1,27 +1,6 @@
 """``MpicPfController``: the MPIC-PF LeafSystem (paper §II-D, §II-E; docs/architecture.md §4.3,
-§4.4).
-
-Every ``period`` (10 ms) the controller measures ``z = [q, q_d, F, s, sdot]`` (``q`` and ``F`` from
-its inputs, ``q_d``, ``s``, ``sdot`` from its own state), solves the OCP over the horizon with the
-chosen backend, warm-started from its previous plan shifted by one period, and applies the
-plan's first input ``w_0 = [qdot_d, sddot]``.
-
-Between updates the outputs are computed from the state and the time elapsed since the last
-update, so the 1 kHz PD loop sees ``q_d`` advance smoothly with ``qdot_d`` rather than a 10 ms
-staircase::
-
-    q_d(t) = q_d,k + (t - t_k) qdot_d,k,    s(t) = s_k + (t - t_k) sdot_k + (t - t_k)^2 / 2 sddot_k
-
-Safety (issue 5, §4): when the solver fails, returns a non-finite or infeasible plan, or overruns
-its time budget, the previous plan shifted by one period is applied instead; after
-``max_consecutive_failures`` such cycles in a row the controller holds position (``qdot_d = 0``,
-``sdot = 0``) and reports :attr:`SolverStatus.HOLD` until a solve succeeds again. ``q_d`` is
-always clipped to the active MP's joint box and ``qdot_d`` to its velocity bound, and no output
-is ever NaN.
-
-The ``mp_window`` carries the sequencer's discrete events: on a new ``epoch`` with ``s_reset`` set,
-``s`` jumps to ``s_reset`` (the plan's progress moves with it); a ``reference`` replaces the
-``path_reference`` input while it is set; ``hold`` holds position without solving.
+§4.4), which every controller period solves the OCP over the horizon with the chosen backend
+and commands the plan's first input to the PD loop.
 """
 
 from __future__ import annotations
@@ -92,13 +71,41 @@ class _Memory:
 
     def __deepcopy__(self, memo):
         # Drake deep-copies abstract state on every update. ``_update`` never mutates a stored
-        # plan (it shifts it into a new one), so a shallow copy is a valid deep copy here and
-        # spares copying the plan's arrays twice per cycle.
+        # plan (it shifts it into a new one) and the solver states are immutable, so a shallow
+        # copy is a valid deep copy here and spares copying the plan's arrays twice per cycle.
         return copy.copy(self)
 
 
 class MpicPfController(LeafSystem):
     """Model predictive interaction control for path following, as a Drake LeafSystem.
+
+    Every ``period`` (10 ms) the controller measures ``z = [q, q_d, F, s, sdot]`` (``q`` and
+    ``F`` from its inputs, ``q_d``, ``s``, ``sdot`` from its own state), solves the OCP over the
+    horizon with the chosen backend, warm-started from its previous plan shifted by one period,
+    and applies the plan's first input ``w_0 = [qdot_d, sddot]``. Between updates the outputs
+    are computed from the state and the time elapsed since the last update, so the 1 kHz PD
+    loop sees ``q_d`` advance smoothly with ``qdot_d`` rather than a 10 ms staircase::
+
+        q_d(t) = q_d,k + (t - t_k) qdot_d,k
+        s(t) = s_k + (t - t_k) sdot_k + (t - t_k)^2 / 2 sddot_k
+
+    Safety: when the solver fails, returns a non-finite or infeasible plan, or overruns its time
+    budget, the previous plan shifted by one period is applied instead; after
+    ``max_consecutive_failures`` such cycles in a row the controller holds position
+    (``qdot_d = 0``, ``sdot = 0``) and reports :attr:`SolverStatus.HOLD` until a solve succeeds
+    again. ``q_d`` is always clipped to the active MP's joint box and ``qdot_d`` to its velocity
+    bound, and no output is ever NaN.
+
+    The ``mp_window`` carries the sequencer's discrete events: on a new ``epoch`` with
+    ``s_reset`` set, ``s`` jumps to ``s_reset`` (the plan's progress moves with it); a
+    ``reference`` replaces the ``path_reference`` input while it is set; ``hold`` holds position
+    without solving.
+
+    All of a run's state is in the Context: ``q_d``, ``s`` and the active MP's joint box in the
+    discrete state; the plan, the solver's warm start (duals, factorisation:
+    :class:`~mpic_drake.mpc.sqp.SqpState`) and the failure counters in the abstract state. The
+    solver object only caches (QP patterns, OSQP workspaces), so Contexts of one Diagram run
+    independently and a re-initialised Context repeats its run.
 
     Inputs: ``robot_state`` (14: q, v), ``wrench_estimate`` (6, docs/architecture.md §3),
     ``path_reference`` (abstract :class:`PathReference`), ``mp_window`` (abstract
@@ -122,10 +129,7 @@ class MpicPfController(LeafSystem):
         force_gain: gain ``L`` of the observer that initialises the wrench state,
             ``F_0 = F_pred + L (F_meas - F_pred)`` (1: the raw measurement). The §4.3 model
             has no inertia and no ``K_d qdot_d`` feedthrough into the contact force, so
-            re-initialising ``F`` from every raw sample over-reacts to a stiff contact: on the
-            station's board (2e5 N/m at first) the force loop hammered with 70-100 N peaks; on
-            the smoothed board (5e4 N/m) it tracks -5 N while sliding with 1.35 N RMSE raw,
-            0.32 N with ``L = 0.5`` and 0.13 N with ``L = 0.3``.
+            re-initialising ``F`` from every raw sample over-reacts to a stiff contact.
         **backend_options: passed to :func:`~mpic_drake.mpc.backends.make_solver`.
     """
 

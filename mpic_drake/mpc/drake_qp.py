@@ -1,12 +1,5 @@
-"""The RTI's QP as a Drake ``MathematicalProgram``, solved by Drake's OsqpSolver or ClarabelSolver.
-
-The same multiple-shooting QP as :class:`~mpic_drake.mpc.qp.MultipleShootingQp`, built once and
-updated in place every cycle: one sparse ``LinearConstraint`` (``UpdateCoefficients`` with the
-new CSC matrix and bounds) and one ``QuadraticCost`` per knot on that knot's state, input and
-slack variables (the Hessian is block diagonal per knot, so the blocks add up to the full QP
-objective), each updated with ``UpdateCoefficients``. No extra dependency, but Drake's solvers
-re-run their setup on every ``Solve`` (OSQP: factorisation from scratch, no workspace reuse),
-which is why this is not the default.
+"""The RTI's QP as a Drake ``MathematicalProgram``, solved by Drake's OsqpSolver or ClarabelSolver
+(the ``drake-osqp`` and ``drake-clarabel`` backends).
 """
 
 from __future__ import annotations
@@ -22,6 +15,14 @@ from mpic_drake.mpc.qp import MultipleShootingQp, inf_bounds
 class DrakeQpSolver:
     """Solves the RTI's QP with a Drake solver; same ``solve(x0, y0, state)`` as the OSQP
     workspace.
+
+    The same multiple-shooting QP as :class:`~mpic_drake.mpc.qp.MultipleShootingQp`, built once
+    and updated in place every cycle: one sparse ``LinearConstraint`` (``UpdateCoefficients``
+    with the new CSC matrix and bounds) and one ``QuadraticCost`` per knot on that knot's state,
+    input and slack variables (the Hessian is block diagonal per knot, so the blocks add up to
+    the full QP objective), each updated with ``UpdateCoefficients``. No extra dependency, but
+    Drake's solvers re-run their setup on every ``Solve`` (OSQP: factorisation from scratch, no
+    workspace reuse), which is why this is not the default.
 
     Args:
         qp: the multiple-shooting QP (its ``Px``, ``qvec``, ``Ax``, ``l``, ``u`` are read on

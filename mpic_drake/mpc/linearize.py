@@ -12,19 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from mpic_drake.messages import MpWindow, PathReference
-from mpic_drake.mpc.ocp import (
-    IF,
-    IQ,
-    IS,
-    ISD,
-    YS,
-    CostData,
-    KnotData,
-    MpicModel,
-    Trajectory,
-    _slice_knots,
-    tracking_cost,
-)
+from mpic_drake.mpc.cost import YS, CostData, tracking_cost
+from mpic_drake.mpc.ocp import IF, IQ, IS, ISD, KnotData, MpicModel, Trajectory, slice_knots
 
 
 @dataclass
@@ -87,13 +76,13 @@ class HorizonLinearizer:
         s_sel = z[:, IS] if problem.mp_index_s is None else problem.mp_index_s
         kd = KnotData.from_window(problem.window, s_sel)
         kin = model.kin.evaluate(z[:, IQ])  # knots 0..N at once
-        kd0 = _slice_knots(kd, slice(0, -1))
-        kd1 = _slice_knots(kd, slice(1, None))
+        kd0 = slice_knots(kd, slice(0, -1))
+        kd1 = slice_knots(kd, slice(1, None))
         # Dynamics blocks at knots 0..N-1.
-        kin0 = _slice_knots(kin, slice(0, -1))
+        kin0 = slice_knots(kin, slice(0, -1))
         G, KJ = model.force_terms(kin0, kd0.S, kd0.K_e, kd0.active)
         # Stage cost at knots 1..N.
-        kin1 = _slice_knots(kin, slice(1, None))
+        kin1 = slice_knots(kin, slice(1, None))
         cd: CostData = tracking_cost(cfg, z[1:], kin1, problem.reference, kd1, s_sel[1:])
         y = np.concatenate([z[1:, IQ], z[1:, IF], z[1:, IS:IS + 1]], axis=1)
         d = cd.r - np.einsum("kri,ki->kr", cd.Jr, y)

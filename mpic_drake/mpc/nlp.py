@@ -3,22 +3,6 @@
 The same OCP as the real-time QP of :mod:`mpic_drake.mpc.sqp` (same variables, soft-constraint
 groups, slack penalties and per-knot MP choice), but with the nonlinear model, kinematics and
 references instead of their linearisation: the reference the RTI solution is checked against.
-
-* Decision variables ``x = [z_0..z_N, w_0..w_{N-1}, sigma_1..sigma_N]`` (the QP's layout).
-* Cost: the stage cost (11) at knots 1..N and inputs at 0..N-1, one vectorised Python cost with
-  its exact gradient (``AutoDiffXd(f, grad)``; Drake seeds the inputs with the identity), plus
-  the linear and quadratic slack penalties as Drake costs.
-* Dynamics ``z_{k+1} = F_h(z_k, w_k)`` (the discrete model of :mod:`~mpic_drake.mpc.ocp`) and the
-  nonlinear soft rows (elbow box, TCP box, TCP speed ``J_v(q) qdot`` with the model's
-  predicted joint velocity ``qdot``, as in the QP) in one vectorised Python constraint; its
-  Jacobian is analytic except for the ``q``-columns of the force terms and of ``J_v(q) qdot``,
-  which come from central differences over all knots in one batch (error ~1e-9). The gradient
-  sparsity is declared.
-* Linear soft rows (joint box, progress, force bound) as one sparse ``LinearConstraint``; z_0,
-  the ``q_d`` box, the input box and ``sigma >= 0`` as bounding boxes.
-* ``psi`` of eq. (10) and the speed reference's braking cap are frozen at the progress values of
-  the warm start (or ``problem.mp_index_s``): ``psi`` is a step in ``s`` and would make the NLP
-  non-smooth. The RTI freezes them at the same place.
 """
 
 from __future__ import annotations
@@ -30,6 +14,7 @@ import scipy.sparse as sp
 from pydrake.autodiffutils import AutoDiffXd, ExtractValue, InitializeAutoDiff
 from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver, SolverOptions
 
+from mpic_drake.mpc.cost import tracking_cost
 from mpic_drake.mpc.linearize import HorizonLinearizer, MpcProblem, predicted_speed_terms
 from mpic_drake.mpc.ocp import (
     IF,
@@ -43,8 +28,7 @@ from mpic_drake.mpc.ocp import (
     KnotData,
     MpicModel,
     Trajectory,
-    _slice_knots,
-    tracking_cost,
+    slice_knots,
 )
 from mpic_drake.mpc.qp import (
     GROUP_ELBOW,
@@ -65,13 +49,29 @@ _FD_EPS = 1e-6
 class NlpSolver:
     """Solves the full NLP of one cycle with SNOPT or IPOPT, warm-started from ``guess``.
 
+    * Decision variables ``x = [z_0..z_N, w_0..w_{N-1}, sigma_1..sigma_N]`` (the QP's
+      layout).
+    * Cost: the stage cost (11) at knots 1..N and inputs at 0..N-1, one vectorised Python cost
+      with its exact gradient (``AutoDiffXd(f, grad)``; Drake seeds the inputs with the
+      identity), plus the linear and quadratic slack penalties as Drake costs.
+    * Dynamics ``z_{k+1} = F_h(z_k, w_k)`` (the discrete model of :mod:`~mpic_drake.mpc.ocp`)
+      and the nonlinear soft rows (elbow box, TCP box, TCP speed ``J_v(q) qdot`` with the
+      model's predicted joint velocity ``qdot``, as in the QP) in one vectorised Python
+      constraint; its Jacobian is analytic except for the ``q``-columns of the force terms and
+      of ``J_v(q) qdot``, which come from central differences over all knots in one batch
+      (error ~1e-9). The gradient sparsity is declared.
+    * Linear soft rows (joint box, progress, force bound) as one sparse ``LinearConstraint``;
+      z_0, the ``q_d`` box, the input box and ``sigma >= 0`` as bounding boxes.
+    * ``psi`` of eq. (10) and the speed reference's braking cap are frozen at the progress
+      values of the warm start (or ``problem.mp_index_s``): ``psi`` is a step in ``s`` and
+      would make the NLP non-smooth. The RTI freezes them at the same place.
+
     Args:
         model: the §4.3 model.
         solver: ``"snopt"`` or ``"ipopt"``.
         tolerance: optimality tolerance (SNOPT ``Major optimality tolerance``, IPOPT ``tol``).
         max_iterations: major iterations (SNOPT, default 500) / iterations (IPOPT, default
-            100: each IPOPT iteration costs about 0.3-0.7 s here through Drake's dense
-            AutoDiff gradients, and it did not converge within 500 on the test problem).
+            100: its iterations are slow through Drake's dense AutoDiff gradients).
     """
 
     def __init__(self, model: MpicModel, solver: str = "snopt", tolerance: float = 1e-5,
@@ -185,8 +185,8 @@ class _Evaluator:
         self.model, self.qp, self.ref, self.kd, self.s_sel = model, qp, reference, kd, s_sel
         self.cfg = model.cfg
         self.N = self.cfg.N
-        self.kd0 = _slice_knots(kd, slice(0, -1))
-        self.kd1 = _slice_knots(kd, slice(1, None))
+        self.kd0 = slice_knots(kd, slice(0, -1))
+        self.kd1 = slice_knots(kd, slice(1, None))
         self.R_w = self.kd0.input_weights()
         self.kin_groups = [g for g in qp.groups if g in (GROUP_ELBOW, GROUP_TCP, GROUP_SPEED)]
         ngr = len(qp.groups)
@@ -283,7 +283,7 @@ class _Evaluator:
                 dval_q, val = Jp, p
                 cols_extra, dval_extra = None, None
             else:
-                # Predicted TCP velocity J_v(q_k) qdot_k of the model (see rti's docstring).
+                # Predicted TCP velocity J_v(q_k) qdot_k of the model (see MultipleShootingQp).
                 Jv, JvF = predicted_speed_terms(model, kin.J_tcp[:-1], kd0.active)
                 val = _predicted_speed(model, kin.J_tcp[:-1], zk, wk, kd0.active)
                 JvKD = Jv * model.K_D

@@ -1,44 +1,7 @@
-"""The optimal control problem of MPIC-PF (paper §II-A, §II-D; docs/architecture.md §4.3),
-vectorised over knots.
-
-State and input (paper eqs. (1), (2))::
-
-    z = [q (7), q_d (7), F (6), s, sdot]  (NX = 22)        w = [qdot_d (7), sddot]  (NU = 8)
-
-Continuous model (the authors' model, docs/architecture.md §4.3)::
-
-    qdot   = qdot_d + K_D (q_d - q) - a D^-1 J(q)^T F      K_D = K_p / K_d, D = diag(K_d),
-                                                          a = 1 while force control is active
-    qdot_d = w_q
-    Fdot   = K_ges(q) J(q) qdot_d                          K_ges = S (K_c + K_e)^+ K_e K_c,
-                                                          K_c = J^{T+} K_p J^{+}
-    sddot  = w_s
-
-Discrete model (step ``h = T / N``, input held over the step). With ``e = q - q_d`` the joint
-equation reads ``edot = -K_D e - a D^-1 J^T F``, which is linear once ``J(q)`` and ``F`` are frozen
-over one step; its exact solution gives::
-
-    q+   = q_d + h qdot_d + phi (q - q_d) - gamma a D^-1 J(q)^T F,  phi = exp(-K_D h),
-                                                                   gamma = (1 - phi) / K_D
-    q_d+ = q_d + h qdot_d
-    F+   = F + h S K_ges(q) J(q) qdot_d
-    s+   = s + h sdot + h^2 / 2 sddot,   sdot+ = sdot + h sddot          (exact)
-
-The Gauss-Newton linearisation treats ``J(q)`` as frozen in the two force terms (their
-``q``-derivatives are dropped): ``gamma D^-1 d(J^T F)/dq`` is about ``h |F| L / K_d`` ~ 1e-3 next
-to ``phi`` ~ 0.7..0.9, and ``h d(K_ges J qdot_d)/dq`` scales with ``|qdot_d|`` and vanishes at
-rest. All other derivatives are exact (tested against finite differences in
-``tests/test_mpc_ocp.py``).
-
-Stage cost of one MP (eq. (11)), evaluated per knot with the MP chosen by ``psi`` of eq. (10)::
-
-    l = 1/2 |N_q (q - q*(s))|^2_Qq + 1/2 |e_p|^2_Qp + 1/2 |N_F (F - F*(s))|^2_QF
-        + 1/2 |qdot_d|^2_R + Q_s huber(s - s_f) + 1/2 Q_sdot (sdot - sdot_ref)^2 + 1/2 R_s sddot^2
-
-with ``N_q = I / pi``, ``N_F = I / 1370`` (the authors' normalisation) and ``e_p = [t - t*;
-vector part of the error quaternion quat(q) * conj(quat*)]`` in world axes. The references are
-evaluated at each knot's *predicted* ``s`` and enter the linearisation with their ``s``-slopes
-(the path-following coupling).
+"""The optimal control problem of MPIC-PF (paper §II-A, §II-D; docs/architecture.md §4.3): the
+layout of state and input, the OCP's constants, the per-knot MP data of eqs. (9)-(10) and the
+§4.3 model of the PD-controlled arm (:class:`MpicModel`), vectorised over knots. The stage cost
+(11) is in :mod:`~mpic_drake.mpc.cost`.
 """
 
 from __future__ import annotations
@@ -47,10 +10,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mpic_drake.messages import NQ, MpWindow, PathReference
+from mpic_drake.messages import NQ, MpWindow
 from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.kinematics import ChainKinematics, PandaKinematics
-from mpic_drake.so3 import quat_to_rot, rot_to_quat, skew
 
 NF = 6  # wrench entries
 # Slices of the state vector z = [q, q_d, F, s, sdot].
@@ -64,10 +26,6 @@ NX = ISD + 1
 IV = slice(0, NQ)
 IA = NQ
 NU = NQ + 1
-
-N_Q = 1.0 / np.pi  # normalisation of the joint error (authors' value)
-N_F = 1.0 / 1370.0  # normalisation of the wrench error (authors' value)
-
 
 @dataclass
 class OcpConfig:
@@ -84,8 +42,8 @@ class OcpConfig:
             ``elbow`` / ``tcp`` m, ``speed`` m/s) the exact (linear) and the quadratic penalty
             on its slack, in the group's units. The linear weight must exceed the constraint's
             multiplier for the bound to hold exactly; the quadratic one keeps the QP strictly
-            convex and must stay moderate: with 1e6 on a 40 N force excess after an impact
-            OSQP did not converge in 4000 iterations, with 1e1 it does.
+            convex and must stay moderate (a large one on a big excess, e.g. the force after
+            an impact, keeps OSQP from converging).
         qd_reg: tiny weight on ``q_d`` (regularises the QP Hessian, no effect on the solution).
         sdot_brake: deceleration (1/s^2) of the braking profile that caps the path-speed
             reference near the end, ``sdot_ref_eff = min(sdot_ref, sqrt(2 a (s_f - s)))``;
@@ -120,17 +78,6 @@ class OcpConfig:
 # Small vectorised helpers
 # ------------------------------------------------------------------------------------------
 
-
-def orientation_error(R: np.ndarray, R_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Error quaternion ``quat(R) * conj(quat(R_ref))`` (world axes), scalar part >= 0.
-
-    Returns:
-        (eta (K,), eps (K, 3)): its scalar and vector parts; ``eps`` is the residual of e_p.
-    """
-    qe = rot_to_quat(R @ np.swapaxes(R_ref, 1, 2))
-    return qe[:, 0], qe[:, 1:]
-
-
 def force_gain(J: np.ndarray, kp: np.ndarray, K_e: np.ndarray, S: np.ndarray,
                damping: float) -> np.ndarray:
     """``S K_ges(q) J(q)`` of the force dynamics, for K knots at once.
@@ -153,15 +100,6 @@ def force_gain(J: np.ndarray, kp: np.ndarray, K_e: np.ndarray, S: np.ndarray,
     M = K_c + K_e[:, :, None] * np.eye(6)
     K_ges = np.linalg.solve(M, K_e[:, :, None] * K_c)
     return (S[:, :, None] * K_ges) @ J
-
-
-def huber(x: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Huber function, its slope and curvature (curvature 0 on the linear branches)."""
-    ax = np.abs(x)
-    quad = ax <= delta
-    val = np.where(quad, 0.5 * x * x, delta * (ax - 0.5 * delta))
-    grad = np.where(quad, x, delta * np.sign(x))
-    return val, grad, quad.astype(float)
 
 
 # ------------------------------------------------------------------------------------------
@@ -227,6 +165,35 @@ class KnotData:
 
 class MpicModel:
     """The §4.3 model of the PD-controlled Panda, its contact force and the path dynamics.
+
+    State and input (paper eqs. (1), (2))::
+
+        z = [q (7), q_d (7), F (6), s, sdot]  (NX = 22)      w = [qdot_d (7), sddot]  (NU = 8)
+
+    Continuous model (the authors' model, docs/architecture.md §4.3)::
+
+        qdot   = qdot_d + K_D (q_d - q) - a D^-1 J(q)^T F     K_D = K_p / K_d, D = diag(K_d),
+                                                             a = 1 while force control is active
+        qdot_d = w_q
+        Fdot   = K_ges(q) J(q) qdot_d                         K_ges = S (K_c + K_e)^+ K_e K_c,
+                                                             K_c = J^{T+} K_p J^{+}
+        sddot  = w_s
+
+    Discrete model (step ``h = T / N``, input held over the step). With ``e = q - q_d`` the
+    joint equation reads ``edot = -K_D e - a D^-1 J^T F``, which is linear once ``J(q)`` and
+    ``F`` are frozen over one step; its exact solution gives::
+
+        q+   = q_d + h qdot_d + phi (q - q_d) - gamma a D^-1 J(q)^T F,  phi = exp(-K_D h),
+                                                                       gamma = (1 - phi) / K_D
+        q_d+ = q_d + h qdot_d
+        F+   = F + h S K_ges(q) J(q) qdot_d
+        s+   = s + h sdot + h^2 / 2 sddot,   sdot+ = sdot + h sddot          (exact)
+
+    The Gauss-Newton linearisation treats ``J(q)`` as frozen in the two force terms (their
+    ``q``-derivatives are dropped): ``gamma D^-1 d(J^T F)/dq`` is about ``h |F| L / K_d`` ~ 1e-3
+    next to ``phi`` ~ 0.7..0.9, and ``h d(K_ges J qdot_d)/dq`` scales with ``|qdot_d|`` and
+    vanishes at rest. All other derivatives are exact (tested against finite differences in
+    ``tests/test_mpc_ocp.py``).
 
     Args:
         kinematics: the arm's vectorised kinematics (with the tool's TCP).
@@ -342,105 +309,6 @@ class MpicModel:
         return A, B, self._step_from_terms(z, w, G, KJ)
 
 
-# ------------------------------------------------------------------------------------------
-# Stage cost (11) and its Gauss-Newton data
-# ------------------------------------------------------------------------------------------
-
-# Local variables of the tracking residuals at one knot: y = [q (7), F (6), s].
-YQ = slice(0, NQ)
-YF = slice(NQ, NQ + NF)
-YS = NQ + NF
-NY = YS + 1
-NR = 19  # residuals: r_q (7), r_t (3), r_o (3), r_F (6)
-
-
-@dataclass
-class CostData:
-    """Gauss-Newton data of the stage cost at the knots (one row per knot).
-
-    Attributes:
-        r: (K, 19) tracking residuals [r_q, r_t, r_o, r_F].
-        Jr: (K, 19, 14) their Jacobian w.r.t. y = [q, F, s].
-        W: (K, 19) their weights (MP weights times the objective masks).
-        s_grad, s_curv: (K,) slope and curvature of the Huber term in s.
-        sd_w, sd_ref: (K,) weight and reference of the path-speed term.
-        value: (K,) stage cost at the linearisation point (inputs excluded).
-    """
-
-    r: np.ndarray
-    Jr: np.ndarray
-    W: np.ndarray
-    s_grad: np.ndarray
-    s_curv: np.ndarray
-    sd_w: np.ndarray
-    sd_ref: np.ndarray
-    value: np.ndarray
-
-
-def sdot_reference(cfg: OcpConfig, sdot_ref: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Path-speed reference capped by a braking profile towards ``s_f`` (see ``OcpConfig``)."""
-    return np.minimum(sdot_ref, np.sqrt(2.0 * cfg.sdot_brake * np.maximum(cfg.s_final - s, 0.0)))
-
-
-def tracking_cost(cfg: OcpConfig, z: np.ndarray, kin: ChainKinematics, reference: PathReference,
-                  kd: KnotData, s_sel: np.ndarray | None = None) -> CostData:
-    """Residuals of eq. (11) at K knots, with the references at each knot's predicted ``s``.
-
-    Args:
-        cfg: OCP constants.
-        z: (K, 22) states at the knots.
-        kin: kinematics at ``z[:, q]``.
-        reference: the path reference (``s``-derivatives enter the Jacobian).
-        kd: the MP data of the knots.
-        s_sel: progress values at which the MPs and the speed reference are chosen (frozen
-            in the linearisation like ``psi``); default ``z[:, s]``.
-
-    Returns:
-        The :class:`CostData`.
-    """
-    K = z.shape[0]
-    s = z[:, IS]
-    ref = reference.evaluate(np.clip(s, 0.0, 1.0))
-    # Outside [0, 1] the reference is clipped, so its slope vanishes there.
-    inside = ((s >= 0.0) & (s <= 1.0)).astype(float)[:, None]
-    r = np.empty((K, NR))
-    Jr = np.zeros((K, NR, NY))
-    iq = np.arange(7)
-    # Joint objective.
-    r[:, 0:7] = N_Q * (z[:, IQ] - ref.q)
-    Jr[:, iq, iq] = N_Q
-    Jr[:, 0:7, 13] = -N_Q * ref.dq_ds * inside
-    # Position objective.
-    r[:, 7:10] = kin.p_tcp - ref.p
-    Jr[:, 7:10, 0:7] = kin.J_tcp[:, :3]
-    Jr[:, 7:10, 13] = -ref.dp_ds * inside
-    # Orientation objective: vector part of quat(q) * conj(quat*), world axes.
-    eta, eps = orientation_error(kin.R_tcp, quat_to_rot(ref.quat))
-    r[:, 10:13] = eps
-    Sx = skew(eps)
-    eI = eta[:, None, None] * np.eye(3)
-    Jr[:, 10:13, 0:7] = 0.5 * (eI - Sx) @ kin.J_tcp[:, 3:]
-    Jr[:, 10:13, 13] = -0.5 * np.einsum("kij,kj->ki", eI + Sx, ref.omega_s) * inside
-    # Wrench objective.
-    r[:, 13:19] = N_F * (z[:, IF] - ref.wrench)
-    Jr[:, 13 + np.arange(6), 7 + np.arange(6)] = N_F
-    Jr[:, 13:19, 13] = -N_F * ref.dwrench_ds * inside
-    W = np.concatenate([kd.Q_q * ref.has_q[:, None], kd.Q_p * ref.has_pose[:, None],
-                        kd.Q_F * ref.has_wrench[:, None]], axis=1)
-    hv, hg, hc = huber(s - cfg.s_final, cfg.huber_delta)
-    sd_ref = sdot_reference(cfg, kd.sdot_ref, s if s_sel is None else s_sel)
-    sd_err = z[:, ISD] - sd_ref
-    value = (0.5 * np.einsum("kr,kr->k", W, r * r) + kd.Q_s * hv
-             + 0.5 * kd.Q_sdot * sd_err**2)
-    return CostData(r=r, Jr=Jr, W=W, s_grad=kd.Q_s * hg, s_curv=kd.Q_s * hc, sd_w=kd.Q_sdot,
-                    sd_ref=sd_ref, value=value)
-
-
-def input_cost(w: np.ndarray, R_w: np.ndarray) -> np.ndarray:
-    """``1/2 |qdot_d|^2_R + 1/2 R_s sddot^2`` per knot."""
-    return 0.5 * np.einsum("ku,ku->k", R_w, w * w)
-
-
 @dataclass
 class Trajectory:
     """A plan over the horizon: states at the N + 1 knots, inputs on the N intervals."""
@@ -474,25 +342,6 @@ class Trajectory:
         return Trajectory(z, w)
 
 
-def plan_cost(cfg: OcpConfig, model: MpicModel, traj: Trajectory, reference: PathReference,
-              window: MpWindow, mp_index_s: np.ndarray | None = None) -> float:
-    """Total cost of a plan (tracking at knots 1..N, inputs at 0..N-1), soft terms excluded.
-
-    Args:
-        mp_index_s: progress values at which the MPs are chosen (``psi`` frozen there);
-            default: the plan's own ``s``.
-    """
-    z, w = traj.z, traj.w
-    s_sel = z[:, IS] if mp_index_s is None else mp_index_s
-    kd = KnotData.from_window(window, s_sel)
-    kin = model.kin.evaluate(z[1:, IQ])
-    kd1 = _slice_knots(kd, slice(1, None))
-    cd = tracking_cost(cfg, z[1:], kin, reference, kd1, s_sel[1:])
-    R_w = _slice_knots(kd, slice(0, -1)).input_weights()
-    return float(cd.value.sum() + input_cost(w, R_w).sum()
-                 + 0.5 * cfg.qd_reg * np.sum(z[1:, IQD] ** 2))
-
-
-def _slice_knots(kd, sl: slice):
+def slice_knots(kd, sl: slice):
     """Knots ``sl`` of a dataclass of per-knot arrays (:class:`KnotData`, ``ChainKinematics``)."""
     return type(kd)(**{k: v[sl] for k, v in kd.__dict__.items()})
