@@ -154,6 +154,41 @@ def _figures(backend: str, steps: int, log: dict, wall: float) -> dict:
 
 
 def main(argv: list[str]) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.steps < 1:
+        parser.error(f"--steps must be >= 1, got {args.steps}")
+    backends = args.backend or ["rti", "drake-osqp"]
+    report = {"machine": {"platform": platform.platform(), "python": sys.version.split()[0],
+                          "processor": platform.processor() or platform.machine()},
+              "problem": "free motion 10 cm, approach, hybrid slide at -5 N, elbow z <= "
+                         f"{ELBOW_Z_MAX} m; N = 40, T = 0.5 s, 10 ms cycle; plant: §4.3 model",
+              "backends": {}}
+    settings = _osqp_settings(args)
+    report["settings"] = {"osqp": dataclasses.asdict(settings), "reuse_max": args.reuse_max,
+                          "sqp_iterations": args.sqp_iterations}
+    for be in backends:
+        nlp = be in ("snopt", "ipopt")
+        steps = args.nlp_steps if nlp else args.steps
+        print(f"{be}: {steps} steps", flush=True)
+        opts = {} if nlp else {"sqp_iterations": args.sqp_iterations}
+        if be == "rti":
+            opts.update(osqp_settings=settings)
+            if args.reuse_max is not None:
+                opts["reuse_max"] = args.reuse_max
+            if args.reuse_rtol is not None:
+                opts["reuse_rtol"] = args.reuse_rtol
+        res = run_backend(be, steps, 0 if nlp else args.check_every, **opts)
+        report["backends"][be] = res
+        _print_figures(be, res)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(report, f, indent=2)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mpic-drake bench mpc", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--backend", action="append", choices=BACKENDS,
@@ -178,15 +213,11 @@ def main(argv: list[str]) -> int:
                         help="rti: cycles in a row on OSQP's factorised matrices")
     parser.add_argument("--reuse-rtol", type=float, default=None,
                         help="rti: relative matrix change that forces a refactorisation")
-    args = parser.parse_args(argv)
-    if args.steps < 1:
-        parser.error(f"--steps must be >= 1, got {args.steps}")
-    backends = args.backend or ["rti", "drake-osqp"]
-    report = {"machine": {"platform": platform.platform(), "python": sys.version.split()[0],
-                          "processor": platform.processor() or platform.machine()},
-              "problem": "free motion 10 cm, approach, hybrid slide at -5 N, elbow z <= "
-                         f"{ELBOW_Z_MAX} m; N = 40, T = 0.5 s, 10 ms cycle; plant: §4.3 model",
-              "backends": {}}
+    return parser
+
+
+def _osqp_settings(args) -> OsqpSettings:
+    """The rti backend's OSQP settings with the command line's changes."""
     settings = OsqpSettings()
     if args.eps is not None:
         settings.eps_abs = settings.eps_rel = args.eps
@@ -196,35 +227,19 @@ def main(argv: list[str]) -> int:
         settings.check_termination = args.check_termination
     if args.scaling is not None:
         settings.scaling = args.scaling
-    report["settings"] = {"osqp": dataclasses.asdict(settings), "reuse_max": args.reuse_max,
-                          "sqp_iterations": args.sqp_iterations}
-    for be in backends:
-        nlp = be in ("snopt", "ipopt")
-        steps = args.nlp_steps if nlp else args.steps
-        print(f"{be}: {steps} steps", flush=True)
-        opts = {} if nlp else {"sqp_iterations": args.sqp_iterations}
-        if be == "rti":
-            opts.update(osqp_settings=settings)
-            if args.reuse_max is not None:
-                opts["reuse_max"] = args.reuse_max
-            if args.reuse_rtol is not None:
-                opts["reuse_rtol"] = args.reuse_rtol
-        res = run_backend(be, steps, 0 if nlp else args.check_every, **opts)
-        report["backends"][be] = res
-        sm = res["solve_ms"]
-        print(f"{be}: solve_ms median {sm['median']:.2f}  p95 {sm['p95']:.2f}  "
-              f"p99 {sm['p99']:.2f}  max {sm['max']:.2f}  | iterations median "
-              f"{res['iterations']['median']}  max {res['iterations']['max']}  | status "
-              f"{res['status_counts']}")
-        gap = res["cost_gap_vs_converged"]
-        if gap["checks"]:
-            print(f"{be}: cost vs converged over {gap['checks']} checks: median "
-                  f"{100 * gap['median']:+.3f} %  max {100 * gap['max']:+.3f} %")
-        print(f"{be}: final s {res['final_s']:.4f}  elbow z max {res['elbow_z_max_m']:.4f} "
-              f"(limit {ELBOW_Z_MAX})  f_z RMSE in the slide "
-              f"{res['force_rmse_N_in_slide']}  wall {res['wall_s']:.1f} s", flush=True)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(report, f, indent=2)
-        print(f"wrote {args.json}")
-    return 0
+    return settings
+
+
+def _print_figures(be: str, res: dict) -> None:
+    sm = res["solve_ms"]
+    print(f"{be}: solve_ms median {sm['median']:.2f}  p95 {sm['p95']:.2f}  "
+          f"p99 {sm['p99']:.2f}  max {sm['max']:.2f}  | iterations median "
+          f"{res['iterations']['median']}  max {res['iterations']['max']}  | status "
+          f"{res['status_counts']}")
+    gap = res["cost_gap_vs_converged"]
+    if gap["checks"]:
+        print(f"{be}: cost vs converged over {gap['checks']} checks: median "
+              f"{100 * gap['median']:+.3f} %  max {100 * gap['max']:+.3f} %")
+    print(f"{be}: final s {res['final_s']:.4f}  elbow z max {res['elbow_z_max_m']:.4f} "
+          f"(limit {ELBOW_Z_MAX})  f_z RMSE in the slide "
+          f"{res['force_rmse_N_in_slide']}  wall {res['wall_s']:.1f} s", flush=True)

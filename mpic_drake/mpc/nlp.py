@@ -177,6 +177,34 @@ def _predicted_speed(model: MpicModel, J: np.ndarray, z: np.ndarray, w: np.ndarr
     return np.einsum("kij,kj->ki", J[:, :3], qdot)
 
 
+class _QPerturbed:
+    """The knots' states with each joint angle moved by +-``_FD_EPS``, as one batch of
+    ``2 NQ N`` knots (all + perturbations, then all -), for central differences in ``q``."""
+
+    def __init__(self, zk: np.ndarray, wk: np.ndarray, kd0: KnotData, kin):
+        self.N = zk.shape[0]
+        eye = np.eye(NQ) * _FD_EPS
+        zp = np.repeat(zk[None], NQ, axis=0).copy()  # (7, N, 22)
+        zm = zp.copy()
+        zp[:, :, IQ] += eye[:, None, :]
+        zm[:, :, IQ] -= eye[:, None, :]
+
+        def both(a):
+            tiled = np.tile(a, (NQ,) + (1,) * (a.ndim - 1))
+            return np.concatenate([tiled, tiled])
+
+        self.z = np.concatenate([zp.reshape(-1, NX), zm.reshape(-1, NX)])
+        self.w = both(wk)
+        self.S, self.K_e, self.active = both(kd0.S), both(kd0.K_e), both(kd0.active)
+        self.kin = kin.evaluate(self.z[:, IQ])
+
+    def derivative(self, f: np.ndarray) -> np.ndarray:
+        """(N, width, NQ) central difference of ``f`` (2 NQ N, width) evaluated on the batch."""
+        half = NQ * self.N
+        return np.transpose(((f[:half] - f[half:]) / (2 * _FD_EPS)).reshape(NQ, self.N, -1),
+                            (1, 2, 0))
+
+
 class _Evaluator:
     """Vectorised cost and constraint functions of the NLP with their derivatives."""
 
@@ -249,21 +277,8 @@ class _Evaluator:
         zk, wk = z[:-1], w
         A, B, z_next = model.linearize(zk, wk, kd0.S, kd0.K_e, kd0.active)
         # Exact q-columns of the model step (force terms) by central differences, one batch.
-        eye = np.eye(NQ) * _FD_EPS
-        zp = np.repeat(zk[None], NQ, axis=0).copy()  # (7, N, 22)
-        zm = zp.copy()
-        zp[:, :, IQ] += eye[:, None, :]
-        zm[:, :, IQ] -= eye[:, None, :]
-        rep = lambda a: np.tile(a, (NQ,) + (1,) * (a.ndim - 1))  # noqa: E731
-        zz = np.concatenate([zp.reshape(-1, NX), zm.reshape(-1, NX)])
-        ww = np.concatenate([rep(wk), rep(wk)])
-        kin_fd = model.kin.evaluate(zz[:, IQ])
-        f_fd = model.step(zz, ww, np.concatenate([rep(kd0.S)] * 2),
-                          np.concatenate([rep(kd0.K_e)] * 2),
-                          np.concatenate([rep(kd0.active)] * 2), kin=kin_fd)
-        half = NQ * N
-        dq = ((f_fd[:half] - f_fd[half:]) / (2 * _FD_EPS)).reshape(NQ, N, NX)
-        A[:, :, IQ] = np.transpose(dq, (1, 2, 0))
+        fd = _QPerturbed(zk, wk, kd0, model.kin)
+        A[:, :, IQ] = fd.derivative(model.step(fd.z, fd.w, fd.S, fd.K_e, fd.active, kin=fd.kin))
         J = np.zeros((self.m, qp.n))
         rows_dyn = (np.arange(N)[:, None] * NX + np.arange(NX)[None, :])  # (N, 22)
         vals = [(z[1:] - z_next).ravel()]
@@ -272,40 +287,36 @@ class _Evaluator:
         J[rows_dyn[:, :, None], qp.z_cols[:-1][:, None, :]] = -A
         J[rows_dyn[:, :, None], qp.w_cols[:, None, :]] = -B
         off = self.m_dyn
-        if self.kin_groups:
-            kin = model.kin.evaluate(z[:, IQ])
+        kin = model.kin.evaluate(z[:, IQ]) if self.kin_groups else None
         for g in self.kin_groups:
             sc = self.slack_col[g]
-            if g in (GROUP_ELBOW, GROUP_TCP):
-                p = kin.p_elbow[1:] if g == GROUP_ELBOW else kin.p_tcp[1:]
-                Jp = kin.J_elbow[1:] if g == GROUP_ELBOW else kin.J_tcp[1:, :3]
-                cols_q = qp.z_cols[1:, :7]
-                dval_q, val = Jp, p
-                cols_extra, dval_extra = None, None
-            else:
-                # Predicted TCP velocity J_v(q_k) qdot_k of the model (see MultipleShootingQp).
-                Jv, JvF = predicted_speed_terms(model, kin.J_tcp[:-1], kd0.active)
-                val = _predicted_speed(model, kin.J_tcp[:-1], zk, wk, kd0.active)
-                JvKD = Jv * model.K_D
-                cols_extra = np.concatenate([qp.w_cols[:, :NQ], qp.z_cols[:-1, IQD],
-                                             qp.z_cols[:-1, IF]], axis=1)
-                dval_extra = np.concatenate([Jv, JvKD, JvF], axis=2)
-                # Its q-derivative by central differences (the TCP Jacobian of the FD batch).
-                act2 = np.concatenate([rep(kd0.active)] * 2)
-                jv = _predicted_speed(model, kin_fd.J_tcp, zz, ww, act2)
-                dval_q = np.transpose(((jv[:half] - jv[half:]) / (2 * _FD_EPS))
-                                      .reshape(NQ, N, 3), (1, 2, 0))
-                cols_q = qp.z_cols[:-1, :7]
+            val, derivatives = self._kinematic_row(g, kin, zk, wk, fd)
             # One row per bounded quantity: c - sigma^+ + sigma^- in [lower, upper].
             rows = off + np.arange(3 * N).reshape(N, 3)
             vals.append((val - v[sc[0]][:, None] + v[sc[1]][:, None]).ravel())
-            J[rows[:, :, None], cols_q[:, None, :]] = dval_q
-            if cols_extra is not None:
-                J[rows[:, :, None], cols_extra[:, None, :]] = dval_extra
+            for cols, dval in derivatives:
+                J[rows[:, :, None], cols[:, None, :]] = dval
             J[rows, sc[0][:, None]] = -1.0
             J[rows, sc[1][:, None]] = 1.0
             off += 3 * N
         return np.concatenate(vals), J
+
+    def _kinematic_row(self, g: int, kin, zk, wk, fd: _QPerturbed):
+        """Values (N, 3) of a kinematic soft group and its derivatives as (columns, values)."""
+        model, qp, kd0 = self.model, self.qp, self.kd0
+        if g in (GROUP_ELBOW, GROUP_TCP):
+            p = kin.p_elbow[1:] if g == GROUP_ELBOW else kin.p_tcp[1:]
+            Jp = kin.J_elbow[1:] if g == GROUP_ELBOW else kin.J_tcp[1:, :3]
+            return p, [(qp.z_cols[1:, :7], Jp)]
+        # Predicted TCP velocity J_v(q_k) qdot_k of the model (see MultipleShootingQp).
+        Jv, JvF = predicted_speed_terms(model, kin.J_tcp[:-1], kd0.active)
+        val = _predicted_speed(model, kin.J_tcp[:-1], zk, wk, kd0.active)
+        cols_extra = np.concatenate([qp.w_cols[:, :NQ], qp.z_cols[:-1, IQD],
+                                     qp.z_cols[:-1, IF]], axis=1)
+        dval_extra = np.concatenate([Jv, Jv * model.K_D, JvF], axis=2)
+        # Its q-derivative by central differences (the TCP Jacobian of the FD batch).
+        dval_q = fd.derivative(_predicted_speed(model, fd.kin.J_tcp, fd.z, fd.w, fd.active))
+        return val, [(qp.z_cols[:-1, :7], dval_q), (cols_extra, dval_extra)]
 
     def constraints(self, x):
         if x.dtype == object:
