@@ -35,13 +35,13 @@ from mpic_drake.mpc.ocp import IA, IF, IS, IV, NU, MpicModel, OcpConfig, Traject
 from mpic_drake.robot import panda_params
 from mpic_drake.robot.kinematics import PandaKinematics
 
-# Layout of the discrete state vector.
-_QD = slice(0, 7)
-_QDD = slice(7, 14)
-_S, _SD, _SDD, _T = 14, 15, 16, 17
-_QMIN = slice(18, 25)  # joint box of the active MP (outputs are clipped to it)
-_QMAX = slice(25, 32)
-_NXD = 32
+# Layout of the discrete state vector: [q_d, qdot_d, s, sdot, sddot, t_k, q_min, q_max].
+_QD = slice(0, NQ)
+_QDD = slice(NQ, 2 * NQ)
+_S, _SD, _SDD, _T = range(2 * NQ, 2 * NQ + 4)  # t_k: time of the last update
+_QMIN = slice(_T + 1, _T + 1 + NQ)  # joint box of the active MP (outputs are clipped to it)
+_QMAX = slice(_T + 1 + NQ, _T + 1 + 2 * NQ)
+_NXD = _T + 1 + 2 * NQ
 
 
 @dataclass
