@@ -9,8 +9,8 @@ from pydrake.systems.analysis import InitializeParams, Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from mpic_drake.messages import INF, MpWindow, SolverStatus, TabulatedPathReference
-from mpic_drake.mpc.controller import MpicPfController, fixed_reference_loop
-from mpic_drake.mpc.model_plant import ModelPlant, PlaneContact
+from mpic_drake.mpc.controller import MpicPfController
+from mpic_drake.mpc.model_plant import ModelPlant, PlaneContact, fixed_reference_loop
 from mpic_drake.mpc.problems import hybrid_mp, line_table, single_line, tcp_pose
 from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.kinematics import PandaKinematics

@@ -27,10 +27,10 @@ from pydrake.systems.analysis import Simulator
 
 from mpic_drake.execution.run_log import percentile_summary
 from mpic_drake.mpc.backends import BACKENDS
-from mpic_drake.mpc.controller import MpicPfController, fixed_reference_loop
+from mpic_drake.mpc.controller import MpicPfController
 from mpic_drake.mpc.cost import plan_cost
 from mpic_drake.mpc.linearize import MpcProblem
-from mpic_drake.mpc.model_plant import ModelPlant, PlaneContact
+from mpic_drake.mpc.model_plant import ModelPlant, PlaneContact, fixed_reference_loop
 from mpic_drake.mpc.ocp import IS
 from mpic_drake.mpc.osqp_workspace import OsqpQpSolver, OsqpSettings
 from mpic_drake.mpc.problems import standard_sequence, tcp_pose
@@ -55,7 +55,7 @@ def standard_loop(backend: str = "rti", **solver_options):
 
     Returns:
         (diagram, plant, controller, reference, window), see
-        :func:`~mpic_drake.mpc.controller.fixed_reference_loop`.
+        :func:`~mpic_drake.mpc.model_plant.fixed_reference_loop`.
     """
     kin = PandaKinematics(X_FT)
     q0 = Q_START.copy()

@@ -411,36 +411,3 @@ def _rest_plan(z: np.ndarray, N: int) -> Trajectory:
 
 def _placeholder_window() -> MpWindow:
     return MpWindow([0.0, 1.0], [MpSpec("unset", 0.0, 1.0)])
-
-
-def fixed_reference_loop(plant, controller: MpicPfController, reference: PathReference,
-                         window: MpWindow):
-    """A Diagram of a plant and the controller driven by a fixed reference and MP window.
-
-    The plant (a station diagram or :class:`~mpic_drake.mpc.model_plant.ModelPlant`) must have
-    the ports ``robot_state``, ``wrench_estimate`` (outputs) and ``desired_state`` (input). This is
-    how the benchmark and the tests exercise the controller without a sequencer or DMPs.
-
-    Args:
-        plant: the plant system, added as "plant".
-        controller: the controller, added as "mpc".
-        reference: the constant ``path_reference``.
-        window: the constant ``mp_window``.
-
-    Returns:
-        (diagram, plant, controller) with the systems as added.
-    """
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantValueSource
-
-    b = DiagramBuilder()
-    plant = b.AddNamedSystem("plant", plant)
-    ctrl = b.AddNamedSystem("mpc", controller)
-    b.Connect(plant.GetOutputPort(PORT_ROBOT_STATE), ctrl.get_robot_state_input_port())
-    b.Connect(plant.GetOutputPort(PORT_WRENCH_ESTIMATE), ctrl.get_wrench_estimate_input_port())
-    b.Connect(ctrl.get_desired_state_output_port(), plant.GetInputPort(PORT_DESIRED_STATE))
-    rs = b.AddNamedSystem("path_reference", ConstantValueSource(AbstractValue.Make(reference)))
-    ws = b.AddNamedSystem("mp_window", ConstantValueSource(AbstractValue.Make(window)))
-    b.Connect(rs.get_output_port(), ctrl.get_path_reference_input_port())
-    b.Connect(ws.get_output_port(), ctrl.get_mp_window_input_port())
-    return b.Build(), plant, ctrl

@@ -1,4 +1,5 @@
-"""The MPC's own §4.3 model as a plant, for tests and the benchmark without a MultibodyPlant.
+"""The MPC's own §4.3 model as a plant, for tests and the benchmark without a MultibodyPlant, and
+the loop that closes a plant around the controller with a fixed reference and MP window.
 
 ``ModelPlant`` integrates the first-order model of the PD-controlled arm at 1 kHz,
 
@@ -12,9 +13,18 @@ on ``wrench_estimate`` in docs/architecture.md §3's convention (pressing down r
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import ConstantValueSource
 
-from mpic_drake.messages import NQ, PORT_DESIRED_STATE, PORT_ROBOT_STATE, PORT_WRENCH_ESTIMATE
+from mpic_drake.messages import (
+    NQ,
+    PORT_DESIRED_STATE,
+    PORT_ROBOT_STATE,
+    PORT_WRENCH_ESTIMATE,
+    MpWindow,
+    PathReference,
+)
 from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.kinematics import PandaKinematics
 
@@ -101,3 +111,32 @@ class ModelPlant(LeafSystem):
     def _calc_wrench(self, context, output):
         q = context.get_discrete_state(0).get_value()[:NQ]
         output.SetFromVector(self._stepper.wrench(np.asarray(q)))
+
+
+def fixed_reference_loop(plant, controller, reference: PathReference, window: MpWindow):
+    """A Diagram of a plant and the controller driven by a fixed reference and MP window.
+
+    The plant (a station diagram or :class:`ModelPlant`) must have
+    the ports ``robot_state``, ``wrench_estimate`` (outputs) and ``desired_state`` (input). This is
+    how the benchmark and the tests exercise the controller without a sequencer or DMPs.
+
+    Args:
+        plant: the plant system, added as "plant".
+        controller: the :class:`~mpic_drake.mpc.controller.MpicPfController`, added as "mpc".
+        reference: the constant ``path_reference``.
+        window: the constant ``mp_window``.
+
+    Returns:
+        (diagram, plant, controller) with the systems as added.
+    """
+    b = DiagramBuilder()
+    plant = b.AddNamedSystem("plant", plant)
+    ctrl = b.AddNamedSystem("mpc", controller)
+    b.Connect(plant.GetOutputPort(PORT_ROBOT_STATE), ctrl.get_robot_state_input_port())
+    b.Connect(plant.GetOutputPort(PORT_WRENCH_ESTIMATE), ctrl.get_wrench_estimate_input_port())
+    b.Connect(ctrl.get_desired_state_output_port(), plant.GetInputPort(PORT_DESIRED_STATE))
+    rs = b.AddNamedSystem("path_reference", ConstantValueSource(AbstractValue.Make(reference)))
+    ws = b.AddNamedSystem("mp_window", ConstantValueSource(AbstractValue.Make(window)))
+    b.Connect(rs.get_output_port(), ctrl.get_path_reference_input_port())
+    b.Connect(ws.get_output_port(), ctrl.get_mp_window_input_port())
+    return b.Build(), plant, ctrl
