@@ -6,9 +6,12 @@ from pydrake.solvers import SnoptSolver
 
 from mpic_drake.messages import INF
 from mpic_drake.mpc.backends import make_solver
-from mpic_drake.mpc.ocp import IS, NU, NX, MpicModel, Trajectory, plan_cost
+from mpic_drake.mpc.cost import plan_cost
+from mpic_drake.mpc.linearize import MpcProblem
+from mpic_drake.mpc.ocp import IS, NU, NX, MpicModel, Trajectory
+from mpic_drake.mpc.osqp_workspace import OsqpQpSolver, OsqpSettings
 from mpic_drake.mpc.problems import single_line
-from mpic_drake.mpc.sqp import MpcProblem, OsqpQpSolver, OsqpSettings, SqpSolver
+from mpic_drake.mpc.sqp import SqpSolver
 from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.kinematics import PandaKinematics
 
@@ -25,8 +28,11 @@ def frozen_problem():
     z = np.zeros(NX)
     z[:7] = z[7:14] = q0
     guess = Trajectory(np.tile(z, (model.cfg.N + 1, 1)), np.zeros((model.cfg.N, NU)))
+    state = None
     for step in range(30):
-        res = rti.solve(MpcProblem(z.copy(), ref, win), guess, 5 if step == 0 else 1)
+        res = rti.solve(MpcProblem(z.copy(), ref, win), guess, 5 if step == 0 else 1,
+                        state=state)
+        state = res.state
         z = res.traj.shifted(0.01, model.h).z[0]  # the model itself as the plant
         guess = res.traj.shifted(0.01, model.h, z)
     return model, MpcProblem(z.copy(), ref, win, guess.z[:, IS].copy()), guess

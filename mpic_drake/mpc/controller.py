@@ -1,27 +1,6 @@
 """``MpicPfController``: the MPIC-PF LeafSystem (paper §II-D, §II-E; docs/architecture.md §4.3,
-§4.4).
-
-Every ``period`` (10 ms) the controller measures ``z = [q, q_d, F, s, sdot]`` (``q`` and ``F`` from
-its inputs, ``q_d``, ``s``, ``sdot`` from its own state), solves the OCP over the horizon with the
-chosen backend, warm-started from its previous plan shifted by one period, and applies the
-plan's first input ``w_0 = [qdot_d, sddot]``.
-
-Between updates the outputs are computed from the state and the time elapsed since the last
-update, so the 1 kHz PD loop sees ``q_d`` advance smoothly with ``qdot_d`` rather than a 10 ms
-staircase::
-
-    q_d(t) = q_d,k + (t - t_k) qdot_d,k,    s(t) = s_k + (t - t_k) sdot_k + (t - t_k)^2 / 2 sddot_k
-
-Safety (issue 5, §4): when the solver fails, returns a non-finite or infeasible plan, or overruns
-its time budget, the previous plan shifted by one period is applied instead; after
-``max_consecutive_failures`` such cycles in a row the controller holds position (``qdot_d = 0``,
-``sdot = 0``) and reports :attr:`SolverStatus.HOLD` until a solve succeeds again. ``q_d`` is
-always clipped to the active MP's joint box and ``qdot_d`` to its velocity bound, and no output
-is ever NaN.
-
-The ``mp_window`` carries the sequencer's discrete events: on a new ``epoch`` with ``s_reset`` set,
-``s`` jumps to ``s_reset`` (the plan's progress moves with it); a ``reference`` replaces the
-``path_reference`` input while it is set; ``hold`` holds position without solving.
+§4.4), which every controller period solves the OCP over the horizon with the chosen backend
+and commands the plan's first input to the PD loop.
 """
 
 from __future__ import annotations
@@ -51,40 +30,82 @@ from mpic_drake.messages import (
     SolverStatus,
 )
 from mpic_drake.mpc.backends import make_solver
-from mpic_drake.mpc.ocp import NU, MpicModel, OcpConfig, Trajectory
-from mpic_drake.mpc.sqp import MpcProblem
+from mpic_drake.mpc.linearize import MpcProblem
+from mpic_drake.mpc.ocp import IA, IF, IS, IV, NU, MpicModel, OcpConfig, Trajectory
 from mpic_drake.robot import panda_params
 from mpic_drake.robot.kinematics import PandaKinematics
 
-# Layout of the discrete state vector.
-_QD = slice(0, 7)
-_QDD = slice(7, 14)
-_S, _SD, _SDD, _T = 14, 15, 16, 17
-_QMIN = slice(18, 25)  # joint box of the active MP (outputs are clipped to it)
-_QMAX = slice(25, 32)
-_NXD = 32
+# Layout of the discrete state vector: [q_d, qdot_d, s, sdot, sddot, t_k, q_min, q_max].
+_QD = slice(0, NQ)
+_QDD = slice(NQ, 2 * NQ)
+_S, _SD, _SDD, _T = range(2 * NQ, 2 * NQ + 4)  # t_k: time of the last update
+_QMIN = slice(_T + 1, _T + 1 + NQ)  # joint box of the active MP (outputs are clipped to it)
+_QMAX = slice(_T + 1 + NQ, _T + 1 + 2 * NQ)
+_NXD = _T + 1 + 2 * NQ
 
 
 @dataclass
 class _Memory:
-    """Abstract state: the plan used to warm-start the next solve and the bookkeeping."""
+    """Abstract state: the plan and solver state the next solve starts from, the bookkeeping.
+
+    Attributes:
+        plan: the plan of the last update (warm start of the next, shifted by one period).
+        solver_state: what the backend's next solve starts from (duals, factorisation; see
+            :class:`~mpic_drake.mpc.sqp.SqpState`).
+        epoch: the sequencer's epoch seen last.
+        cycle: updates so far.
+        consecutive_failures, total_failures: failed cycles in a row and in all.
+        stats: the value of the ``solver_stats`` port.
+        last_solve: ``(problem, guess, result)`` of the latest solve (see
+            :meth:`MpicPfController.last_solve`).
+    """
 
     plan: Trajectory | None = None
+    solver_state: object = None
     epoch: int | None = None
     cycle: int = 0
     consecutive_failures: int = 0
     total_failures: int = 0
     stats: SolverStats = SolverStats()
+    last_solve: tuple | None = None
 
     def __deepcopy__(self, memo):
         # Drake deep-copies abstract state on every update. ``_update`` never mutates a stored
-        # plan (it shifts it into a new one), so a shallow copy is a valid deep copy here and
-        # spares copying the plan's arrays twice per cycle.
+        # plan (it shifts it into a new one) and the solver states are immutable, so a shallow
+        # copy is a valid deep copy here and spares copying the plan's arrays twice per cycle.
         return copy.copy(self)
 
 
 class MpicPfController(LeafSystem):
     """Model predictive interaction control for path following, as a Drake LeafSystem.
+
+    Every ``period`` (10 ms) the controller measures ``z = [q, q_d, F, s, sdot]`` (``q`` and
+    ``F`` from its inputs, ``q_d``, ``s``, ``sdot`` from its own state), solves the OCP over the
+    horizon with the chosen backend, warm-started from its previous plan shifted by one period,
+    and applies the plan's first input ``w_0 = [qdot_d, sddot]``. Between updates the outputs
+    are computed from the state and the time elapsed since the last update, so the 1 kHz PD
+    loop sees ``q_d`` advance smoothly with ``qdot_d`` rather than a 10 ms staircase::
+
+        q_d(t) = q_d,k + (t - t_k) qdot_d,k
+        s(t) = s_k + (t - t_k) sdot_k + (t - t_k)^2 / 2 sddot_k
+
+    Safety: when the solver fails, returns a non-finite or infeasible plan, or overruns its time
+    budget, the previous plan shifted by one period is applied instead; after
+    ``max_consecutive_failures`` such cycles in a row the controller holds position
+    (``qdot_d = 0``, ``sdot = 0``) and reports :attr:`SolverStatus.HOLD` until a solve succeeds
+    again. ``q_d`` is always clipped to the active MP's joint box and ``qdot_d`` to its velocity
+    bound, and no output is ever NaN.
+
+    The ``mp_window`` carries the sequencer's discrete events: on a new ``epoch`` with
+    ``s_reset`` set, ``s`` jumps to ``s_reset`` (the plan's progress moves with it); a
+    ``reference`` replaces the ``path_reference`` input while it is set; ``hold`` holds position
+    without solving.
+
+    All of a run's state is in the Context: ``q_d``, ``s`` and the active MP's joint box in the
+    discrete state; the plan, the solver's warm start (duals, factorisation:
+    :class:`~mpic_drake.mpc.sqp.SqpState`) and the failure counters in the abstract state. The
+    solver object only caches (QP patterns, OSQP workspaces), so Contexts of one Diagram run
+    independently and a re-initialised Context repeats its run.
 
     Inputs: ``robot_state`` (14: q, v), ``wrench_estimate`` (6, docs/architecture.md §3),
     ``path_reference`` (abstract :class:`PathReference`), ``mp_window`` (abstract
@@ -108,10 +129,7 @@ class MpicPfController(LeafSystem):
         force_gain: gain ``L`` of the observer that initialises the wrench state,
             ``F_0 = F_pred + L (F_meas - F_pred)`` (1: the raw measurement). The §4.3 model
             has no inertia and no ``K_d qdot_d`` feedthrough into the contact force, so
-            re-initialising ``F`` from every raw sample over-reacts to a stiff contact: on the
-            station's board (2e5 N/m at first) the force loop hammered with 70-100 N peaks; on
-            the smoothed board (5e4 N/m) it tracks -5 N while sliding with 1.35 N RMSE raw,
-            0.32 N with ``L = 0.5`` and 0.13 N with ``L = 0.3``.
+            re-initialising ``F`` from every raw sample over-reacts to a stiff contact.
         **backend_options: passed to :func:`~mpic_drake.mpc.backends.make_solver`.
     """
 
@@ -139,8 +157,6 @@ class MpicPfController(LeafSystem):
         if not 0.0 < force_gain <= 1.0:
             raise ValueError(f"MpicPfController: force_gain must be in (0, 1], got {force_gain}")
         self.force_gain = float(force_gain)
-        # (problem, guess, result) of the latest solve, for benchmarks and debugging only.
-        self.last_solve = None
         self._q_d0 = None if q_d0 is None else np.asarray(q_d0, dtype=float).reshape(NQ)
         self._s0 = float(s0)
 
@@ -210,11 +226,10 @@ class MpicPfController(LeafSystem):
         state.get_mutable_abstract_state(0).set_value(_Memory())
 
     def _update(self, context, state):
+        """One controller cycle: propagate, apply the sequencer's events, solve, write."""
         t = context.get_time()
         xd_old = np.array(context.get_discrete_state(0).get_value())
         mem: _Memory = copy.copy(context.get_abstract_state(0).get_value())
-        x = np.asarray(self._state_port.Eval(context))
-        F = np.asarray(self._wrench_port.Eval(context))
         window: MpWindow = self._window_port.Eval(context)
         reference: PathReference = window.reference or self._reference_port.Eval(context)
 
@@ -224,96 +239,119 @@ class MpicPfController(LeafSystem):
         s = xd_old[_S] + dt * xd_old[_SD] + 0.5 * dt * dt * xd_old[_SDD]
         sdot = xd_old[_SD] + dt * xd_old[_SDD]
         plan = None if mem.plan is None else mem.plan.shifted(dt, self.model.h)
-        # Sequencer events (docs/architecture.md §4.2): a new epoch may move s.
+        s = float(np.clip(self._sequencer_event(mem, window, s, plan), 0.0, 1.0))
+        limits = _MpLimits.at(window, s)
+        sdot = float(np.clip(sdot, limits.sdot_min, limits.sdot_max))
+        q_d = np.clip(q_d, limits.q_min, limits.q_max)
+        z_init = self._initial_state(context, q_d, s, sdot, plan)
+        mem.cycle += 1
+        plan, status, solve_ms, iterations, cost = self._plan(mem, plan, z_init, reference,
+                                                              window)
+        w0 = None if plan is None else plan.w[0]
+        if w0 is None or not np.all(np.isfinite(w0)):
+            w0 = np.zeros(NU)
+            sdot = 0.0
+        xd = state.get_mutable_discrete_state().get_mutable_value(0)
+        xd[_QD] = q_d
+        xd[_QDD] = np.clip(w0[IV], -limits.v_max, limits.v_max)
+        xd[_S] = s
+        xd[_SD] = sdot
+        xd[_SDD] = float(np.clip(w0[IA], -limits.a_max, limits.a_max))
+        xd[_T] = t
+        xd[_QMIN] = limits.q_min
+        xd[_QMAX] = limits.q_max
+        mem.plan = plan
+        mem.stats = SolverStats(solve_time_ms=solve_ms, iterations=int(iterations),
+                                status=status, cost=float(cost),
+                                consecutive_failures=mem.consecutive_failures,
+                                total_failures=mem.total_failures, backend=self.backend)
+        state.get_mutable_abstract_state(0).set_value(mem)
+
+    @staticmethod
+    def _sequencer_event(mem: _Memory, window: MpWindow, s: float,
+                         plan: Trajectory | None) -> float:
+        """Applies a new epoch of the sequencer (docs/architecture.md §4.2): ``s_reset`` moves
+        ``s`` and the plan's progress with it. Returns the new ``s``."""
         if mem.epoch is None or window.epoch != mem.epoch:
             if mem.epoch is not None and window.s_reset is not None:
                 ds = float(window.s_reset) - s
                 s = float(window.s_reset)
                 if plan is not None:
-                    plan.z[:, 20] += ds
+                    plan.z[:, IS] += ds
             mem.epoch = window.epoch
-        s = float(np.clip(s, 0.0, 1.0))
-        idx = window.index(np.array([s]))
-        q_min, q_max = window.stacked("q_min", idx)[0], window.stacked("q_max", idx)[0]
-        v_max = window.stacked("qdot_d_max", idx)[0]
-        sdot = float(np.clip(sdot, window.stacked("sdot_min", idx)[0],
-                             window.stacked("sdot_max", idx)[0]))
-        q_d = np.clip(q_d, q_min, q_max)
-        q = x[:NQ]
+        return s
+
+    def _initial_state(self, context, q_d: np.ndarray, s: float, sdot: float,
+                       plan: Trajectory | None) -> np.ndarray:
+        """The OCP's initial state ``z = [q, q_d, F, s, sdot]`` from the measurements.
+
+        Non-finite measurements are replaced (``q`` by ``q_d``, ``F`` by 0); ``F`` passes the
+        observer ``F_pred + L (F_meas - F_pred)`` with the plan's prediction.
+        """
+        q = np.asarray(self._state_port.Eval(context))[:NQ]
+        F = np.asarray(self._wrench_port.Eval(context))
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(F))):
             q = np.where(np.isfinite(q), q, q_d)
             F = np.where(np.isfinite(F), F, 0.0)
         if plan is not None and self.force_gain < 1.0:
-            # Observer on the wrench state: the model's prediction corrected by the measurement.
-            F = plan.z[0, 14:20] + self.force_gain * (F - plan.z[0, 14:20])
-        z_init = np.concatenate([q, q_d, F, [s, sdot]])
-        mem.cycle += 1
+            F_pred = plan.z[0, IF]
+            F = F_pred + self.force_gain * (F - F_pred)
+        return np.concatenate([q, q_d, F, [s, sdot]])
 
-        status = SolverStatus.SOLVED
-        t_ms, iters, cost = 0.0, 0, float("nan")
-        w0 = None
+    def _plan(self, mem: _Memory, plan: Trajectory | None, z_init: np.ndarray,
+              reference: PathReference, window: MpWindow):
+        """The cycle's plan: solved, or the shifted previous one, or None (hold).
+
+        Updates the failure counters, the solver state and ``last_solve`` in ``mem``.
+
+        Returns:
+            (plan or None, status, solve time (ms), QP iterations, cost).
+        """
         if window.hold:
-            status = SolverStatus.HOLD
-            plan = None
-        else:
-            guess = plan if plan is not None else _rest_plan(z_init, self.cfg.N)
-            guess.z[0] = z_init
-            ok = False
-            injected = self.fault_injector is not None and self.fault_injector(mem.cycle)
-            if not injected:
-                t0 = time.perf_counter()
-                problem = MpcProblem(z_init, reference, window)
-                try:
-                    res = self._solve(problem, guess, first=mem.plan is None)  # copied inside
-                except (RuntimeError, ValueError, np.linalg.LinAlgError):
-                    res = None
-                self.last_solve = (problem, guess, res)
-                t_ms = 1e3 * (time.perf_counter() - t0)
-                if res is not None:
-                    iters, cost = res.qp_iterations, res.cost
-                    ok = (res.ok and np.all(np.isfinite(res.traj.z))
-                          and np.all(np.isfinite(res.traj.w))
-                          and (self.overrun_ms is None or t_ms <= self.overrun_ms))
-            if ok:
-                plan = res.traj
-                status = SolverStatus.SOLVED if res.qp_converged else SolverStatus.MAX_ITER
-                mem.consecutive_failures = 0
-            else:
-                mem.consecutive_failures += 1
-                mem.total_failures += 1
-                status = SolverStatus.FALLBACK
-                if mem.consecutive_failures >= self.max_consecutive_failures or plan is None:
-                    status = SolverStatus.HOLD
-                    plan = None
-                else:
-                    plan.z[0] = z_init  # shifted previous plan, from the measured state
-            if plan is not None:
-                w0 = plan.w[0]
-        if w0 is None or not np.all(np.isfinite(w0)):
-            w0 = np.zeros(NU)
-            sdot = 0.0
-        qdot_d = np.clip(w0[:NQ], -v_max, v_max)
-        a_max = window.stacked("sddot_max", idx)[0]
-        sddot = float(np.clip(w0[NQ], -a_max, a_max))
-        xd = state.get_mutable_discrete_state().get_mutable_value(0)
-        xd[_QD] = q_d
-        xd[_QDD] = qdot_d
-        xd[_S] = s
-        xd[_SD] = sdot
-        xd[_SDD] = sddot
-        xd[_T] = t
-        xd[_QMIN] = q_min
-        xd[_QMAX] = q_max
-        mem.plan = plan
-        mem.stats = SolverStats(solve_time_ms=t_ms, iterations=int(iters), status=status,
-                                cost=float(cost), consecutive_failures=mem.consecutive_failures,
-                                total_failures=mem.total_failures, backend=self.backend)
-        state.get_mutable_abstract_state(0).set_value(mem)
+            return None, SolverStatus.HOLD, 0.0, 0, float("nan")
+        guess = plan if plan is not None else _rest_plan(z_init, self.cfg.N)
+        guess.z[0] = z_init
+        res, solve_ms = None, 0.0
+        ok = False
+        if self.fault_injector is None or not self.fault_injector(mem.cycle):
+            res, solve_ms = self._solve(mem, MpcProblem(z_init, reference, window), guess,
+                                        first=mem.plan is None)
+            ok = res is not None and (
+                res.ok and np.all(np.isfinite(res.traj.z)) and np.all(np.isfinite(res.traj.w))
+                and (self.overrun_ms is None or solve_ms <= self.overrun_ms))
+        iterations, cost = (0, float("nan")) if res is None else (res.qp_iterations, res.cost)
+        if ok:
+            mem.consecutive_failures = 0
+            status = SolverStatus.SOLVED if res.qp_converged else SolverStatus.MAX_ITER
+            return res.traj, status, solve_ms, iterations, cost
+        mem.consecutive_failures += 1
+        mem.total_failures += 1
+        if mem.consecutive_failures >= self.max_consecutive_failures or plan is None:
+            return None, SolverStatus.HOLD, solve_ms, iterations, cost
+        plan.z[0] = z_init  # shifted previous plan, from the measured state
+        return plan, SolverStatus.FALLBACK, solve_ms, iterations, cost
 
-    def _solve(self, problem, guess, first):
-        if first and hasattr(self.solver, "sqp"):
-            return self.solver.sqp.solve(problem, guess, max_sqp_iter=self.first_sqp_iterations)
-        return self.solver.solve(problem, guess)
+    def _solve(self, mem: _Memory, problem: MpcProblem, guess: Trajectory, first: bool):
+        """Solves from the run's solver state in ``mem`` and stores the next one there.
+
+        Returns:
+            (the :class:`~mpic_drake.mpc.sqp.SolveResult` or None if the solver raised, the
+            wall time in ms).
+        """
+        t0 = time.perf_counter()
+        try:
+            if first and hasattr(self.solver, "sqp"):
+                res = self.solver.sqp.solve(problem, guess, max_sqp_iter=self.first_sqp_iterations,
+                                            state=mem.solver_state)
+            else:
+                res = self.solver.solve(problem, guess, state=mem.solver_state)  # copies guess
+        except (RuntimeError, ValueError, np.linalg.LinAlgError):
+            res = None
+        solve_ms = 1e3 * (time.perf_counter() - t0)
+        if res is not None:
+            mem.solver_state = res.state
+        mem.last_solve = (problem, guess, res)
+        return res, solve_ms
 
     # Outputs -----------------------------------------------------------------------------------
 
@@ -340,6 +378,31 @@ class MpicPfController(LeafSystem):
         """The plan of the last update (knots from the update's time on), or None."""
         return context.get_abstract_state(0).get_value().plan
 
+    def last_solve(self, context) -> tuple | None:
+        """``(problem, guess, result)`` of the latest solve in ``context`` (for benchmarks and
+        debugging: the :class:`~mpic_drake.mpc.linearize.MpcProblem`, the linearisation point
+        and the :class:`~mpic_drake.mpc.sqp.SolveResult`, None if the solver raised), or None
+        before the first."""
+        return context.get_abstract_state(0).get_value().last_solve
+
+
+@dataclass(frozen=True)
+class _MpLimits:
+    """The bounds of the MP that contains the current progress (outputs are clipped to them)."""
+
+    q_min: np.ndarray
+    q_max: np.ndarray
+    v_max: np.ndarray
+    a_max: float
+    sdot_min: float
+    sdot_max: float
+
+    @staticmethod
+    def at(window: MpWindow, s: float) -> _MpLimits:
+        idx = window.index(np.array([s]))
+        names = ("q_min", "q_max", "qdot_d_max", "sddot_max", "sdot_min", "sdot_max")
+        return _MpLimits(*(window.stacked(name, idx)[0] for name in names))
+
 
 def _rest_plan(z: np.ndarray, N: int) -> Trajectory:
     """A plan that stays at ``z`` (the cold-start linearisation point)."""
@@ -348,36 +411,3 @@ def _rest_plan(z: np.ndarray, N: int) -> Trajectory:
 
 def _placeholder_window() -> MpWindow:
     return MpWindow([0.0, 1.0], [MpSpec("unset", 0.0, 1.0)])
-
-
-def fixed_reference_loop(plant, controller: MpicPfController, reference: PathReference,
-                         window: MpWindow):
-    """A Diagram of a plant and the controller driven by a fixed reference and MP window.
-
-    The plant (a station diagram or :class:`~mpic_drake.mpc.model_plant.ModelPlant`) must have
-    the ports ``robot_state``, ``wrench_estimate`` (outputs) and ``desired_state`` (input). This is
-    how the benchmark and the tests exercise the controller without a sequencer or DMPs.
-
-    Args:
-        plant: the plant system, added as "plant".
-        controller: the controller, added as "mpc".
-        reference: the constant ``path_reference``.
-        window: the constant ``mp_window``.
-
-    Returns:
-        (diagram, plant, controller) with the systems as added.
-    """
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantValueSource
-
-    b = DiagramBuilder()
-    plant = b.AddNamedSystem("plant", plant)
-    ctrl = b.AddNamedSystem("mpc", controller)
-    b.Connect(plant.GetOutputPort(PORT_ROBOT_STATE), ctrl.get_robot_state_input_port())
-    b.Connect(plant.GetOutputPort(PORT_WRENCH_ESTIMATE), ctrl.get_wrench_estimate_input_port())
-    b.Connect(ctrl.get_desired_state_output_port(), plant.GetInputPort(PORT_DESIRED_STATE))
-    rs = b.AddNamedSystem("path_reference", ConstantValueSource(AbstractValue.Make(reference)))
-    ws = b.AddNamedSystem("mp_window", ConstantValueSource(AbstractValue.Make(window)))
-    b.Connect(rs.get_output_port(), ctrl.get_path_reference_input_port())
-    b.Connect(ws.get_output_port(), ctrl.get_mp_window_input_port())
-    return b.Build(), plant, ctrl

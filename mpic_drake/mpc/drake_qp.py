@@ -1,12 +1,5 @@
-"""The RTI's QP as a Drake ``MathematicalProgram``, solved by Drake's OsqpSolver or ClarabelSolver.
-
-The same multiple-shooting QP as :class:`~mpic_drake.mpc.sqp.MultipleShootingQp`, built once and
-updated in place every cycle: one sparse ``LinearConstraint`` (``UpdateCoefficients`` with the
-new CSC matrix and bounds) and one ``QuadraticCost`` per knot on that knot's state, input and
-slack variables (the Hessian is block diagonal per knot, so the blocks add up to the full QP
-objective), each updated with ``UpdateCoefficients``. No extra dependency, but Drake's solvers
-re-run their setup on every ``Solve`` (OSQP: factorisation from scratch, no workspace reuse),
-which is why this is not the default.
+"""The RTI's QP as a Drake ``MathematicalProgram``, solved by Drake's OsqpSolver or ClarabelSolver
+(the ``drake-osqp`` and ``drake-clarabel`` backends).
 """
 
 from __future__ import annotations
@@ -15,11 +8,21 @@ import numpy as np
 import scipy.sparse as sp
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolverOptions
 
-from mpic_drake.mpc.sqp import MultipleShootingQp, OsqpSettings, QpResult, inf_bounds
+from mpic_drake.mpc.osqp_workspace import OsqpSettings, QpResult
+from mpic_drake.mpc.qp import MultipleShootingQp, inf_bounds
 
 
 class DrakeQpSolver:
-    """Solves the RTI's QP with a Drake solver; same ``solve(x0, y0)`` as the OSQP workspace.
+    """Solves the RTI's QP with a Drake solver; same ``solve(x0, y0, state)`` as the OSQP
+    workspace.
+
+    The same multiple-shooting QP as :class:`~mpic_drake.mpc.qp.MultipleShootingQp`, built once
+    and updated in place every cycle: one sparse ``LinearConstraint`` (``UpdateCoefficients``
+    with the new CSC matrix and bounds) and one ``QuadraticCost`` per knot on that knot's state,
+    input and slack variables (the Hessian is block diagonal per knot, so the blocks add up to
+    the full QP objective), each updated with ``UpdateCoefficients``. No extra dependency, but
+    Drake's solvers re-run their setup on every ``Solve`` (OSQP: factorisation from scratch, no
+    workspace reuse), which is why this is not the default.
 
     Args:
         qp: the multiple-shooting QP (its ``Px``, ``qvec``, ``Ax``, ``l``, ``u`` are read on
@@ -54,7 +57,7 @@ class DrakeQpSolver:
                                                   self.x)
         # Per-knot variable blocks: z_k, w_{k-1}, sigma_k (k = 1..N); z_0 carries no cost.
         N = qp.N
-        blocks = np.concatenate([qp.Zi[1:], qp.Wi, qp.SGi], axis=1)  # (N, nl)
+        blocks = np.concatenate([qp.z_cols[1:], qp.w_cols, qp.slack_cols], axis=1)  # (N, nl)
         self._blocks = blocks
         nl = blocks.shape[1]
         # Positions of each block's entries in the upper-triangular CSC data of P (or -1);
@@ -84,7 +87,9 @@ class DrakeQpSolver:
         Q = Px[self._pos]
         return Q, self.qp.qvec[self._blocks]
 
-    def solve(self, x0: np.ndarray, y0: np.ndarray | None) -> QpResult:
+    def solve(self, x0: np.ndarray, y0: np.ndarray | None, state=None) -> QpResult:
+        """Solves the QP in its current data from ``x0`` (``y0`` and ``state`` unused: Drake
+        sets its solver up anew on every ``Solve``)."""
         qp = self.qp
         self._lin.evaluator().UpdateCoefficients(self._A(), inf_bounds(qp.l), inf_bounds(qp.u))
         Q, b = self._cost_blocks()

@@ -3,22 +3,6 @@
 The same OCP as the real-time QP of :mod:`mpic_drake.mpc.sqp` (same variables, soft-constraint
 groups, slack penalties and per-knot MP choice), but with the nonlinear model, kinematics and
 references instead of their linearisation: the reference the RTI solution is checked against.
-
-* Decision variables ``x = [z_0..z_N, w_0..w_{N-1}, sigma_1..sigma_N]`` (the QP's layout).
-* Cost: the stage cost (11) at knots 1..N and inputs at 0..N-1, one vectorised Python cost with
-  its exact gradient (``AutoDiffXd(f, grad)``; Drake seeds the inputs with the identity), plus
-  the linear and quadratic slack penalties as Drake costs.
-* Dynamics ``z_{k+1} = F_h(z_k, w_k)`` (the discrete model of :mod:`~mpic_drake.mpc.ocp`) and the
-  nonlinear soft rows (elbow box, TCP box, TCP speed ``J_v(q) qdot`` with the model's
-  predicted joint velocity ``qdot``, as in the QP) in one vectorised Python constraint; its
-  Jacobian is analytic except for the ``q``-columns of the force terms and of ``J_v(q) qdot``,
-  which come from central differences over all knots in one batch (error ~1e-9). The gradient
-  sparsity is declared.
-* Linear soft rows (joint box, progress, force bound) as one sparse ``LinearConstraint``; z_0,
-  the ``q_d`` box, the input box and ``sigma >= 0`` as bounding boxes.
-* ``psi`` of eq. (10) and the speed reference's braking cap are frozen at the progress values of
-  the warm start (or ``problem.mp_index_s``): ``psi`` is a step in ``s`` and would make the NLP
-  non-smooth. The RTI freezes them at the same place.
 """
 
 from __future__ import annotations
@@ -30,6 +14,8 @@ import scipy.sparse as sp
 from pydrake.autodiffutils import AutoDiffXd, ExtractValue, InitializeAutoDiff
 from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver, SolverOptions
 
+from mpic_drake.mpc.cost import tracking_cost
+from mpic_drake.mpc.linearize import HorizonLinearizer, MpcProblem, predicted_speed_terms
 from mpic_drake.mpc.ocp import (
     IF,
     IQ,
@@ -42,24 +28,20 @@ from mpic_drake.mpc.ocp import (
     KnotData,
     MpicModel,
     Trajectory,
-    _slice_knots,
-    tracking_cost,
+    slice_knots,
 )
-from mpic_drake.mpc.sqp import (
+from mpic_drake.mpc.qp import (
     GROUP_ELBOW,
     GROUP_FORCE,
     GROUP_PROGRESS,
     GROUP_Q,
     GROUP_SPEED,
     GROUP_TCP,
-    HorizonLinearizer,
-    MpcProblem,
     MultipleShootingQp,
-    SolveResult,
     constraint_groups,
     inf_bounds,
-    predicted_speed_terms,
 )
+from mpic_drake.mpc.sqp import SolveResult
 
 _FD_EPS = 1e-6
 
@@ -67,13 +49,29 @@ _FD_EPS = 1e-6
 class NlpSolver:
     """Solves the full NLP of one cycle with SNOPT or IPOPT, warm-started from ``guess``.
 
+    * Decision variables ``x = [z_0..z_N, w_0..w_{N-1}, sigma_1..sigma_N]`` (the QP's
+      layout).
+    * Cost: the stage cost (11) at knots 1..N and inputs at 0..N-1, one vectorised Python cost
+      with its exact gradient (``AutoDiffXd(f, grad)``; Drake seeds the inputs with the
+      identity), plus the linear and quadratic slack penalties as Drake costs.
+    * Dynamics ``z_{k+1} = F_h(z_k, w_k)`` (the discrete model of :mod:`~mpic_drake.mpc.ocp`)
+      and the nonlinear soft rows (elbow box, TCP box, TCP speed ``J_v(q) qdot`` with the
+      model's predicted joint velocity ``qdot``, as in the QP) in one vectorised Python
+      constraint; its Jacobian is analytic except for the ``q``-columns of the force terms and
+      of ``J_v(q) qdot``, which come from central differences over all knots in one batch
+      (error ~1e-9). The gradient sparsity is declared.
+    * Linear soft rows (joint box, progress, force bound) as one sparse ``LinearConstraint``;
+      z_0, the ``q_d`` box, the input box and ``sigma >= 0`` as bounding boxes.
+    * ``psi`` of eq. (10) and the speed reference's braking cap are frozen at the progress
+      values of the warm start (or ``problem.mp_index_s``): ``psi`` is a step in ``s`` and
+      would make the NLP non-smooth. The RTI freezes them at the same place.
+
     Args:
         model: the §4.3 model.
         solver: ``"snopt"`` or ``"ipopt"``.
         tolerance: optimality tolerance (SNOPT ``Major optimality tolerance``, IPOPT ``tol``).
         max_iterations: major iterations (SNOPT, default 500) / iterations (IPOPT, default
-            100: each IPOPT iteration costs about 0.3-0.7 s here through Drake's dense
-            AutoDiff gradients, and it did not converge within 500 on the test problem).
+            100: its iterations are slow through Drake's dense AutoDiff gradients).
     """
 
     def __init__(self, model: MpicModel, solver: str = "snopt", tolerance: float = 1e-5,
@@ -105,8 +103,9 @@ class NlpSolver:
 
     # ---------------------------------------------------------------------------------------
 
-    def solve(self, problem: MpcProblem, guess: Trajectory) -> SolveResult:
-        """Builds and solves the NLP of ``problem`` from ``guess``."""
+    def solve(self, problem: MpcProblem, guess: Trajectory, state=None) -> SolveResult:
+        """Builds and solves the NLP of ``problem`` from ``guess`` (``state`` unused: each solve
+        builds its program anew, warm-started from ``guess`` only)."""
         t0 = time.perf_counter()
         model = self.model
         guess = guess.copy()
@@ -125,18 +124,18 @@ class NlpSolver:
         prog.AddCost(ev.cost, x[:nzw])
         sig = x[nzw:]
         l1 = qp.qvec[nzw:]
-        l2 = qp.Px[qp.ppos["Hsl"]].ravel()
+        l2 = qp.Px[qp.P_pos["Hsl"]].ravel()
         prog.AddLinearCost(l1, 0.0, sig)
         prog.AddQuadraticCost(np.diag(l2), np.zeros(len(sig)), sig, is_convex=True)
         # Bounding boxes: z_0, q_d box, input box, slacks >= 0 (identity rows of the QP).
         lb = np.full(qp.n, -np.inf)
         ub = np.full(qp.n, np.inf)
-        for name, cols in (("fix0", qp.Zi[0]), ("qd_box", qp.Zi[1:, 7:14]),
-                           ("w_box", qp.Wi), ("slack_pos", qp.SGi)):
+        for name, cols in (("fix0", qp.z_cols[0]), ("qd_box", qp.z_cols[1:, 7:14]),
+                           ("w_box", qp.w_cols), ("slack_pos", qp.slack_cols)):
             rows = qp.rows[name]
             lb[cols.ravel()] = qp.l[rows.ravel()]
             ub[cols.ravel()] = np.minimum(qp.u[rows.ravel()], np.inf)
-        ub[qp.SGi.ravel()] = np.inf
+        ub[qp.slack_cols.ravel()] = np.inf
         prog.AddBoundingBoxConstraint(lb, ub, x)
         # Linear soft rows.
         lin_rows = np.concatenate([qp.soft_rows[g].ravel() for g in groups
@@ -178,6 +177,34 @@ def _predicted_speed(model: MpicModel, J: np.ndarray, z: np.ndarray, w: np.ndarr
     return np.einsum("kij,kj->ki", J[:, :3], qdot)
 
 
+class _QPerturbed:
+    """The knots' states with each joint angle moved by +-``_FD_EPS``, as one batch of
+    ``2 NQ N`` knots (all + perturbations, then all -), for central differences in ``q``."""
+
+    def __init__(self, zk: np.ndarray, wk: np.ndarray, kd0: KnotData, kin):
+        self.N = zk.shape[0]
+        eye = np.eye(NQ) * _FD_EPS
+        zp = np.repeat(zk[None], NQ, axis=0).copy()  # (7, N, 22)
+        zm = zp.copy()
+        zp[:, :, IQ] += eye[:, None, :]
+        zm[:, :, IQ] -= eye[:, None, :]
+
+        def both(a):
+            tiled = np.tile(a, (NQ,) + (1,) * (a.ndim - 1))
+            return np.concatenate([tiled, tiled])
+
+        self.z = np.concatenate([zp.reshape(-1, NX), zm.reshape(-1, NX)])
+        self.w = both(wk)
+        self.S, self.K_e, self.active = both(kd0.S), both(kd0.K_e), both(kd0.active)
+        self.kin = kin.evaluate(self.z[:, IQ])
+
+    def derivative(self, f: np.ndarray) -> np.ndarray:
+        """(N, width, NQ) central difference of ``f`` (2 NQ N, width) evaluated on the batch."""
+        half = NQ * self.N
+        return np.transpose(((f[:half] - f[half:]) / (2 * _FD_EPS)).reshape(NQ, self.N, -1),
+                            (1, 2, 0))
+
+
 class _Evaluator:
     """Vectorised cost and constraint functions of the NLP with their derivatives."""
 
@@ -186,12 +213,13 @@ class _Evaluator:
         self.model, self.qp, self.ref, self.kd, self.s_sel = model, qp, reference, kd, s_sel
         self.cfg = model.cfg
         self.N = self.cfg.N
-        self.kd0 = _slice_knots(kd, slice(0, -1))
-        self.kd1 = _slice_knots(kd, slice(1, None))
+        self.kd0 = slice_knots(kd, slice(0, -1))
+        self.kd1 = slice_knots(kd, slice(1, None))
         self.R_w = self.kd0.input_weights()
         self.kin_groups = [g for g in qp.groups if g in (GROUP_ELBOW, GROUP_TCP, GROUP_SPEED)]
         ngr = len(qp.groups)
-        self.slack_col = {g: (qp.SGi[:, j], qp.SGi[:, ngr + j]) for j, g in enumerate(qp.groups)}
+        self.slack_col = {g: (qp.slack_cols[:, j], qp.slack_cols[:, ngr + j])
+                          for j, g in enumerate(qp.groups)}
         self.m_dyn = self.N * NX
         self.m = self.m_dyn + 3 * self.N * len(self.kin_groups)
 
@@ -249,63 +277,46 @@ class _Evaluator:
         zk, wk = z[:-1], w
         A, B, z_next = model.linearize(zk, wk, kd0.S, kd0.K_e, kd0.active)
         # Exact q-columns of the model step (force terms) by central differences, one batch.
-        eye = np.eye(NQ) * _FD_EPS
-        zp = np.repeat(zk[None], NQ, axis=0).copy()  # (7, N, 22)
-        zm = zp.copy()
-        zp[:, :, IQ] += eye[:, None, :]
-        zm[:, :, IQ] -= eye[:, None, :]
-        rep = lambda a: np.tile(a, (NQ,) + (1,) * (a.ndim - 1))  # noqa: E731
-        zz = np.concatenate([zp.reshape(-1, NX), zm.reshape(-1, NX)])
-        ww = np.concatenate([rep(wk), rep(wk)])
-        kin_fd = model.kin.evaluate(zz[:, IQ])
-        f_fd = model.step(zz, ww, np.concatenate([rep(kd0.S)] * 2),
-                          np.concatenate([rep(kd0.K_e)] * 2),
-                          np.concatenate([rep(kd0.active)] * 2), kin=kin_fd)
-        half = NQ * N
-        dq = ((f_fd[:half] - f_fd[half:]) / (2 * _FD_EPS)).reshape(NQ, N, NX)
-        A[:, :, IQ] = np.transpose(dq, (1, 2, 0))
+        fd = _QPerturbed(zk, wk, kd0, model.kin)
+        A[:, :, IQ] = fd.derivative(model.step(fd.z, fd.w, fd.S, fd.K_e, fd.active, kin=fd.kin))
         J = np.zeros((self.m, qp.n))
         rows_dyn = (np.arange(N)[:, None] * NX + np.arange(NX)[None, :])  # (N, 22)
         vals = [(z[1:] - z_next).ravel()]
         # d/dz_{k+1} = I, d/dz_k = -A_k, d/dw_k = -B_k.
-        J[rows_dyn.ravel(), qp.Zi[1:].ravel()] = 1.0
-        J[rows_dyn[:, :, None], qp.Zi[:-1][:, None, :]] = -A
-        J[rows_dyn[:, :, None], qp.Wi[:, None, :]] = -B
+        J[rows_dyn.ravel(), qp.z_cols[1:].ravel()] = 1.0
+        J[rows_dyn[:, :, None], qp.z_cols[:-1][:, None, :]] = -A
+        J[rows_dyn[:, :, None], qp.w_cols[:, None, :]] = -B
         off = self.m_dyn
-        if self.kin_groups:
-            kin = model.kin.evaluate(z[:, IQ])
+        kin = model.kin.evaluate(z[:, IQ]) if self.kin_groups else None
         for g in self.kin_groups:
             sc = self.slack_col[g]
-            if g in (GROUP_ELBOW, GROUP_TCP):
-                p = kin.p_elbow[1:] if g == GROUP_ELBOW else kin.p_tcp[1:]
-                Jp = kin.J_elbow[1:] if g == GROUP_ELBOW else kin.J_tcp[1:, :3]
-                cols_q = qp.Zi[1:, :7]
-                dval_q, val = Jp, p
-                cols_extra, dval_extra = None, None
-            else:
-                # Predicted TCP velocity J_v(q_k) qdot_k of the model (see rti's docstring).
-                Jv, JvF = predicted_speed_terms(model, kin.J_tcp[:-1], kd0.active)
-                val = _predicted_speed(model, kin.J_tcp[:-1], zk, wk, kd0.active)
-                JvKD = Jv * model.K_D
-                cols_extra = np.concatenate([qp.Wi[:, :NQ], qp.Zi[:-1, IQD], qp.Zi[:-1, IF]],
-                                            axis=1)
-                dval_extra = np.concatenate([Jv, JvKD, JvF], axis=2)
-                # Its q-derivative by central differences (the TCP Jacobian of the FD batch).
-                act2 = np.concatenate([rep(kd0.active)] * 2)
-                jv = _predicted_speed(model, kin_fd.J_tcp, zz, ww, act2)
-                dval_q = np.transpose(((jv[:half] - jv[half:]) / (2 * _FD_EPS))
-                                      .reshape(NQ, N, 3), (1, 2, 0))
-                cols_q = qp.Zi[:-1, :7]
+            val, derivatives = self._kinematic_row(g, kin, zk, wk, fd)
             # One row per bounded quantity: c - sigma^+ + sigma^- in [lower, upper].
             rows = off + np.arange(3 * N).reshape(N, 3)
             vals.append((val - v[sc[0]][:, None] + v[sc[1]][:, None]).ravel())
-            J[rows[:, :, None], cols_q[:, None, :]] = dval_q
-            if cols_extra is not None:
-                J[rows[:, :, None], cols_extra[:, None, :]] = dval_extra
+            for cols, dval in derivatives:
+                J[rows[:, :, None], cols[:, None, :]] = dval
             J[rows, sc[0][:, None]] = -1.0
             J[rows, sc[1][:, None]] = 1.0
             off += 3 * N
         return np.concatenate(vals), J
+
+    def _kinematic_row(self, g: int, kin, zk, wk, fd: _QPerturbed):
+        """Values (N, 3) of a kinematic soft group and its derivatives as (columns, values)."""
+        model, qp, kd0 = self.model, self.qp, self.kd0
+        if g in (GROUP_ELBOW, GROUP_TCP):
+            p = kin.p_elbow[1:] if g == GROUP_ELBOW else kin.p_tcp[1:]
+            Jp = kin.J_elbow[1:] if g == GROUP_ELBOW else kin.J_tcp[1:, :3]
+            return p, [(qp.z_cols[1:, :7], Jp)]
+        # Predicted TCP velocity J_v(q_k) qdot_k of the model (see MultipleShootingQp).
+        Jv, JvF = predicted_speed_terms(model, kin.J_tcp[:-1], kd0.active)
+        val = _predicted_speed(model, kin.J_tcp[:-1], zk, wk, kd0.active)
+        cols_extra = np.concatenate([qp.w_cols[:, :NQ], qp.z_cols[:-1, IQD],
+                                     qp.z_cols[:-1, IF]], axis=1)
+        dval_extra = np.concatenate([Jv, Jv * model.K_D, JvF], axis=2)
+        # Its q-derivative by central differences (the TCP Jacobian of the FD batch).
+        dval_q = fd.derivative(_predicted_speed(model, fd.kin.J_tcp, fd.z, fd.w, fd.active))
+        return val, [(qp.z_cols[:-1, :7], dval_q), (cols_extra, dval_extra)]
 
     def constraints(self, x):
         if x.dtype == object:
