@@ -21,12 +21,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from mpic_drake.execution.closed_loop import (
-    RunOptions,
-    first_demonstrated_mp,
-    print_summary,
-    run_trained,
-)
+from mpic_drake.execution.closed_loop import RunOptions
+from mpic_drake.execution.planning import first_demonstrated_mp
+from mpic_drake.execution.report import print_summary
+from mpic_drake.execution.run import run_trained
 from mpic_drake.execution.showcases import SHOWCASES, demo_trace
 from mpic_drake.station.build import StationConfig
 from mpic_drake.task.schema import load_task
@@ -62,7 +60,7 @@ def main(out_dir: str = "out/paper_figures", elbow_z_max: float = 0.55) -> None:
         options = RunOptions(goal_offset=offset, elbow_z_max=bound, progress_bar=False,
                              title=f"peg-in-hole, {label}")
         report, log, _ = run_trained(task, dmps, StationConfig(tool=spec.tool), options,
-                                     scenario_name="peg-in-hole",
+                                     run_name="peg-in-hole",
                                      insertion_target_m=spec.insertion_target(),
                                      demo_trace=trace)
         print(f"--- {label}")

@@ -12,7 +12,9 @@ the workpiece moved (spatial scaling of the DMPs, paper §III-B; no new demonstr
 import sys
 from pathlib import Path
 
-from mpic_drake.execution.closed_loop import RunOptions, print_summary, run_trained
+from mpic_drake.execution.closed_loop import RunOptions
+from mpic_drake.execution.report import print_summary
+from mpic_drake.execution.run import run_trained
 from mpic_drake.execution.showcases import SHOWCASES, demo_trace
 from mpic_drake.station.build import StationConfig
 from mpic_drake.task.schema import load_task
@@ -33,7 +35,7 @@ def main(name: str = "peg-in-hole") -> None:
         options = RunOptions(goal_offset=offset, plots_dir=out, report=out / "report.json",
                              title=name)
         report, log, loop = run_trained(task, dmps, StationConfig(tool=spec.tool), options,
-                                        scenario_name=name,
+                                        run_name=name,
                                         insertion_target_m=spec.insertion_target(),
                                         demo_trace=demo_trace(task, segments))
         print_summary(report)

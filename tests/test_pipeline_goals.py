@@ -6,7 +6,7 @@ Budget: about 2 s (inverse kinematics on the station's kinematics, no simulation
 import numpy as np
 import pytest
 
-from mpic_drake.execution.closed_loop import (
+from mpic_drake.execution.planning import (
     ELBOW_IK_MARGIN,
     elbow_z_upper,
     first_demonstrated_mp,

@@ -204,10 +204,36 @@ def _station_main(argv: list[str]) -> int:
     return 0
 
 
+def showcase_main(name: str, argv: list[str]) -> int:
+    """``mpic-drake demo <showcase> [options]``."""
+    from mpic_drake.cli.run import add_run_arguments, options_from_args
+    from mpic_drake.execution.report import print_summary
+    from mpic_drake.execution.showcases import run_showcase
+
+    parser = argparse.ArgumentParser(
+        prog=f"mpic-drake demo {name}",
+        description=f"The paper's {name} scenario end to end: teach in simulation (or --demo), "
+                    "train DMPs, execute with MPIC-PF, report.")
+    parser.add_argument("--demo", type=Path, default=None, metavar="FILE",
+                        help="a recorded demonstration (.npz or .csv) instead of teaching one")
+    add_run_arguments(parser)
+    args = parser.parse_args(argv)
+    options = options_from_args(args, name)
+    try:
+        report, _, _ = run_showcase(name, options, args.demo, teach_seed=args.seed)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"mpic-drake demo {name}: error: {e}", file=sys.stderr)
+        return 2
+    print_summary(report)
+    for what, path in (("report", options.report), ("plots", options.plots_dir),
+                       ("recording", options.html)):
+        if path is not None:
+            print(f"  {what}: {path}")
+    return 0 if report["success"] else 1
+
+
 def _scenario(name: str):
     def run(argv: list[str]) -> int:
-        from mpic_drake.execution.showcases import showcase_main
-
         return showcase_main(name, argv)
 
     return run

@@ -6,14 +6,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from mpic_drake.execution.closed_loop import (
-    SOLVERS,
-    RunOptions,
-    load_trained_task,
-    print_summary,
-    run_trained,
-    station_config_for_task,
-)
+from mpic_drake.execution.closed_loop import RunOptions
+from mpic_drake.execution.report import print_summary
+from mpic_drake.execution.run import load_trained_task, run_trained, station_config_for_task
+from mpic_drake.mpc.backends import BACKENDS as SOLVERS
 
 
 def add_run_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,9 +1,9 @@
-"""The paper's three scenarios end to end (paper §III): teach -> segment -> train -> execute.
+"""The paper's three scenarios as showcases (paper §III): teach -> segment -> train -> execute.
 
-``mpic-drake demo peg-in-hole | snap-ethernet | snap-audio`` records a simulated kinesthetic
-demonstration (or loads ``--demo FILE``), cuts it into the segments its task file names, trains
-every MP's DMPs on its segment, executes the task with the full Diagram (PD + estimator +
-sequencer + DmpReference + MPIC-PF + plant) and writes the report, the plots and the recording.
+:func:`run_showcase` records a simulated kinesthetic demonstration (or loads a recorded one),
+cuts it into the segments its task file names, trains every MP's DMPs on its segment and
+executes the task with the full Diagram (PD + estimator + sequencer + DmpReference + MPIC-PF +
+plant); ``mpic-drake demo peg-in-hole | snap-ethernet | snap-audio`` is its command line.
 
 Success of a run is the sequencer's verdict *and* the physical outcome: the peg inserted to at
 least 90 % of the hole's depth, a connector through its latch to within 1 mm of its stop, and no
@@ -12,14 +12,11 @@ measured contact force above the force bound of the MP running at that moment.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-from mpic_drake.execution.plots import DemoTrace
 
 
 @dataclass(frozen=True)
@@ -27,17 +24,18 @@ class Showcase:
     """What defines one of the paper's scenarios.
 
     Attributes:
-        name: CLI name (also the teaching plan's name).
-        task_file: the task file shipped in ``mpic_drake/scenarios``.
+        name: CLI name (also the name of the simulated worker's script).
+        task_file: the task file shipped in ``mpic_drake/task/tasks`` (without ``.yaml``).
         tool: the station's tool.
         feature: the board feature it goes into.
-        insertion_target: required insertion depth as a function of the feature (m).
+        summary: one line on what it shows.
     """
 
     name: str
     task_file: str
     tool: str
     feature: str
+    summary: str = ""
 
     def insertion_target(self) -> float:
         """Depth the run must reach: 90 % of the hole, or the connector's stop less 1 mm."""
@@ -50,14 +48,26 @@ class Showcase:
 
 
 SHOWCASES = {
-    "peg-in-hole": Showcase("peg-in-hole", "peg_in_hole", "peg", "hole"),
-    "snap-ethernet": Showcase("snap-ethernet", "snap_ethernet", "rj45", "rj45"),
-    "snap-audio": Showcase("snap-audio", "snap_audio", "audio", "audio"),
+    "peg-in-hole": Showcase(
+        "peg-in-hole", "peg_in_hole", "peg", "hole",
+        "peg-in-hole with spatial scaling and an elbow bound (paper §III-B)"),
+    "snap-ethernet": Showcase(
+        "snap-ethernet", "snap_ethernet", "rj45", "rj45",
+        "snap assembly of an RJ45 plug (paper §III-A)"),
+    "snap-audio": Showcase(
+        "snap-audio", "snap_audio", "audio", "audio",
+        "snap assembly of a 3.5 mm audio plug (paper §III-A)"),
 }
 
 
-def demo_trace(task, segments) -> DemoTrace:
-    """The demonstration's segments on the task's global progress (for the plots)."""
+def demo_trace(task, segments):
+    """The demonstration's segments on the task's global progress (for the report and plots).
+
+    Returns:
+        The :class:`~mpic_drake.execution.plots.DemoTrace`.
+    """
+    from mpic_drake.execution.plots import DemoTrace
+
     s, p, w = [], [], []
     for mp in task.mps():
         k = mp.objective.segment
@@ -72,7 +82,7 @@ def demo_trace(task, segments) -> DemoTrace:
 
 
 def run_showcase(name: str, options, demo_file: Path | None = None, teach_seed: int = 0):
-    """Teaches (or loads), trains and executes one scenario.
+    """Teaches (or loads), trains and executes one showcase.
 
     Args:
         name: a key of :data:`SHOWCASES`.
@@ -81,9 +91,12 @@ def run_showcase(name: str, options, demo_file: Path | None = None, teach_seed: 
         teach_seed: seed of the simulated worker.
 
     Returns:
-        (report, log, closed loop) of :func:`mpic_drake.execution.closed_loop.run_trained`.
+        (report, log, closed loop) of :func:`mpic_drake.execution.run.run_trained`.
+
+    Raises:
+        ValueError: an unknown name, a demonstration that does not fit the task.
     """
-    from mpic_drake.execution.closed_loop import run_trained
+    from mpic_drake.execution.run import run_trained
     from mpic_drake.station.build import StationConfig
     from mpic_drake.task.schema import load_task
     from mpic_drake.task.skills import task_path
@@ -92,7 +105,7 @@ def run_showcase(name: str, options, demo_file: Path | None = None, teach_seed: 
     from mpic_drake.training import choose_segments, num_segments, train_task
 
     if name not in SHOWCASES:
-        raise ValueError(f"unknown scenario '{name}', valid: {', '.join(SHOWCASES)}")
+        raise ValueError(f"unknown showcase '{name}', valid: {', '.join(SHOWCASES)}")
     spec = SHOWCASES[name]
     task = load_task(task_path(spec.task_file))
     if demo_file is not None:
@@ -105,34 +118,7 @@ def run_showcase(name: str, options, demo_file: Path | None = None, teach_seed: 
     print(f"{name}: {demo.num_samples} samples, {demo.duration:.2f} s; segments from {how}",
           file=sys.stderr)
     dmps = train_task(demo, task, segments)
-    scenario = StationConfig(tool=spec.tool)
-    return run_trained(task, dmps, scenario, options, scenario_name=name,
+    return run_trained(task, dmps, StationConfig(tool=spec.tool), options, run_name=name,
                        insertion_target_m=spec.insertion_target(),
                        demo_trace=demo_trace(task, segments))
 
-
-def showcase_main(name: str, argv: list[str]) -> int:
-    """``mpic-drake demo <scenario> [options]``."""
-    from mpic_drake.cli.run import add_run_arguments, options_from_args
-    from mpic_drake.execution.closed_loop import print_summary
-
-    parser = argparse.ArgumentParser(
-        prog=f"mpic-drake demo {name}",
-        description=f"The paper's {name} scenario end to end: teach in simulation (or --demo), "
-                    "train DMPs, execute with MPIC-PF, report.")
-    parser.add_argument("--demo", type=Path, default=None, metavar="FILE",
-                        help="a recorded demonstration (.npz or .csv) instead of teaching one")
-    add_run_arguments(parser)
-    args = parser.parse_args(argv)
-    options = options_from_args(args, name)
-    try:
-        report, _, _ = run_showcase(name, options, args.demo, teach_seed=args.seed)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"mpic-drake demo {name}: error: {e}", file=sys.stderr)
-        return 2
-    print_summary(report)
-    for what, path in (("report", options.report), ("plots", options.plots_dir),
-                       ("recording", options.html)):
-        if path is not None:
-            print(f"  {what}: {path}")
-    return 0 if report["success"] else 1

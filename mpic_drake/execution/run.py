@@ -1,0 +1,124 @@
+"""One execution of a trained task: build, simulate, report, write the files; and loading one.
+
+:func:`run_trained` is what ``mpic-drake run`` and ``mpic-drake demo`` do after training;
+:func:`load_trained_task` and :func:`station_config_for_task` read what ``mpic-drake train``
+wrote.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from mpic_drake.dmp.dmp import TaskDmps
+from mpic_drake.execution.closed_loop import ClosedLoop, RunOptions, build_closed_loop, simulate
+from mpic_drake.execution.report import make_report
+from mpic_drake.execution.run_log import RunLog
+from mpic_drake.files import atomic_write
+from mpic_drake.station.build import StationConfig, load_station_config
+from mpic_drake.task.schema import Task, load_task
+
+# The station config a trained task's folder may hold (the first found is used).
+STATION_FILES = ("station.yaml", "scenario.yaml")
+
+
+def write_outputs(loop: ClosedLoop, log: RunLog, report: dict, options: RunOptions,
+                  demo_trace=None) -> None:
+    """Writes the report JSON, the plots and the HTML recording that ``options`` asks for."""
+    if options.report is not None:
+        text = json.dumps(report, indent=2).encode()
+        atomic_write(options.report, lambda f: f.write(text))
+    if options.plots_dir is not None:
+        from mpic_drake.execution.plots import plot_run
+
+        plot_run(log, options.plots_dir, title=options.title,
+                 reference=loop.reference.reference_for(loop.goal),
+                 window=loop.task.to_window(), demo=demo_trace,
+                 elbow_z_limit=options.elbow_z_max)
+    if options.html is not None and loop.meshcat is not None:
+        from mpic_drake.station.visualization import export_html
+
+        export_html(loop.meshcat, options.html)
+
+
+def _meshcat_for(options: RunOptions):
+    """A started Meshcat if the run draws live or records HTML, else None."""
+    if not (options.meshcat or options.html is not None):
+        return None
+    from mpic_drake.station.visualization import frame_workcell, start_meshcat
+
+    meshcat = start_meshcat()
+    frame_workcell(meshcat)
+    if options.meshcat:
+        print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr)
+    return meshcat
+
+
+def run_trained(task: Task, dmps: TaskDmps, station_config: StationConfig, options: RunOptions,
+                run_name: str = "", insertion_target_m: float | None = None,
+                demo_trace=None) -> tuple[dict, RunLog, ClosedLoop]:
+    """Builds, simulates and reports one execution of a trained task.
+
+    Args:
+        task: the task.
+        dmps: its trained DMPs (:func:`mpic_drake.training.train_task`).
+        station_config: the station to run on.
+        options: the run's options (solver, goal offset, elbow bound, output files).
+        run_name: the report's name of the run (default: the task's name).
+        insertion_target_m: the depth a successful run reaches (m), or None.
+        demo_trace: the demonstration on the task's progress, for the report's demonstrated
+            peaks and the plots (:func:`mpic_drake.execution.showcases.demo_trace`), or None.
+
+    Returns:
+        (report, log, closed loop).
+    """
+    loop = build_closed_loop(task, dmps, station_config, options, meshcat=_meshcat_for(options))
+    log, timing = simulate(loop, options)
+    report = make_report(loop, log, timing, options, run_name or task.name,
+                         insertion_target_m, demo_trace)
+    write_outputs(loop, log, report, options, demo_trace)
+    return report, log, loop
+
+
+def load_trained_task(path) -> tuple[Task, TaskDmps, Path]:
+    """Loads a trained task file (spans + the DMPs it names, see ``mpic-drake train``).
+
+    Returns:
+        (task, its DMPs, the task file's folder).
+
+    Raises:
+        ValueError: the task names no DMP file, or that file does not exist.
+    """
+    path = Path(path)
+    task = load_task(path)
+    base = path.parent
+    if task.dmp_file is None:
+        raise ValueError(f"{path}: dmp_file: the task names no trained DMPs "
+                         f"(train it first: mpic-drake train DEMO --task {path} --out DIR)")
+    dmp_path = base / task.dmp_file
+    if not dmp_path.exists():
+        raise ValueError(f"{path}: dmp_file: {dmp_path} does not exist")
+    return task, TaskDmps.load(dmp_path), base
+
+
+def station_config_for_task(task: Task, base: Path,
+                            station_file: Path | None = None) -> StationConfig:
+    """The station to execute a trained task on.
+
+    ``station_file`` if given, else the first of :data:`STATION_FILES` beside the task, else the
+    default station with the tool recorded in the task's demonstration.
+    """
+    from mpic_drake.teaching.recording import load as load_demonstration
+
+    if station_file is not None:
+        return load_station_config(station_file)
+    for name in STATION_FILES:
+        if (base / name).exists():
+            return load_station_config(base / name)
+    config = load_station_config(None)
+    if task.demonstration is not None and (base / task.demonstration).exists():
+        tool = load_demonstration(base / task.demonstration).metadata.get("tool")
+        if tool:
+            config.tool = str(tool)
+    return config
