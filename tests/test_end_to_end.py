@@ -1,4 +1,4 @@
-"""End to end (issue 7): a paper scenario taught, trained and executed by the whole Diagram.
+"""End to end: a paper scenario taught, trained and executed by the whole Diagram.
 
 One short scenario, the peg-in-hole of paper §III-B: simulated kinesthetic teaching,
 segmentation, DMP training, then the closed loop of station (PD + estimator + plant),
@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pytest
 
-from mpic_drake.execution.closed_loop import RunOptions
+from mpic_drake.execution.closed_loop import RunOptions, end_time
 from mpic_drake.execution.showcases import SHOWCASES, run_showcase
 
 REPORT_KEYS = {"scenario", "success", "sim_time_s", "wall_time_s", "realtime_factor",
@@ -60,14 +60,36 @@ def test_contact_force_stays_within_the_mp_bound(peg_run):
 
 
 def test_tracking_meets_the_acceptance(peg_run):
+    # Force RMSE within 10 % of the MP's peak force: the demonstrated one and its DMP's.
     report, _, loop, _ = peg_run
-    demo_peak = max(abs(np.min(loop.dmps.mps[i].wrench.rollout(np.linspace(0, 1, 200))[0][:, 2]))
-                    for i, mp in enumerate(loop.task.mps()) if mp.objective.wrench)
+    dmp_peak = max(abs(np.min(loop.dmps.mps[i].wrench.rollout(np.linspace(0, 1, 200))[0][:, 2]))
+                   for i, mp in enumerate(loop.task.mps()) if mp.objective.wrench)
+    force_mps = [mp for mp in report["mps"] if mp["force_rmse_N"] is not None]
+    assert force_mps
     for mp in report["mps"]:
         if mp["pos_rmse_m"] is not None:
             assert mp["pos_rmse_m"] <= 2e-3, mp
-        if mp["force_rmse_N"] is not None:
-            assert mp["force_rmse_N"] <= 0.1 * demo_peak, mp
+    for mp in force_mps:
+        assert mp["force_rmse_N"] <= 0.1 * dmp_peak, mp
+        assert mp["force_rmse_N"] <= 0.1 * mp["demo_peak_force_N"], mp
+        assert mp["reference_peak_force_N"] == pytest.approx(dmp_peak, rel=0.05)
+
+
+def test_the_run_stops_its_settle_time_after_the_task_ended(peg_run):
+    report, log, _, _ = peg_run
+    ended = log.t[np.argmax(np.array(log.task_state) != "running")]
+    assert log.task_state[-1] == "succeeded"
+    # The settle time (0.3 s) counts from the first 0.1 s mark after the end.
+    assert 0.3 - 0.011 <= report["sim_time_s"] - ended <= 0.4 + 1e-9
+    assert log.t[-1] <= report["sim_time_s"] < log.t[-1] + 0.01
+
+
+def test_end_time_counts_the_settle_time_on_the_grid():
+    assert end_time(1.234, 0.3, 100.0) == pytest.approx(1.6)
+    # On a grid time (to rounding), the settle time may take one grid step more.
+    assert 1.5 - 1e-9 <= end_time(1.2, 0.3, 100.0) <= 1.6 + 1e-9
+    assert end_time(1.234, 0.3, 1.4) == 1.4  # the time limit first
+    assert end_time(1.234, 0.0, 100.0) == pytest.approx(1.3)
 
 
 def test_controller_outputs_stay_finite_and_the_solver_healthy(peg_run):

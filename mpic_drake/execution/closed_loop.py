@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import ConstantValueSource
 
 from mpic_drake.dmp.dmp import TaskDmps
@@ -157,15 +157,13 @@ def _connect(builder: DiagramBuilder, st, goal_source, reference, sequencer, con
 
 def _add_logger(builder: DiagramBuilder, st, sequencer, controller) -> RunLogger:
     """The run's recorders, sampling at the MPC's period."""
-    logger = builder.AddNamedSystem("run_logger", RunLogger(period=controller.period))
-    c = builder.Connect
-    for name in (PORT_ROBOT_STATE, PORT_TCP_POSE, PORT_ELBOW_POSITION, PORT_WRENCH_ESTIMATE,
-                 "insertion_depth"):
-        c(st.GetOutputPort(name), logger.GetInputPort(name))
-    c(controller.GetOutputPort(PORT_PROGRESS), logger.GetInputPort(PORT_PROGRESS))
-    c(controller.GetOutputPort(PORT_SOLVER_STATS), logger.GetInputPort(PORT_SOLVER_STATS))
-    c(sequencer.GetOutputPort(PORT_TASK_STATUS), logger.GetInputPort(PORT_TASK_STATUS))
-    return logger
+    vectors = {name: st.GetOutputPort(name) for name in (
+        PORT_ROBOT_STATE, PORT_TCP_POSE, PORT_ELBOW_POSITION, PORT_WRENCH_ESTIMATE,
+        "insertion_depth")}
+    vectors[PORT_PROGRESS] = controller.GetOutputPort(PORT_PROGRESS)
+    return RunLogger(builder, controller.period, vectors,
+                     solver_stats=controller.GetOutputPort(PORT_SOLVER_STATS),
+                     task_status=sequencer.GetOutputPort(PORT_TASK_STATUS))
 
 
 def build_closed_loop(task: Task, dmps: TaskDmps, station_config: StationConfig,
@@ -219,8 +217,67 @@ def nominal_duration(task: Task) -> float:
     return total
 
 
+# The run's end is counted on a grid of this step from t = 0 (a running sum, as the report has
+# always counted it): the settle time starts at the first grid time after the task ended.
+_END_GRID_STEP = 0.1
+
+
+def end_time(t_task_end: float, settle_time: float, t_max: float) -> float:
+    """When a run whose task ended at ``t_task_end`` stops (s).
+
+    The first time of the grid ``t_k = min(t_(k-1) + 0.1, t_max)`` that lies ``settle_time`` or
+    more after the first grid time past ``t_task_end``, and ``t_max`` at the latest.
+
+    Args:
+        t_task_end: the time of the sequencer update that ended the task (s).
+        settle_time: how long to go on after that (s).
+        t_max: the run's time limit (s).
+    """
+    t, first = 0.0, None
+    while t < t_max:
+        t = min(t + _END_GRID_STEP, t_max)
+        if first is None and t > t_task_end:
+            first = t
+        if first is not None and t >= first + settle_time:
+            break
+    return t
+
+
+class _TaskEndMonitor:
+    """The simulator's monitor: ends ``AdvanceTo`` once the task has succeeded or failed.
+
+    Called after every simulator step with the root context. A step's updates come at its
+    start, so the sequencer update that ended the task came at the start of the step after
+    which the status first reads terminal: :attr:`task_end` is that time.
+    """
+
+    def __init__(self, loop: ClosedLoop, context, bar: _ProgressBar | None):
+        self._sequencer = loop.sequencer
+        self._controller = loop.controller
+        self._step_start = context.get_time()
+        self._bar = bar
+        self.task_end: float | None = None
+
+    def __call__(self, context):
+        t = context.get_time()
+        status = self._sequencer.get_task_status_output_port().Eval(
+            self._sequencer.GetMyContextFromRoot(context))
+        if self._bar is not None and self._bar.due(t):
+            s = self._controller.get_progress_output_port().Eval(
+                self._controller.GetMyContextFromRoot(context))[0]
+            self._bar.update(s, t, status, t / self._controller.period)
+        if self.task_end is None and status.state != TaskState.RUNNING:
+            self.task_end = self._step_start
+            return EventStatus.ReachedTermination(self._sequencer, "the task has ended")
+        self._step_start = t
+        return EventStatus.DidNothing()
+
+
 def simulate(loop: ClosedLoop, options: RunOptions) -> tuple[RunLog, dict]:
     """Simulates the closed loop until the task ends (plus ``settle_time``) or the time limit.
+
+    The simulator's monitor ends the simulation when the sequencer's status turns terminal;
+    it then goes on to :func:`end_time`.
 
     Returns:
         (the run log, timing figures: ``sim_time_s``, ``wall_time_s``, ``realtime_factor``).
@@ -228,29 +285,18 @@ def simulate(loop: ClosedLoop, options: RunOptions) -> tuple[RunLog, dict]:
     simulator = Simulator(loop.diagram)
     context = simulator.get_mutable_context()
     loop.station.set_initial_state(context, loop.q0)
-    status_port = loop.sequencer.GetOutputPort(PORT_TASK_STATUS)
-    seq_context = loop.sequencer.GetMyContextFromRoot(context)
-    progress_port = loop.controller.GetOutputPort(PORT_PROGRESS)
-    controller_context = loop.controller.GetMyContextFromRoot(context)
     t_max = options.max_sim_time or (2.0 * nominal_duration(loop.task) + 5.0)
     if loop.meshcat is not None:
         loop.meshcat.StartRecording()
-    simulator.Initialize()
-    chunk = 0.1
     bar = _ProgressBar() if options.progress_bar else None
-    t_end_task = None
+    monitor = _TaskEndMonitor(loop, context, bar)
+    simulator.set_monitor(monitor)
+    simulator.Initialize()
     wall0 = time.perf_counter()
-    t = 0.0
-    while t < t_max:
-        t = min(t + chunk, t_max)
-        simulator.AdvanceTo(t)
-        status = status_port.Eval(seq_context)
-        if bar is not None:
-            bar.update(progress_port.Eval(controller_context)[0], t, status)
-        if status.state != TaskState.RUNNING and t_end_task is None:
-            t_end_task = t
-        if t_end_task is not None and t >= t_end_task + options.settle_time:
-            break
+    simulator.AdvanceTo(t_max)
+    if monitor.task_end is not None:
+        t_stop = end_time(monitor.task_end, options.settle_time, t_max)
+        simulator.AdvanceTo(max(t_stop, context.get_time()))
     wall = time.perf_counter() - wall0
     if bar is not None:
         bar.close()
@@ -258,24 +304,37 @@ def simulate(loop: ClosedLoop, options: RunOptions) -> tuple[RunLog, dict]:
         loop.meshcat.StopRecording()
         loop.meshcat.PublishRecording()
     sim_time = context.get_time()
-    return loop.logger.log(), {"sim_time_s": sim_time, "wall_time_s": wall,
-                               "realtime_factor": sim_time / wall if wall > 0 else float("inf")}
+    return loop.logger.log(context), {
+        "sim_time_s": sim_time, "wall_time_s": wall,
+        "realtime_factor": sim_time / wall if wall > 0 else float("inf")}
 
 
 class _ProgressBar:
-    """A one-line progress bar on a terminal; on a pipe or a log file, a line per 10 % of s."""
+    """A one-line progress bar on a terminal, every 0.1 s of simulated time; on a pipe or a log
+    file, a line per 10 % of s. It shows the MPC's solves per second of wall time."""
 
     WIDTH = 30
+    EVERY = 0.1  # simulated s between updates
 
     def __init__(self, stream=None):
         self._stream = stream or sys.stderr
         self._tty = self._stream.isatty()
         self._last_decile = None
+        self._next = 0.0
+        self._wall0 = time.perf_counter()
 
-    def update(self, s: float, t: float, status) -> None:
+    def due(self, t: float) -> bool:
+        """Whether an update is due at simulated time ``t``."""
+        return t >= self._next
+
+    def update(self, s: float, t: float, status, solves: float) -> None:
+        """Shows progress ``s`` at time ``t`` with the task status, ``solves`` MPC solves so far."""
+        self._next = t + self.EVERY
         s = min(max(float(s), 0.0), 1.0)
         n = int(round(self.WIDTH * s))
-        line = (f"[{'#' * n}{'.' * (self.WIDTH - n)}] s={s:5.3f} t={t:5.1f}s "
+        wall = time.perf_counter() - self._wall0
+        rate = f"{solves / wall:4.0f} solves/s" if wall > 0 else ""
+        line = (f"[{'#' * n}{'.' * (self.WIDTH - n)}] s={s:5.3f} t={t:5.1f}s {rate} "
                 f"MP {status.active_mp} {status.active_mp_name:<18.18} {status.state.value:<9}")
         if self._tty:
             print("\r" + line, end="", file=self._stream, flush=True)

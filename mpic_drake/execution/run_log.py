@@ -1,9 +1,10 @@
-"""Recording a closed-loop run: the ``RunLogger`` LeafSystem and the ``RunLog`` it produces.
+"""Recording a closed-loop run: the recorders (``RunLogger``) and the ``RunLog`` they produce.
 
-The logger samples the signals that the paper plots (Figs. 3-8) and that the run report needs at
-the MPC rate: robot state, TCP pose, elbow position, wrench estimate, progress ``(s, sdot, sddot)``,
-the solver statistics and the task status. Abstract inputs are optional so the logger can sit in
-any diagram; unconnected inputs are simply not recorded.
+The recorders sample the signals that the paper plots (Figs. 3-8) and that the run report needs
+at the MPC rate: robot state, TCP pose, elbow position, wrench estimate, progress
+``(s, sdot, sddot)`` (Drake's VectorLogSink), the solver statistics and the task status
+(:class:`StatusLogger`). Every sample lives in the Context, so one Diagram runs any number of
+Contexts, one after the other or interleaved, each with its own log.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.common.value import Value
 from pydrake.systems.framework import LeafSystem
+from pydrake.systems.primitives import VectorLogSink
 
 from mpic_drake.messages import (
     NQ,
@@ -82,58 +84,145 @@ class RunLog:
         np.savez_compressed(path, **{k: np.asarray(v) for k, v in self.__dict__.items()})
 
 
-class RunLogger(LeafSystem):
-    """Samples the run's signals every ``period`` seconds into a :class:`RunLog`.
+class _Samples:
+    """An immutable sequence of ``(t, SolverStats, TaskStatus)`` samples: the logger's state.
 
-    Args:
-        period: sampling period (s); the MPC period by default.
+    Its items never change, so a copy of the Context (or of its State, which Drake makes for
+    every unrestricted update) shares them instead of copying the whole history each time.
     """
 
-    _VECTOR_INPUTS = {PORT_ROBOT_STATE: 2 * NQ, PORT_TCP_POSE: 7, PORT_ELBOW_POSITION: 3,
-                      PORT_WRENCH_ESTIMATE: 6, PORT_PROGRESS: 3, "insertion_depth": 1}
+    __slots__ = ("items",)
 
-    def __init__(self, period: float = 0.01):
+    def __init__(self, items: tuple = ()):
+        self.items = items
+
+    def __copy__(self):
+        return self
+
+    def __deepcopy__(self, memo):
+        return self
+
+    def appended(self, item) -> _Samples:
+        return _Samples(self.items + (item,))
+
+
+class StatusLogger(LeafSystem):
+    """Samples the solver statistics and the task status (abstract values) every ``period`` s.
+
+    The samples are an abstract state of the Context, appended by a periodic unrestricted update
+    (so two Contexts of one Diagram keep two logs). An update at time ``t`` reads its inputs as
+    a publish at ``t`` does (before any update at ``t``); the sample at the Context's own time,
+    whose update is still pending when a simulation stops there, is read from the inputs by
+    :meth:`samples`. Unconnected inputs record default values.
+
+    Args:
+        period: sampling period (s).
+    """
+
+    def __init__(self, period: float):
         super().__init__()
-        self._vector_ports = {
-            name: self.DeclareVectorInputPort(name, size)
-            for name, size in self._VECTOR_INPUTS.items()
-        }
         self._stats_port = self.DeclareAbstractInputPort(PORT_SOLVER_STATS, Value(SolverStats()))
         self._status_port = self.DeclareAbstractInputPort(PORT_TASK_STATUS, Value(TaskStatus()))
-        self.DeclarePeriodicPublishEvent(period, 0.0, self._record)
-        self.clear()
+        self._period = float(period)
+        self._index = self.DeclareAbstractState(Value(_Samples()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self._record)
 
-    def clear(self) -> None:
-        """Drops everything recorded so far."""
-        self._rows: dict[str, list] = {name: [] for name in
-                                       ["t", *self._VECTOR_INPUTS, "stats", "status"]}
+    def _sample(self, context) -> tuple[float, SolverStats, TaskStatus]:
+        stats = (self._stats_port.Eval(context) if self._stats_port.HasValue(context)
+                 else SolverStats())
+        status = (self._status_port.Eval(context) if self._status_port.HasValue(context)
+                  else TaskStatus())
+        return context.get_time(), stats, status
 
-    def _record(self, context) -> None:
-        rows = self._rows
-        rows["t"].append(context.get_time())
-        for name, port in self._vector_ports.items():
-            # A vector port's Eval already returns a fresh array (a copy of the cached value).
-            rows[name].append(port.Eval(context) if port.HasValue(context)
-                              else np.full(self._VECTOR_INPUTS[name], np.nan))
-        rows["stats"].append(self._stats_port.Eval(context)
-                             if self._stats_port.HasValue(context) else SolverStats())
-        rows["status"].append(self._status_port.Eval(context)
-                              if self._status_port.HasValue(context) else TaskStatus())
+    def _record(self, context, state) -> None:
+        samples = context.get_abstract_state(self._index).get_value()
+        state.get_mutable_abstract_state(self._index).set_value(
+            samples.appended(self._sample(context)))
 
-    def log(self) -> RunLog:
-        """Returns the samples recorded so far as a :class:`RunLog`."""
-        rows = self._rows
-        n = len(rows["t"])
+    def clear(self, context) -> None:
+        """Drops the samples in ``context`` (this system's)."""
+        context.SetAbstractState(self._index, _Samples())
+
+    def samples(self, context, up_to: float) -> list[tuple[float, SolverStats, TaskStatus]]:
+        """The samples in ``context`` (this system's), with the one at ``up_to`` if pending.
+
+        Args:
+            context: this system's context.
+            up_to: the last sample time wanted (the vector logs' last time).
+        """
+        items = list(context.get_abstract_state(self._index).get_value().items)
+        if (not items or items[-1][0] < up_to) and context.get_time() == up_to:
+            items.append(self._sample(context))
+        return items
+
+
+class RunLogger:
+    """The recorders of one run in a Diagram, sampling every ``period`` s into the Context.
+
+    A :class:`~pydrake.systems.primitives.VectorLogSink` per vector signal (robot state, TCP
+    pose, elbow position, wrench estimate, progress, insertion depth) and a
+    :class:`StatusLogger` for the solver statistics and the task status. Signals not given are
+    recorded as NaN (vectors) or default values.
+
+    Args:
+        builder: the DiagramBuilder of the Diagram to record.
+        period: sampling period (s); the MPC's period in a closed loop.
+        vector_sources: output ports by signal name (keys of ``VECTOR_SIGNALS``, at least one:
+            the vector logs give the sample times).
+        solver_stats: the ``solver_stats`` output port, or None.
+        task_status: the ``task_status`` output port, or None.
+    """
+
+    VECTOR_SIGNALS = {PORT_ROBOT_STATE: 2 * NQ, PORT_TCP_POSE: 7, PORT_ELBOW_POSITION: 3,
+                      PORT_WRENCH_ESTIMATE: 6, PORT_PROGRESS: 3, "insertion_depth": 1}
+
+    def __init__(self, builder, period: float, vector_sources: dict, solver_stats=None,
+                 task_status=None):
+        unknown = set(vector_sources) - set(self.VECTOR_SIGNALS)
+        if not vector_sources or unknown:
+            raise ValueError(f"RunLogger: vector signals {sorted(vector_sources)}: give at least "
+                             f"one, from {', '.join(self.VECTOR_SIGNALS)}")
+        self.sinks = {}
+        for name, port in vector_sources.items():
+            sink = builder.AddNamedSystem(
+                f"log_{name}", VectorLogSink(self.VECTOR_SIGNALS[name], period))
+            builder.Connect(port, sink.get_input_port())
+            self.sinks[name] = sink
+        self.status_logger = builder.AddNamedSystem("log_status", StatusLogger(period))
+        for port, source in ((PORT_SOLVER_STATS, solver_stats), (PORT_TASK_STATUS, task_status)):
+            if source is not None:
+                builder.Connect(source, self.status_logger.GetInputPort(port))
+
+    def clear(self, context) -> None:
+        """Drops every sample recorded in ``context`` (the Diagram's root context).
+
+        A VectorLogSink keeps its log beside the Context's state, so resetting the state
+        (``SetDefaultContext``) does not empty it; a new Context starts empty.
+        """
+        for sink in self.sinks.values():
+            sink.FindMutableLog(context).Clear()
+        self.status_logger.clear(self.status_logger.GetMyMutableContextFromRoot(context))
+
+    def log(self, context) -> RunLog:
+        """The samples recorded so far in ``context`` (the Diagram's root context)."""
+        vectors = {name: sink.FindLog(context) for name, sink in self.sinks.items()}
+        t = np.array(next(iter(vectors.values())).sample_times())
+        rows = self.status_logger.samples(self.status_logger.GetMyContextFromRoot(context),
+                                          t[-1] if len(t) else -np.inf)
+        n = len(t)
+        if len(rows) != n:
+            raise RuntimeError(f"RunLogger: {n} vector samples but {len(rows)} status samples")
 
         def arr(name):
-            size = self._VECTOR_INPUTS[name]
-            return np.array(rows[name]).reshape(n, size)
+            if name not in vectors:
+                return np.full((n, self.VECTOR_SIGNALS[name]), np.nan)
+            return np.ascontiguousarray(vectors[name].data().T).reshape(n, -1)
 
         state = arr(PORT_ROBOT_STATE)
-        stats: list[SolverStats] = rows["stats"]
-        status: list[TaskStatus] = rows["status"]
+        stats: list[SolverStats] = [r[1] for r in rows]
+        status: list[TaskStatus] = [r[2] for r in rows]
         return RunLog(
-            t=np.array(rows["t"]), q=state[:, :NQ], v=state[:, NQ:], tcp_pose=arr(PORT_TCP_POSE),
+            t=t, q=state[:, :NQ], v=state[:, NQ:], tcp_pose=arr(PORT_TCP_POSE),
             elbow=arr(PORT_ELBOW_POSITION), wrench=arr(PORT_WRENCH_ESTIMATE),
             progress=arr(PORT_PROGRESS),
             insertion_depth=arr("insertion_depth")[:, 0],
@@ -151,7 +240,7 @@ class RunLogger(LeafSystem):
 
 def percentile_summary(x) -> dict:
     """``{median, p95, p99, max}`` of a sample (all None when it is empty): the solve-time
-    statistics of the run report (issue 7's keys) and of ``mpic-drake bench mpc``."""
+    statistics of the run report and of ``mpic-drake bench mpc``."""
     x = np.asarray(x, dtype=float)
     if x.size == 0:
         return {"median": None, "p95": None, "p99": None, "max": None}
