@@ -13,7 +13,9 @@ wrench acting on the robot). Lines starting with ``#`` before the header may car
 runs as is.
 
 It prints the events the automatic segmentation finds (contact onset/loss, force peaks), the
-suggested boundaries, and then trains the task (as ``mpic-drake train`` does).
+suggested boundaries, and then trains the task on the automatic segments and writes it, as
+``mpic-drake train LOG.csv --task TASK.yaml --out DIR --auto`` does (``mpic-drake run`` executes
+the result).
 """
 
 from __future__ import annotations
@@ -25,9 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mpic_drake.cli.teach import train_main
+from mpic_drake.task.schema import load_task
 from mpic_drake.teaching.recording import Demonstration, read_csv, save_csv
 from mpic_drake.teaching.segmentation import detect_events, suggest_boundaries
+from mpic_drake.training import choose_segments, num_segments, train_task, write_trained_task
 
 
 def synthetic_log(path: Path) -> Path:
@@ -62,8 +65,14 @@ def main() -> None:
     for e in detect_events(demo):
         print(f"  {e.kind:<14} at {e.t - demo.t[0]:.3f} s, |f| = {e.force:.1f} N")
     print(f"  suggested boundaries: {[round(b, 3) for b in suggest_boundaries(demo)]}")
-    raise SystemExit(train_main([str(log), "--task", str(args.task), "--out", str(args.out),
-                                 "--auto", "--wrench-sign", str(args.wrench_sign)]))
+    task = load_task(args.task)
+    segments, how = choose_segments(demo, num_segments(task), auto=True)
+    dmps = train_task(demo, task, segments)  # one MpDmps per MP, eqs. (4)-(6)
+    files = write_trained_task(args.out, task.name or args.task.stem, task, demo, dmps,
+                               segments, how, source=str(log))
+    for i, s in enumerate(segments):
+        print(f"  segment {i} '{s.name}': [{s.t_start:.3f}, {s.t_end:.3f}] s")
+    print(f"trained {task.num_mps()} MPs ({how}); wrote {files.task}")
 
 
 if __name__ == "__main__":

@@ -1,13 +1,27 @@
 """Training: a demonstration and a task file in, a trained task out (paper §II-C, §III).
 
 The demonstration is cut into the segments the task's MPs name (by hand, by fractions, or from
-the automatic suggestions of :mod:`mpic_drake.teaching.segmentation`), and each MP's DMPs are
-fitted on its segment.
+the automatic suggestions of :mod:`mpic_drake.teaching.segmentation`), each MP's DMPs are fitted
+on its segment (:class:`mpic_drake.dmp.dmp.MpDmps`, eqs. (4)-(6), ``s_loc`` = normalised time),
+and the trained task is written as files that ``mpic-drake run`` executes. Generated MPs
+(``segment: null``) get a placeholder that the run replaces by its planned path.
+
+Segments, in order of precedence: manual spans (times in s, as the paper cuts its demonstrations
+by hand), fractions of the duration, the automatic suggestion from contact onset/loss and force
+peaks (:func:`~mpic_drake.teaching.segmentation.suggest_boundaries`; it must yield as many
+segments as the task uses), else the segments recorded with a simulated demonstration (its
+metadata).
 """
 
 from __future__ import annotations
 
-from mpic_drake.teaching.recording import Demonstration
+import copy
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from mpic_drake.files import atomic_write
+from mpic_drake.teaching.recording import Demonstration, save_npz
 from mpic_drake.teaching.segmentation import (
     DemoSegment,
     detect_events,
@@ -108,3 +122,65 @@ def train_task(demo: Demonstration, task, segments: list[DemoSegment],
         except ValueError as e:
             raise ValueError(f"MP '{mp.name}' (segment {o.segment}): {e}") from e
     return TaskDmps(task.boundaries(), entries)
+
+
+@dataclass
+class TrainedFiles:
+    """What :func:`write_trained_task` wrote (paths).
+
+    Attributes:
+        task: ``<name>.yaml``, the task naming its demonstration and DMP file
+            (``mpic-drake run`` reads it).
+        dmps: ``<name>_dmps.json``, the trained DMPs of every MP.
+        demonstration: ``demonstration.npz``, the demonstration they were trained on.
+        segments: ``segments.json``, the demonstration segments used (times from its start).
+    """
+
+    task: Path
+    dmps: Path
+    demonstration: Path
+    segments: Path
+
+
+def segments_record(task, segments: list[DemoSegment], how: str, demonstration: str,
+                    source: str) -> dict:
+    """The content of ``segments.json``: which segment each MP was trained on, and how chosen."""
+    return {"demonstration": demonstration, "source": source, "how": how,
+            "segments": [{"index": i, "name": s.name, "t_start": s.t_start, "t_end": s.t_end,
+                          "samples": s.i_end - s.i_start} for i, s in enumerate(segments)],
+            "mps": [{"name": mp.name, "span": list(mp.span), "segment": mp.objective.segment}
+                    for mp in task.mps()]}
+
+
+def write_trained_task(out: Path, name: str, task, demo: Demonstration, dmps,
+                       segments: list[DemoSegment], how: str, source: str = "") -> TrainedFiles:
+    """Writes a trained task into the folder ``out`` (see :class:`TrainedFiles`).
+
+    Args:
+        out: the folder (created).
+        name: the files' stem (the task's name).
+        task: the task (not changed: the written copy names the demonstration and DMP file).
+        demo: the demonstration.
+        dmps: the trained :class:`~mpic_drake.dmp.dmp.TaskDmps` (:func:`train_task`).
+        segments: the segments they were trained on.
+        how: how the segments were chosen (:func:`choose_segments`).
+        source: where the demonstration came from (recorded in ``segments.json``).
+
+    Returns:
+        The paths written.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = TrainedFiles(task=out / f"{name}.yaml", dmps=out / f"{name}_dmps.json",
+                         demonstration=out / "demonstration.npz",
+                         segments=out / "segments.json")
+    save_npz(demo, files.demonstration)
+    dmps.save(files.dmps)
+    trained = copy.deepcopy(task)
+    trained.demonstration = files.demonstration.name
+    trained.dmp_file = files.dmps.name
+    trained.save(files.task)
+    text = json.dumps(segments_record(task, segments, how, files.demonstration.name, source),
+                      indent=2) + "\n"
+    atomic_write(files.segments, lambda f: f.write(text.encode()))
+    return files

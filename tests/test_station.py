@@ -179,7 +179,7 @@ def test_station_demo_presses_on_the_board_and_writes_its_recording(tmp_path):
     path = tmp_path / "station.html"
     assert main(["station", "--duration", "1.5", "--html", str(path)]) == 0
     assert path.stat().st_size > 100_000
-    from mpic_drake.cli.demo import run_station_demo
+    from mpic_drake.cli.station_demo import run_station_demo
 
     figures = run_station_demo(duration=1.5)
     assert figures["wrench_estimate"][2] < -0.5  # pressing down reads f_z < 0

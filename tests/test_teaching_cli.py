@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mpic_drake.cli import teach as cli
+from mpic_drake.cli.main import main
 from mpic_drake.teaching import session
 from mpic_drake.teaching.recording import Demonstration, load, load_npz, save_csv, save_npz
 
@@ -44,29 +44,28 @@ def test_teach_writes_npz_or_csv_and_a_plot(tmp_path, monkeypatch, capsys):
 
     monkeypatch.setattr(session, "teach", fake_teach)
     out = tmp_path / "demo.npz"
-    assert cli.teach_main(["snap-ethernet", "--out", str(out), "--seed", "7",
+    assert main(["teach", "snap-ethernet", "--out", str(out), "--seed", "7",
                            "--plot", str(tmp_path / "demo.png")]) == 0
     assert calls == [("snap-ethernet", 7, 200.0)]
     np.testing.assert_array_equal(load_npz(out).wrench, synthetic_demo().wrench)
     assert (tmp_path / "demo.png").stat().st_size > 10_000
     assert "segment insert: [2.000, 3.995] s" in capsys.readouterr().out
-    assert cli.teach_main(["peg-in-hole", "--out", str(tmp_path / "demo.csv")]) == 0
+    assert main(["teach", "peg-in-hole", "--out", str(tmp_path / "demo.csv")]) == 0
     assert load(tmp_path / "demo.csv").num_samples == 800
 
 
 def test_teach_rejects_bad_arguments(tmp_path, capsys):
-    assert cli.teach_main(["peg-in-hole", "--out", str(tmp_path / "demo.txt")]) == 2
+    assert main(["teach", "peg-in-hole", "--out", str(tmp_path / "demo.txt")]) == 2
     assert "must end in .npz or .csv" in capsys.readouterr().err
-    assert cli.teach_main(["peg-in-hole", "--out", str(tmp_path / "d.npz"), "--rate", "50"]) == 2
-    with pytest.raises(SystemExit) as e:
-        cli.teach_main(["screw-in-bulb", "--out", str(tmp_path / "demo.npz")])
-    assert e.value.code == 2
+    assert main(["teach", "peg-in-hole", "--out", str(tmp_path / "d.npz"), "--rate", "50"]) == 2
+    assert main(["teach", "screw-in-bulb", "--out", str(tmp_path / "demo.npz")]) == 2
+    assert "invalid choice: 'screw-in-bulb'" in capsys.readouterr().err
 
 
 def test_train_fits_every_mp_and_writes_a_runnable_task(tmp_path, capsys):
     demo_path = save_npz(synthetic_demo(), tmp_path / "demo.npz")
     out = tmp_path / "trained"
-    assert cli.train_main([str(demo_path), "--task", str(SNAP_TASK), "--out", str(out)]) == 0
+    assert main(["train", str(demo_path), "--task", str(SNAP_TASK), "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "segments recorded with the demonstration" in text
     assert "segment 1 'insert' [2.000, 3.995] s; pose, wrench" in text
@@ -94,38 +93,38 @@ def test_train_fits_every_mp_and_writes_a_runnable_task(tmp_path, capsys):
 
 def test_train_with_manual_spans_fractions_and_auto(tmp_path, capsys):
     demo_path = save_csv(synthetic_demo(with_segments=False), tmp_path / "demo.csv")
-    args = [str(demo_path), "--task", str(SNAP_TASK), "--out", str(tmp_path / "o")]
-    assert cli.train_main(args + ["--spans", "0:1.5,1.5:3.9"]) == 0
+    args = ["train", str(demo_path), "--task", str(SNAP_TASK), "--out", str(tmp_path / "o")]
+    assert main(args + ["--spans", "0:1.5,1.5:3.9"]) == 0
     assert "segment 1 'mp1' [1.500, 3.900] s" in capsys.readouterr().out
-    assert cli.train_main(args + ["--fractions", "0,0.5,1"]) == 0
+    assert main(args + ["--fractions", "0,0.5,1"]) == 0
     assert "manual spans (fractions)" in capsys.readouterr().out
     # Automatic: the contact onset (force above 1.5 N from ~2.19 s) splits approach / insert.
-    assert cli.train_main(args + ["--auto"]) == 0
+    assert main(args + ["--auto"]) == 0
     out = capsys.readouterr().out
     onset = float(out.split("segment 1 'mp1' [")[1].split(",")[0])
     assert 2.0 <= onset <= 2.2
     # Without recorded segments and without options there is nothing to go by.
-    assert cli.train_main(args) == 2
+    assert main(args) == 2
     assert "give --spans, --fractions or --auto" in capsys.readouterr().err
 
 
 def test_train_fails_clearly_on_bad_input(tmp_path, capsys):
     demo_path = save_npz(synthetic_demo(), tmp_path / "demo.npz")
     out = str(tmp_path / "o")
-    assert cli.train_main([str(tmp_path / "none.npz"), "--task", str(SNAP_TASK),
+    assert main(["train", str(tmp_path / "none.npz"), "--task", str(SNAP_TASK),
                            "--out", out]) == 2
     assert "no such file" in capsys.readouterr().err
     bad = tmp_path / "bad.csv"
     bad.write_text("t,q1\n0,1\n")
-    assert cli.train_main([str(bad), "--task", str(SNAP_TASK), "--out", out]) == 2
+    assert main(["train", str(bad), "--task", str(SNAP_TASK), "--out", out]) == 2
     assert "missing column(s) q2" in capsys.readouterr().err
     bad_task = tmp_path / "task.yaml"
     bad_task.write_text("name: x\nskills: 3\n")
-    assert cli.train_main([str(demo_path), "--task", str(bad_task), "--out", out]) == 2
+    assert main(["train", str(demo_path), "--task", str(bad_task), "--out", out]) == 2
     assert "task.yaml" in capsys.readouterr().err
-    assert cli.train_main([str(demo_path), "--task", str(SNAP_TASK), "--out", out,
+    assert main(["train", str(demo_path), "--task", str(SNAP_TASK), "--out", out,
                            "--spans", "0:1"]) == 2
     assert "gives 1 segment(s) but the task uses 2" in capsys.readouterr().err
-    assert cli.train_main([str(demo_path), "--task", str(SNAP_TASK), "--out", out,
+    assert main(["train", str(demo_path), "--task", str(SNAP_TASK), "--out", out,
                            "--spans", "0:x"]) == 2
     assert "--spans '0:x'" in capsys.readouterr().err

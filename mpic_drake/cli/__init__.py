@@ -1,2 +1,3 @@
-"""The ``mpic-drake`` command line: one module per command.
+"""The ``mpic-drake`` command line: :mod:`~mpic_drake.cli.main` (one argparse parser) and a module
+per command providing ``add_arguments(parser)`` and ``run(args)``.
 """

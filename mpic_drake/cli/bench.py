@@ -1,19 +1,28 @@
-"""``mpic-drake bench {dmp, mpc}``: the benchmark scripts (they print figures; tests never time)."""
+"""``mpic-drake bench dmp | mpc``: the benchmarks (they print figures; tests never time anything).
+
+``dmp``: DMP fit, rollout and reference-evaluation times (:mod:`mpic_drake.cli.bench_dmp`).
+``mpc``: solve times of the MPIC-PF backends (:mod:`mpic_drake.cli.bench_mpc`).
+"""
 
 from __future__ import annotations
 
-import importlib
-import sys
+import argparse
 
-BENCHMARKS = {
-    "dmp": "mpic_drake.cli.bench_dmp:main",
-    "mpc": "mpic_drake.cli.bench_mpc:main",
-}
+from mpic_drake.cli import bench_dmp
+from mpic_drake.cli.arguments import add_forwarded_command
 
 
-def main(argv: list[str]) -> int:
-    if not argv or argv[0] not in BENCHMARKS:
-        print(f"usage: mpic-drake bench {{{', '.join(BENCHMARKS)}}} [options]", file=sys.stderr)
-        return 2
-    module_name, func_name = BENCHMARKS[argv[0]].split(":")
-    return int(getattr(importlib.import_module(module_name), func_name)(argv[1:]) or 0)
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """``dmp`` (parsed here) and ``mpc`` (parses its own options)."""
+    names = parser.add_subparsers(dest="benchmark", required=True, metavar="BENCHMARK")
+    dmp = names.add_parser("dmp", help="DMP fit, rollout and reference evaluation times",
+                           description=bench_dmp.__doc__,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+    bench_dmp.add_arguments(dmp)
+    add_forwarded_command(names, "mpc", "mpic_drake.cli.bench_mpc:main", 2,
+                          "solve times of the MPIC-PF backends")
+
+
+def run(args) -> int:
+    """Runs the benchmark ``args.benchmark`` (``mpc`` is forwarded before it gets here)."""
+    return bench_dmp.run(args)

@@ -15,10 +15,6 @@ import time
 
 import numpy as np
 
-from mpic_drake.dmp.dmp import Dmp, MpDmps, TaskDmps
-from mpic_drake.dmp.reference import DmpReference
-from mpic_drake.messages import GoalOffset, TabulatedPathReference
-
 
 def handwriting_demo(rng: np.random.Generator, n: int = 1000, noise: float = 0.003):
     """A 2-D handwriting-like stroke: random smooth loops ending at the origin (as LASA shapes),
@@ -40,9 +36,15 @@ def handwriting_demo(rng: np.random.Generator, n: int = 1000, noise: float = 0.0
     return s, y + noise * rng_y * rng.standard_normal(y.shape), y
 
 
-def synthetic_task(n_mps: int = 7, n_basis: int = 30) -> TaskDmps:
+def synthetic_task(n_mps: int = 7, n_basis: int = 30):
     """A 7-MP task on one smooth 10 s demonstration: pose in every MP, joints in the first four,
-    a wrench in the last three."""
+    a wrench in the last three.
+
+    Returns:
+        Its :class:`~mpic_drake.dmp.dmp.TaskDmps`.
+    """
+    from mpic_drake.dmp.dmp import MpDmps, TaskDmps
+
     t = np.linspace(0.0, 10.0, 2001)
     p = np.stack([0.45 + 0.1 * np.sin(t / 3), 0.1 * np.cos(t / 2), 0.35 - 0.01 * t], axis=1)
     half = 0.5 * (0.3 * np.sin(t / 4))
@@ -69,22 +71,18 @@ def _median_time(fn, repeats: int) -> float:
     return float(np.median(times))
 
 
-def main(argv: list[str]) -> int:
-    """Runs the benchmark and prints the figures.
-
-    Args:
-        argv: command-line options (``--repeats N``, ``--demos N``).
-
-    Returns:
-        0.
-    """
-    parser = argparse.ArgumentParser(prog="mpic-drake bench dmp", description=__doc__)
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``mpic-drake bench dmp``."""
     parser.add_argument("--repeats", type=int, default=200, help="repeats per timing")
     parser.add_argument("--demos", type=int, default=30, help="handwriting-like demos")
     parser.add_argument("--n-basis", type=int, default=50)
-    args = parser.parse_args(argv)
-    rng = np.random.default_rng(0)
 
+
+def _bench_dmps(args) -> None:
+    """Fit, rollout and evaluation times on the handwriting-like demonstrations."""
+    from mpic_drake.dmp.dmp import Dmp
+
+    rng = np.random.default_rng(0)
     fit_ms, roll_ms, eval_us, rmse = [], [], [], []
     s40 = np.linspace(0.0, 1.0, 40)
     for _ in range(args.demos):
@@ -107,6 +105,12 @@ def main(argv: list[str]) -> int:
     print(f"  rollout(s), 40 points    median {np.median(eval_us):8.1f} us")
     print(f"  reproduction RMSE vs the noise-free shape: median {100 * np.median(rmse):.3f} % "
           f"of range, max {100 * np.max(rmse):.3f} %")
+
+
+def _bench_reference(args) -> None:
+    """DmpReference times on the synthetic 7-MP task."""
+    from mpic_drake.dmp.reference import DmpReference
+    from mpic_drake.messages import GoalOffset, TabulatedPathReference
 
     t0 = time.perf_counter()
     task = synthetic_task()
@@ -133,4 +137,14 @@ def main(argv: list[str]) -> int:
     print(f"  evaluate 41 s values          median "
           f"{1e6 * _median_time(lambda: base.evaluate(s41), args.repeats):8.1f} us "
           f"(TabulatedPathReference, for comparison)")
+
+
+def run(args) -> int:
+    """Runs the benchmark and prints the figures.
+
+    Returns:
+        0.
+    """
+    _bench_dmps(args)
+    _bench_reference(args)
     return 0

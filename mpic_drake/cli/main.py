@@ -1,49 +1,76 @@
-"""The ``mpic-drake`` command line: one entry point, one module per subcommand.
+"""The ``mpic-drake`` command line: one argparse parser, a subcommand per module.
 
-Each subcommand is implemented by a ``main(argv) -> int`` function in its own module, imported
-only when that subcommand runs (so ``mpic-drake validate`` does not pay for building a plant).
+Every command module provides ``add_arguments(parser)`` and ``run(args) -> int`` and imports
+Drake only inside ``run``, so building the parser (``mpic-drake --help``) stays fast. A command
+with a parser of its own (``validate``, ``bench mpc``) is handed its arguments unparsed.
+
+Exit status: that of the command (0 success, 1 a run that did not succeed), 2 on bad input.
 """
 
 from __future__ import annotations
 
+import argparse
 import importlib
 import sys
 
-# subcommand -> ("module:function", one-line help)
-SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("mpic_drake.cli.demo:main", "run a demonstration scenario end to end"),
-    "validate": ("mpic_drake.cli.validate:validate_main", "check a task YAML file and summarise it"),
-    "bench": ("mpic_drake.cli.bench:main", "benchmarks: `bench dmp`, `bench mpc`"),
-    "teach": ("mpic_drake.cli.teach:teach_main", "record a simulated kinesthetic demonstration"),
-    "train": ("mpic_drake.cli.teach:train_main", "train a task's DMPs from a demonstration"),
-    "run": ("mpic_drake.cli.run:run_main", "execute a trained task file"),
+from mpic_drake.cli.arguments import add_forwarded_command, run_forwarded
+
+# command -> (module, one-line help); the module provides add_arguments(parser) and run(args).
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("mpic_drake.cli.demo", "run a showcase end to end, or the station alone"),
+    "teach": ("mpic_drake.cli.teach", "record a simulated kinesthetic demonstration"),
+    "train": ("mpic_drake.cli.train", "train a task's DMPs on a demonstration"),
+    "run": ("mpic_drake.cli.run", "execute a trained task file"),
+    "bench": ("mpic_drake.cli.bench", "benchmarks: bench dmp, bench mpc"),
+}
+# command -> "module:function(argv) -> int" parsing its own arguments.
+FORWARDED: dict[str, tuple[str, str]] = {
+    "validate": ("mpic_drake.cli.validate:validate_main",
+                 "check a task YAML file and summarise it"),
 }
 
 
-def _usage() -> str:
-    lines = ["usage: mpic-drake <command> [options]", "", "commands:"]
-    lines += [f"  {name:<10} {text}" for name, (_, text) in SUBCOMMANDS.items()]
-    lines += ["", "`mpic-drake <command> --help` describes a command's options."]
-    return "\n".join(lines)
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of every command (imports the command modules, not Drake)."""
+    parser = argparse.ArgumentParser(
+        prog="mpic-drake",
+        description="DMP-based path planning for model predictive interaction control, on "
+                    "Drake. `mpic-drake COMMAND --help` describes a command's options.")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (module_name, text) in COMMANDS.items():
+        module = importlib.import_module(module_name)
+        sub = commands.add_parser(name, help=text, description=module.__doc__,
+                                  formatter_class=argparse.RawDescriptionHelpFormatter)
+        module.add_arguments(sub)
+        sub.set_defaults(handler=module.run)
+    for name, (target, text) in FORWARDED.items():
+        add_forwarded_command(commands, name, target, 1, text)
+    return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Runs ``mpic-drake ARGV`` and returns its exit status.
+
+    Args:
+        argv: the arguments (default: the process's).
+
+    Returns:
+        The exit status (argparse's 2 on bad usage, 0 after ``--help``).
+    """
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] in ("-h", "--help"):
-        print(_usage())
-        return 0 if argv else 2
-    name, rest = argv[0], argv[1:]
-    if name not in SUBCOMMANDS:
-        print(f"mpic-drake: unknown command '{name}'\n\n{_usage()}", file=sys.stderr)
-        return 2
-    module_name, func_name = SUBCOMMANDS[name][0].split(":")
+    parser = build_parser()
     try:
-        module = importlib.import_module(module_name)
-        func = getattr(module, func_name)
-    except (ImportError, AttributeError) as e:
-        print(f"mpic-drake {name}: not available in this build ({e})", file=sys.stderr)
-        return 2
-    return int(func(rest) or 0)
+        args, extra = parser.parse_known_args(argv)
+        forward = getattr(args, "forward", None)
+        if forward is not None:
+            return run_forwarded(forward, argv)
+        if extra:
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        return int(args.handler(args) or 0)
+    except SystemExit as e:
+        if e.code is None or isinstance(e.code, int):
+            return int(e.code or 0)
+        raise
 
 
 if __name__ == "__main__":
