@@ -4,9 +4,8 @@
 
 What it shows (the library API the controllers and the teacher build on):
 
-* ``load_station_config`` + ``make_station``: the Panda with a tool (here the RJ45 plug) above the
-task
-  board, PD + gravity compensation at 1 kHz, the F/T estimator, the snap-fit socket.
+* ``load_station_config`` + ``make_station``: the Panda with a tool (here the RJ45 plug) above
+  the task board, PD + gravity compensation at 1 kHz, the F/T estimator, the snap-fit socket.
 * ``Station.feature_pose`` and ``solve_tcp_ik``: joint targets for TCP poses at a board feature.
 * the exported ports: ``desired_state`` in; ``wrench_estimate``, ``tcp_pose``,
   ``insertion_depth`` out.
@@ -29,7 +28,7 @@ from mpic_drake.robot.ik import solve_tcp_ik
 from mpic_drake.station.build import load_station_config, make_station
 from mpic_drake.station.visualization import export_html, start_meshcat, start_recording
 
-SCENARIO = """
+STATION_CONFIG = """
 tool: rj45
 estimator: {kind: ft_sensor, cutoff_hz: 30.0, noise_std_force: 0.05}
 random_seed: 1
@@ -42,7 +41,7 @@ def main() -> None:
     args = parser.parse_args()
 
     meshcat = start_meshcat()
-    station = make_station(load_station_config(SCENARIO), meshcat=meshcat)
+    station = make_station(load_station_config(STATION_CONFIG), meshcat=meshcat)
     kin = station.kinematics()
     p_E = station.feature_pose("rj45").translation()
 

@@ -1,8 +1,8 @@
-"""Records one simulated kinesthetic demonstration per scenario and plots it.
+"""Records one simulated kinesthetic demonstration per showcase and plots it.
 
-    python examples/teach_demos.py [--seed N] [--out DIR] [--plots DIR]
+    python examples/teach_demos.py [--seed N] [--out DIR] [--plots DIR] [SHOWCASE ...]
 
-writes ``DIR/<scenario>.npz`` and ``docs/img/demo_<scenario>.png`` (TCP position and F/T force
+writes ``DIR/<showcase>.npz`` and ``docs/img/demo_<showcase>.png`` (TCP position and F/T force
 over time, the demonstration segments shaded) and prints a few figures of each run.
 """
 
@@ -27,9 +27,10 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("demos"))
     parser.add_argument("--plots", type=Path, default=ROOT / "docs" / "img")
-    parser.add_argument("scenarios", nargs="*", default=list(PLANS))
+    parser.add_argument("showcases", nargs="*", default=list(PLANS), metavar="SHOWCASE",
+                        help=f"worker scripts to record (default: all of {', '.join(PLANS)})")
     args = parser.parse_args()
-    for name in args.scenarios:
+    for name in args.showcases:
         plan = get_plan(name)
         start = time.perf_counter()
         demo = teach(plan, seed=args.seed)

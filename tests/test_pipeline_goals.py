@@ -1,4 +1,4 @@
-"""Goal offsets and the elbow-aware start posture of the execution pipeline (paper §III-B).
+"""Goal offsets and the elbow-aware start posture of a run's planning (paper §III-B).
 
 Budget: about 2 s (inverse kinematics on the station's kinematics, no simulation).
 """
@@ -76,7 +76,7 @@ def test_generated_move_keeps_the_tcp_on_a_straight_line_to_an_elbow_down_goal(k
     a, b = c.p_tcp[0], c.p_tcp[-1]
     tau = (c.p_tcp - a) @ (b - a) / ((b - a) @ (b - a))
     off_line = np.linalg.norm(c.p_tcp - (a + tau[:, None] * (b - a)), axis=1)
-    assert np.max(off_line) < 1e-3  # 0.42 mm measured: the pull towards q_goal
+    assert np.max(off_line) < 1e-3  # the pull towards q_goal bends the line a little
     assert np.all(np.diff(tau) > 0)  # monotonic along the line
     assert np.all(np.diff(c.p_elbow[:, 2]) < 1e-4)  # the elbow goes down all the way
     assert c.p_elbow[-1, 2] == pytest.approx(0.54, abs=1e-3)

@@ -249,23 +249,31 @@ class _TaskEndMonitor:
     Called after every simulator step with the root context. A step's updates come at its
     start, so the sequencer update that ended the task came at the start of the step after
     which the status first reads terminal: :attr:`task_end` is that time.
+
+    Args:
+        loop: the closed loop.
+        context: the root context the simulator advances (the monitor reads its status).
+        bar: the progress bar to update, or None.
     """
 
     def __init__(self, loop: ClosedLoop, context, bar: _ProgressBar | None):
+        self._status = (loop.sequencer.get_task_status_output_port(),
+                        loop.sequencer.GetMyContextFromRoot(context))
+        self._progress = (loop.controller.get_progress_output_port(),
+                          loop.controller.GetMyContextFromRoot(context))
+        self._period = loop.controller.period
         self._sequencer = loop.sequencer
-        self._controller = loop.controller
         self._step_start = context.get_time()
         self._bar = bar
         self.task_end: float | None = None
 
     def __call__(self, context):
         t = context.get_time()
-        status = self._sequencer.get_task_status_output_port().Eval(
-            self._sequencer.GetMyContextFromRoot(context))
+        port, sub = self._status
+        status = port.Eval(sub)
         if self._bar is not None and self._bar.due(t):
-            s = self._controller.get_progress_output_port().Eval(
-                self._controller.GetMyContextFromRoot(context))[0]
-            self._bar.update(s, t, status, t / self._controller.period)
+            port, sub = self._progress
+            self._bar.update(port.Eval(sub)[0], t, status, t / self._period)
         if self.task_end is None and status.state != TaskState.RUNNING:
             self.task_end = self._step_start
             return EventStatus.ReachedTermination(self._sequencer, "the task has ended")

@@ -65,7 +65,7 @@ def plot_run(log: RunLog, out_dir, *, title: str, reference: PathReference | Non
     Args:
         log: the recorded run.
         out_dir: folder for the PNG files (created).
-        title: figure title prefix (the scenario).
+        title: figure title prefix (the run's name).
         reference: the path reference the run tracked (drawn over progress).
         window: the MP window (spans, force-controlled axes).
         demo: the demonstration on the global progress axis.
