@@ -15,11 +15,6 @@ import time
 
 import numpy as np
 
-from mpic_drake.dmp import Dmp, MpDmps, TaskDmps
-from mpic_drake.dmp.reference import DmpReference
-from mpic_drake.dmp.tabulated import TabulatedPathReference
-from mpic_drake.messages import GoalOffset
-
 
 def handwriting_demo(rng: np.random.Generator, n: int = 1000, noise: float = 0.003):
     """A 2-D handwriting-like stroke: random smooth loops ending at the origin (as LASA shapes),
@@ -41,9 +36,15 @@ def handwriting_demo(rng: np.random.Generator, n: int = 1000, noise: float = 0.0
     return s, y + noise * rng_y * rng.standard_normal(y.shape), y
 
 
-def synthetic_task(n_mps: int = 7, n_basis: int = 30) -> TaskDmps:
+def synthetic_task(n_mps: int = 7, n_basis: int = 30):
     """A 7-MP task on one smooth 10 s demonstration: pose in every MP, joints in the first four,
-    a wrench in the last three."""
+    a wrench in the last three.
+
+    Returns:
+        Its :class:`~mpic_drake.dmp.dmp.TaskDmps`.
+    """
+    from mpic_drake.dmp import MpDmps, TaskDmps
+
     t = np.linspace(0.0, 10.0, 2001)
     p = np.stack([0.45 + 0.1 * np.sin(t / 3), 0.1 * np.cos(t / 2), 0.35 - 0.01 * t], axis=1)
     half = 0.5 * (0.3 * np.sin(t / 4))
@@ -70,27 +71,17 @@ def _median_time(fn, repeats: int) -> float:
     return float(np.median(times))
 
 
-def main(argv: list[str]) -> int:
-    """Runs the benchmark and prints the figures.
-
-    Args:
-        argv: command-line options (``--repeats N``, ``--demos N``, ``--n-basis N``).
-
-    Returns:
-        0.
-    """
-    parser = argparse.ArgumentParser(prog="mpic-drake bench dmp", description=__doc__)
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``mpic-drake bench dmp``."""
     parser.add_argument("--repeats", type=int, default=200, help="repeats per timing")
     parser.add_argument("--demos", type=int, default=30, help="handwriting-like demos")
     parser.add_argument("--n-basis", type=int, default=50)
-    args = parser.parse_args(argv)
-    _bench_fit_and_rollout(args.demos, args.n_basis, args.repeats)
-    _bench_reference(args.repeats)
-    return 0
 
 
 def _bench_fit_and_rollout(demos: int, n_basis: int, repeats: int) -> None:
     """Prints fit, rollout and reproduction figures of ``demos`` handwriting-like demos."""
+    from mpic_drake.dmp import Dmp
+
     rng = np.random.default_rng(0)
     fit_ms, roll_ms, eval_us, rmse = [], [], [], []
     s40 = np.linspace(0.0, 1.0, 40)
@@ -118,6 +109,10 @@ def _bench_fit_and_rollout(demos: int, n_basis: int, repeats: int) -> None:
 
 def _bench_reference(repeats: int) -> None:
     """Prints the DmpReference figures of the synthetic 7-MP task."""
+    from mpic_drake.dmp.reference import DmpReference
+    from mpic_drake.dmp.tabulated import TabulatedPathReference
+    from mpic_drake.messages import GoalOffset
+
     t0 = time.perf_counter()
     task = synthetic_task()
     train_s = time.perf_counter() - t0
@@ -143,3 +138,14 @@ def _bench_reference(repeats: int) -> None:
     print(f"  evaluate 41 s values          median "
           f"{1e6 * _median_time(lambda: base.evaluate(s41), repeats):8.1f} us "
           f"(TabulatedPathReference, for comparison)")
+
+
+def run(args) -> int:
+    """Runs the benchmark and prints the figures.
+
+    Returns:
+        0.
+    """
+    _bench_fit_and_rollout(args.demos, args.n_basis, args.repeats)
+    _bench_reference(args.repeats)
+    return 0
