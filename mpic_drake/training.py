@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mpic_drake.files import atomic_write
+from mpic_drake.task.load import save_task
 from mpic_drake.teaching.recording import Demonstration, save_npz
 from mpic_drake.teaching.segmentation import (
     DemoSegment,
@@ -179,7 +180,7 @@ def write_trained_task(out: Path, name: str, task, demo: Demonstration, dmps,
     trained = copy.deepcopy(task)
     trained.demonstration = files.demonstration.name
     trained.dmp_file = files.dmps.name
-    trained.save(files.task)
+    save_task(trained, files.task)
     text = json.dumps(segments_record(task, segments, how, files.demonstration.name, source),
                       indent=2) + "\n"
     atomic_write(files.segments, lambda f: f.write(text.encode()))

@@ -26,6 +26,7 @@ from pathlib import Path
 
 from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
 
+from mpic_drake.files import atomic_write
 from mpic_drake.task.schema import Task
 from mpic_drake.task.validation import TaskFileError, validate_task
 
@@ -87,7 +88,8 @@ def save_task(task: Task, path: str | Path) -> None:
         TaskFileError: the task does not validate (nothing is written).
     """
     validate_task(task, str(path))
-    Path(path).write_text(dumps_task(task))
+    text = dumps_task(task)
+    atomic_write(Path(path), lambda f: f.write(text.encode()))
 
 
 def _unwrap_optional(tp):
