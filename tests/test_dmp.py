@@ -369,13 +369,14 @@ def test_save_replaces_a_file_whole_or_not_at_all(tmp_path, monkeypatch):
     assert [f.name for f in tmp_path.iterdir()] == ["dmp.json"]  # no temporary file left
 
 
-def test_the_old_import_path_still_works_for_one_release():
-    import mpic_drake.dmp.dmp as old_module
+def test_the_released_import_path_still_works():
+    """``from mpic_drake.dmp import ...`` named the single DMP module before the package split;
+    the package re-exports the same classes."""
+    import mpic_drake.dmp as package
+    from mpic_drake.dmp.task_dmps import MpDmps
 
-    with pytest.warns(DeprecationWarning, match="import it from mpic_drake.dmp"):
-        assert old_module.TaskDmps is TaskDmps
-    with pytest.raises(AttributeError):
-        old_module.NoSuchDmp  # noqa: B018
+    assert package.TaskDmps is TaskDmps and package.MpDmps is MpDmps
+    assert {"Dmp", "QuaternionDmp", "PoseDmp", "MpDmps", "TaskDmps"} <= set(dir(package))
 
 
 # ---- absolute floor of the amplitude rule (near-still dimensions) -----------------------------

@@ -2,7 +2,8 @@
 
 Every command module provides ``add_arguments(parser)`` and ``run(args) -> int`` and imports
 Drake only inside ``run``, so building the parser (``mpic-drake --help``) stays fast. A command
-with a parser of its own (``validate``, ``bench mpc``) is handed its arguments unparsed.
+with a parser of its own (``bench mpc``, whose module imports Drake at the top) is handed its
+arguments unparsed.
 
 Exit status: that of the command (0 success, 1 a run that did not succeed), 2 on bad input.
 """
@@ -13,7 +14,7 @@ import argparse
 import importlib
 import sys
 
-from mpic_drake.cli.arguments import add_forwarded_command, run_forwarded
+from mpic_drake.cli.arguments import run_forwarded
 
 # command -> (module, one-line help); the module provides add_arguments(parser) and run(args).
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -21,12 +22,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "teach": ("mpic_drake.cli.teach", "record a simulated kinesthetic demonstration"),
     "train": ("mpic_drake.cli.train", "train a task's DMPs on a demonstration"),
     "run": ("mpic_drake.cli.run", "execute a trained task file"),
+    "validate": ("mpic_drake.cli.validate", "check a task YAML file and summarise it"),
     "bench": ("mpic_drake.cli.bench", "benchmarks: bench dmp, bench mpc"),
-}
-# command -> "module:function(argv) -> int" parsing its own arguments.
-FORWARDED: dict[str, tuple[str, str]] = {
-    "validate": ("mpic_drake.cli.validate:validate_main",
-                 "check a task YAML file and summarise it"),
 }
 
 
@@ -43,8 +40,6 @@ def build_parser() -> argparse.ArgumentParser:
                                   formatter_class=argparse.RawDescriptionHelpFormatter)
         module.add_arguments(sub)
         sub.set_defaults(handler=module.run)
-    for name, (target, text) in FORWARDED.items():
-        add_forwarded_command(commands, name, target, 1, text)
     return parser
 
 

@@ -1,32 +1,31 @@
-"""``mpic-drake validate TASK.yaml``: check a task file and summarise it (exit 2 on error)."""
+"""``mpic-drake validate TASK.yaml``: check a task file and summarise it.
+
+Checks the skills, MPs, spans, strategies, constraints and conditions, and prints a summary.
+Exit status 0 for a good file, 2 for a bad one (the error names the file, field and value).
+"""
 
 from __future__ import annotations
 
+import argparse
 import sys
-
-from mpic_drake.task.load import TaskFileError, load_task
-from mpic_drake.task.summary import summarize
+from pathlib import Path
 
 
-def validate_main(argv: list[str]) -> int:
-    """``mpic-drake validate FILE.yaml``: loads a task file and prints its summary.
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``mpic-drake validate``."""
+    parser.add_argument("file", type=Path, metavar="FILE.yaml", help="the task file")
 
-    Args:
-        argv: the arguments after ``validate``.
 
-    Returns:
-        0 for a good file; 2 for a bad one (the error is printed to stderr) or bad usage.
-    """
-    if len(argv) != 1 or argv[0] in ("-h", "--help"):
-        print("usage: mpic-drake validate FILE.yaml\n\nChecks a task file (skills, MPs, spans, "
-              "strategies, constraints, conditions) and prints a summary.",
-              file=sys.stdout if argv[:1] in (["-h"], ["--help"]) else sys.stderr)
-        return 0 if argv[:1] in (["-h"], ["--help"]) else 2
+def run(args) -> int:
+    """Loads ``args.file`` and prints its summary; 2 (and the error on stderr) for a bad file."""
+    from mpic_drake.task.load import TaskFileError, load_task
+    from mpic_drake.task.summary import summarize
+
     try:
-        task = load_task(argv[0])
+        task = load_task(args.file)
     except TaskFileError as e:
         print(f"mpic-drake validate: error: {e}", file=sys.stderr)
         return 2
     print(summarize(task))
-    print(f"{argv[0]}: OK")
+    print(f"{args.file}: OK")
     return 0

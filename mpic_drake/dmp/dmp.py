@@ -69,8 +69,6 @@ interpolations of the table. Orientations: :mod:`mpic_drake.dmp.quaternion`.
 from __future__ import annotations
 
 import functools
-import importlib
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -379,18 +377,3 @@ class Dmp(JsonFile):
         if not np.all(np.isfinite(v)):
             raise ValueError(f"{name} contains NaN or inf")
         return v
-
-
-_MOVED = {"QuaternionDmp": "quaternion", "PoseDmp": "pose", "MpDmps": "task_dmps",
-          "TaskDmps": "task_dmps"}
-
-
-def __getattr__(name: str):
-    """The classes this module held before the package was split, at their old import path
-    (``from mpic_drake.dmp.dmp import TaskDmps``) for one release; import them from
-    :mod:`mpic_drake.dmp` instead."""
-    if name in _MOVED:
-        warnings.warn(f"mpic_drake.dmp.dmp.{name} moved: import it from mpic_drake.dmp",
-                      DeprecationWarning, stacklevel=2)
-        return getattr(importlib.import_module(f"mpic_drake.dmp.{_MOVED[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

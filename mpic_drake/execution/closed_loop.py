@@ -26,7 +26,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import ConstantValueSource
 
-from mpic_drake.dmp.dmp import TaskDmps
+from mpic_drake.dmp import TaskDmps
 from mpic_drake.dmp.reference import DmpReference
 from mpic_drake.execution.planning import (
     complete_generated_mps,

@@ -20,7 +20,7 @@ import copy
 
 import numpy as np
 
-from mpic_drake.dmp.dmp import Dmp, MpDmps, PoseDmp, QuaternionDmp, TaskDmps
+from mpic_drake.dmp import Dmp, MpDmps, PoseDmp, QuaternionDmp, TaskDmps
 from mpic_drake.dmp.reference import DmpReference
 from mpic_drake.messages import GoalOffset
 from mpic_drake.robot.ik import elbow_down_ik, solve_tcp_ik, straight_tcp_joint_path

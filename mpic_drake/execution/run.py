@@ -11,7 +11,7 @@ import json
 import sys
 from pathlib import Path
 
-from mpic_drake.dmp.dmp import TaskDmps
+from mpic_drake.dmp import TaskDmps
 from mpic_drake.execution.closed_loop import ClosedLoop, RunOptions, build_closed_loop, simulate
 from mpic_drake.execution.report import make_report
 from mpic_drake.execution.run_log import RunLog
