@@ -1,11 +1,11 @@
 """Inverse kinematics on the DH chain of :mod:`mpic_drake.robot.kinematics`: a TCP pose, a TCP pose
 with the elbow's height, and a joint path along which the TCP moves on a straight line.
 
-Hand-written least squares (scipy) on the numpy chain rather than Drake's ``InverseKinematics``:
-not for speed -- Drake's ``InverseKinematics`` with SNOPT solves the same TCP pose problem much
-faster (docs/architecture.md §8.1) -- but because the chain is the model the MPC itself uses,
-and the planned paths, hence the showcases' figures, are these solutions: another solver lands
-on another point of the arm's self-motion manifold.
+Hand-written least squares (scipy) on the numpy chain rather than Drake's ``InverseKinematics``,
+which solves the same TCP pose problem about 50x faster (docs/architecture.md §8.1): the planned
+paths, hence every showcase figure, are these solutions, and another solver lands on another
+point of the arm's self-motion manifold (~1e-3 rad away). Switching is a separate change with
+the figures re-verified.
 """
 
 from __future__ import annotations
