@@ -208,3 +208,53 @@ def test_station_demo_presses_on_the_board_and_writes_its_recording(tmp_path):
     figures = run_station_demo(duration=1.5)
     assert figures["wrench_estimate"][2] < -0.5  # pressing down reads f_z < 0
     assert figures["tcp_position"][2] == pytest.approx(figures["board_surface_z"], abs=5e-4)
+
+
+# -- the true contact wrench ------------------------------------------------------------------
+
+
+def test_true_contact_wrench_is_the_static_press_and_peaks_over_the_estimate_at_impact(
+        peg_station, run_station):
+    # The peg comes down 4 mm above the board beside the hole onto it, the PD's target 3 mm
+    # under the surface: an impact, then a static press.
+    kin = peg_station.kinematics()
+    beside = peg_station.feature_pose("hole").translation() + [0.03, 0.0, 0.0]
+    q_start = solve_tcp_ik(kin, beside + [0.0, 0.0, 0.004])
+    q_press = solve_tcp_ik(kin, beside + [0.0, 0.0, -0.003], q_seed=q_start)
+    _, logs = run_station(peg_station, q_press, 0.5, q_init=q_start,
+                          log_ports=("true_contact_wrench", "wrench_estimate"))
+    true, estimate = logs["true_contact_wrench"][1], logs["wrench_estimate"][1]
+    # Pressing down reads f_z < 0 in both; settled, the filtered estimate is the truth.
+    assert true[2, -1] < -2.0
+    np.testing.assert_allclose(estimate[:, -1], true[:, -1], atol=0.05)
+    # The impact's peak lasts a few plant steps: the 50 Hz filter smooths it away.
+    assert np.min(true[2]) < np.min(estimate[2]) - 1.0
+    assert np.min(true[2]) < 2.0 * true[2, -1]
+
+
+def test_true_contact_wrench_holds_the_sockets_force_at_the_tcp():
+    # The snap-fit socket's force is an applied force on the plug, not a contact: it counts,
+    # the plug's reaction on the socket, shifted to the TCP.
+    from pydrake.multibody.plant import ContactResults
+
+    station = make_station(StationConfig(tool="rj45"))
+    truth = station.diagram.GetSubsystemByName("true_contact_wrench")
+    plant = station.plant
+    plant_context = plant.CreateDefaultContext()
+    body = station.models.tool_body
+    X_BT = station.models.tcp_frame.GetFixedPoseInBodyFrame()
+    out_of_socket = ExternallyAppliedSpatialForce()
+    out_of_socket.body_index = body.index()
+    out_of_socket.p_BoBq_B = X_BT.translation() + [0.01, 0.0, 0.0]  # 1 cm off the TCP
+    out_of_socket.F_Bq_W = SpatialForce(np.zeros(3), [0.0, 0.0, 12.0])  # pushes the plug up
+    context = truth.CreateDefaultContext()
+    truth.GetInputPort("contact_results").FixValue(context, ContactResults())
+    poses = plant.get_body_poses_output_port().Eval(plant_context)
+    truth.GetInputPort("body_poses").FixValue(context, poses)
+    truth.GetInputPort("socket_forces").FixValue(context, [out_of_socket])
+    w = truth.GetOutputPort("true_contact_wrench").Eval(context)
+    r = (poses[int(body.index())] @ out_of_socket.p_BoBq_B
+         - (poses[int(body.index())] @ X_BT).translation())
+    np.testing.assert_allclose(w[:3], [0.0, 0.0, -12.0], atol=1e-12)
+    np.testing.assert_allclose(w[3:], np.cross(r, [0.0, 0.0, -12.0]), atol=1e-12)
+    assert np.linalg.norm(w[3:]) > 0.05

@@ -33,6 +33,9 @@ output ``insertion_depth``   1     depth of the TCP below its feature's entrance
 output ``snap_force``        2     the socket's [F (N), d (m)]: F along the socket's outward axis
                                    (> 0 pushes the plug out, < 0 the latch holds it; 0: peg)
 output ``snap_latched``      1     1 while the socket's latch holds the plug, else 0
+output ``true_contact_wrench``  6  the tool's true wrench on the environment, from the plant's
+                                   contacts and the socket's force (simulation's ground truth;
+                                   same convention as ``wrench_estimate``, unfiltered)
 =========================  ======  ==========================================================
 """
 
@@ -69,7 +72,13 @@ from mpic_drake.station.config import (
 from mpic_drake.station.estimator import PORT_FT_WRENCH, ContactForceEstimator
 from mpic_drake.station.pd_controller import PORT_COMMANDED_TORQUE, PdGravityController
 from mpic_drake.station.resources import package_url, register_package
-from mpic_drake.station.sensors import PORT_INSERTION_DEPTH, AppliedForceCombiner, StationSensors
+from mpic_drake.station.sensors import (
+    PORT_INSERTION_DEPTH,
+    PORT_TRUE_CONTACT_WRENCH,
+    AppliedForceCombiner,
+    StationSensors,
+    TrueContactWrench,
+)
 from mpic_drake.station.snap_fit import SnapFitSocket
 
 # Exported port names not in messages.py.
@@ -249,12 +258,13 @@ def make_station(config: StationConfig | str | None = None, meshcat=None) -> Sta
     feature = FEATURES[TOOL_FEATURE[config.tool]]
     X_WE = X_WB @ entrance_in_board(feature)
     X_BT = models.tcp_frame.GetFixedPoseInBodyFrame()
-    snap_force, snap_latched = _add_applied_forces(builder, plant, models, feature, X_WE, X_BT,
-                                                   config.plant_config.time_step)
+    snap_force, snap_latched, socket_forces = _add_applied_forces(
+        builder, plant, models, feature, X_WE, X_BT, config.plant_config.time_step)
     sensors = builder.AddNamedSystem("station_sensors", StationSensors(
         models.tool_body, X_BT, plant.GetBodyByName(ELBOW_BODY, models.panda), X_WE,
         feature.opening))
     builder.Connect(plant.get_body_poses_output_port(), sensors.GetInputPort("body_poses"))
+    true_wrench = _add_true_contact_wrench(builder, plant, models, X_BT, socket_forces)
 
     outputs = {  # in this order: the diagram's output port indices
         PORT_SNAP_FORCE: snap_force,
@@ -268,6 +278,7 @@ def make_station(config: StationConfig | str | None = None, meshcat=None) -> Sta
         PORT_COMMANDED_TORQUE: pd.GetOutputPort(PORT_COMMANDED_TORQUE),
         PORT_CONTACT_RESULTS: plant.get_contact_results_output_port(),
         PORT_QUERY_OBJECT: scene_graph.get_query_output_port(),
+        PORT_TRUE_CONTACT_WRENCH: true_wrench,
     }
     for name, port in outputs.items():
         builder.ExportOutput(port, name)
@@ -334,12 +345,13 @@ def _add_estimator(builder, plant, models: ArmModels, pd, controller_plant,
 
 def _add_applied_forces(builder, plant, models: ArmModels, feature: BoardFeature,
                         X_WE: RigidTransform, X_BT: RigidTransform,
-                        time_step: float) -> tuple[OutputPort, OutputPort]:
+                        time_step: float) -> tuple[OutputPort, OutputPort, OutputPort | None]:
     """The plant's applied forces: the exported ``applied_spatial_force`` and, for a connector,
     its snap-fit socket's force on the plug.
 
     Returns:
-        The ports to export as ``snap_force`` and ``snap_latched`` (zero sources for a hole).
+        The ports to export as ``snap_force`` and ``snap_latched`` (zero sources for a hole),
+        and the socket's ``spatial_forces`` (None for a hole).
     """
     combiner = builder.AddNamedSystem("applied_force_combiner", AppliedForceCombiner(2))
     builder.ExportInput(combiner.GetInputPort("forces_0"), PORT_APPLIED_SPATIAL_FORCE)
@@ -349,14 +361,30 @@ def _add_applied_forces(builder, plant, models: ArmModels, feature: BoardFeature
             "snap_fit_none", ConstantVectorSource(np.zeros(2))).get_output_port()
         snap_latched = builder.AddNamedSystem(
             "snap_latched_none", ConstantVectorSource(np.zeros(1))).get_output_port()
-        return snap_force, snap_latched
+        return snap_force, snap_latched, None
     snap = builder.AddNamedSystem(f"snap_fit_{feature.name}", SnapFitSocket(
         models.tool_body, X_BT, X_WE, feature.opening, feature.profile, time_step=time_step))
     builder.Connect(plant.get_body_poses_output_port(), snap.GetInputPort("body_poses"))
     builder.Connect(plant.get_body_spatial_velocities_output_port(),
                     snap.GetInputPort("body_spatial_velocities"))
     builder.Connect(snap.GetOutputPort("spatial_forces"), combiner.GetInputPort("forces_1"))
-    return snap.GetOutputPort(PORT_SNAP_FORCE), snap.GetOutputPort(PORT_SNAP_LATCHED)
+    return (snap.GetOutputPort(PORT_SNAP_FORCE), snap.GetOutputPort(PORT_SNAP_LATCHED),
+            snap.GetOutputPort("spatial_forces"))
+
+
+def _add_true_contact_wrench(builder, plant, models: ArmModels, X_BT: RigidTransform,
+                             socket_forces: OutputPort | None) -> OutputPort:
+    """The tool's true wrench on the environment, from the plant's contacts and the socket's
+    force (:class:`~mpic_drake.station.sensors.TrueContactWrench`); returns its output."""
+    truth = builder.AddNamedSystem("true_contact_wrench", TrueContactWrench(
+        plant, models.tool, (models.panda, models.tool_stack, models.tool), models.tool_body,
+        X_BT))
+    builder.Connect(plant.get_contact_results_output_port(),
+                    truth.GetInputPort("contact_results"))
+    builder.Connect(plant.get_body_poses_output_port(), truth.GetInputPort("body_poses"))
+    if socket_forces is not None:
+        builder.Connect(socket_forces, truth.GetInputPort("socket_forces"))
+    return truth.GetOutputPort(PORT_TRUE_CONTACT_WRENCH)
 
 
 def _add_visualization(builder, meshcat, visualize: bool):
