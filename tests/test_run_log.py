@@ -148,3 +148,60 @@ def test_every_sample_holds_the_vector_and_abstract_signals_of_one_instant():
     assert log.task_state == ["running" if x < 50 else "succeeded" for x in count]
     assert log.task_state[-1] == "succeeded"
     assert np.all(np.isnan(log.q)) and np.all(np.isnan(log.insertion_depth))
+
+
+# -- the true contact wrench is held at its peak, never sampled past -------------------------
+
+
+class _Spikes(LeafSystem):
+    """A wrench that is zero but in three 1 ms steps, like a discrete plant's sampled output:
+    the value at ``t`` is that of the step ending at ``t``."""
+
+    SPIKES = {13: (2, -7.0), 20: (0, 5.0), 21: (1, 3.0)}  # step (ms) -> (component, value)
+
+    def __init__(self):
+        super().__init__()
+        self._w = self.DeclareDiscreteState(6)
+        self.DeclarePeriodicDiscreteUpdateEvent(0.001, 0.0, self._step)
+        self.DeclareStateOutputPort("wrench", self._w)
+
+    def _step(self, context, state):
+        w = np.zeros(6)
+        k = int(round(context.get_time() * 1000)) + 1  # the step this update computes
+        if k in self.SPIKES:
+            w[self.SPIKES[k][0]] = self.SPIKES[k][1]
+        state.get_mutable_vector(self._w).SetFromVector(w)
+
+
+def test_the_true_wrench_is_logged_as_its_peak_over_each_period():
+    builder = DiagramBuilder()
+    source = builder.AddNamedSystem("spikes", _Spikes())
+    logger = RunLogger(builder, 0.01, {"true_contact_wrench": source.get_output_port(),
+                                       "wrench_estimate": source.get_output_port()})
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(0.04)
+    log = logger.log(simulator.get_context())
+    np.testing.assert_allclose(log.t, [0.0, 0.01, 0.02, 0.03, 0.04], atol=1e-12)
+    # Sampled, two of the three spikes are missed (13 and 21 ms lie between samples).
+    assert np.abs(log.wrench).sum() == 5.0
+    # Held, each step's value is in exactly one sample: (10, 20] ms and (20, 30] ms.
+    expected = np.zeros((5, 6))
+    expected[2, [0, 2]] = [5.0, -7.0]
+    expected[3, 1] = 3.0
+    np.testing.assert_array_equal(log.true_wrench, expected)
+    np.testing.assert_array_equal(log.true_force_peak, [0.0, 0.0, 7.0, 3.0, 0.0])
+    assert log.has_true_force()
+
+
+def test_an_interrupted_run_keeps_the_samples_every_recorder_took():
+    diagram, source, logger = _recorded_diagram()
+    simulator = Simulator(diagram, _context(diagram, source, 1.0))
+    simulator.AdvanceTo(0.3)
+    logger.track(simulator.get_mutable_context())
+    full = logger.log(logger.context)
+    partial = logger.log(logger.context, partial=True)
+    # The sample at 0.3 s, whose status update is pending, is not read from the inputs.
+    assert len(partial.t) == len(full.t) - 1
+    np.testing.assert_array_equal(partial.progress, full.progress[:-1])
+    assert partial.task_state == full.task_state[:-1]
+    assert not partial.has_true_force()

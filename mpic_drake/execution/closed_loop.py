@@ -160,7 +160,7 @@ def _add_logger(builder: DiagramBuilder, st, sequencer, controller) -> RunLogger
     """The run's recorders, sampling at the MPC's period."""
     vectors = {name: st.GetOutputPort(name) for name in (
         PORT_ROBOT_STATE, PORT_TCP_POSE, PORT_ELBOW_POSITION, PORT_WRENCH_ESTIMATE,
-        "insertion_depth")}
+        "insertion_depth", "true_contact_wrench")}
     vectors[PORT_PROGRESS] = controller.GetOutputPort(PORT_PROGRESS)
     return RunLogger(builder, controller.period, vectors,
                      solver_stats=controller.GetOutputPort(PORT_SOLVER_STATS),
@@ -293,6 +293,7 @@ def simulate(loop: ClosedLoop, options: RunOptions) -> tuple[RunLog, dict]:
     """
     simulator = Simulator(loop.diagram)
     context = simulator.get_mutable_context()
+    loop.logger.track(context)  # readable after an interrupt (execution/run.py)
     loop.station.set_initial_state(context, loop.q0)
     t_max = options.max_sim_time or (2.0 * nominal_duration(loop.task) + 5.0)
     if loop.meshcat is not None:

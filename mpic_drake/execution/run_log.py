@@ -3,19 +3,24 @@
 The recorders sample the signals that the paper plots (Figs. 3-8) and that the run report needs
 at the MPC rate: robot state, TCP pose, elbow position, wrench estimate, progress
 ``(s, sdot, sddot)`` (Drake's VectorLogSink), the solver statistics and the task status
-(:class:`StatusLogger`). Every sample lives in the Context, so one Diagram runs any number of
-Contexts, one after the other or interleaved, each with its own log.
+(:class:`StatusLogger`). The true contact wrench changes within a period (an impact lasts a
+few plant steps), so it is not sampled but held: :class:`PeakHold` keeps its peak over every
+simulator step of each period, and that peak is what is logged. Every sample lives in the
+Context, so one Diagram runs any number of Contexts, one after the other or interleaved, each
+with its own log.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from pydrake.common.value import Value
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.primitives import VectorLogSink
 
+from mpic_drake.files import atomic_write
 from mpic_drake.messages import (
     NQ,
     PORT_ELBOW_POSITION,
@@ -28,6 +33,7 @@ from mpic_drake.messages import (
     SolverStats,
     TaskStatus,
 )
+from mpic_drake.station.sensors import PORT_TRUE_CONTACT_WRENCH
 
 
 @dataclass
@@ -45,6 +51,10 @@ class RunLog:
         solve_ms, iterations, solver_status, cost, total_failures: per-sample solver
             statistics (``total_failures``: failed solves so far, fallbacks and holds).
         active_mp, task_state, task_reason, reaction: per-sample task status.
+        true_wrench: (T, 6) the true contact wrench (the station's ``true_contact_wrench``),
+            per component the value of largest magnitude over the simulator steps since the
+            previous sample (:class:`PeakHold`); empty or NaN where not recorded.
+        true_force_peak: (T,) the largest norm of its force over the same steps (N).
     """
 
     t: np.ndarray
@@ -64,6 +74,13 @@ class RunLog:
     task_state: list[str] = field(default_factory=list)
     task_reason: list[str] = field(default_factory=list)
     reaction: list[str] = field(default_factory=list)
+    true_wrench: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+    true_force_peak: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def has_true_force(self) -> bool:
+        """Whether the true contact force was recorded (finite in every sample)."""
+        return (len(self.true_force_peak) == len(self.t) > 0
+                and bool(np.all(np.isfinite(self.true_force_peak))))
 
     def nominal(self) -> np.ndarray:
         """(T,) True where the task's own MPs ran (no reaction motion, task not finished).
@@ -80,8 +97,12 @@ class RunLog:
         return running & ~in_reaction & ~after
 
     def save(self, path) -> None:
-        """Writes the log to an ``.npz`` file."""
-        np.savez_compressed(path, **{k: np.asarray(v) for k, v in self.__dict__.items()})
+        """Writes the log to an ``.npz`` file (atomically: never a half-written file)."""
+        path = Path(path)
+        if path.suffix != ".npz":  # as np.savez names it
+            path = path.with_name(path.name + ".npz")
+        arrays = {k: np.asarray(v) for k, v in self.__dict__.items()}
+        atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 class _Samples:
@@ -156,13 +177,62 @@ class StatusLogger(LeafSystem):
         return items
 
 
+class PeakHold(LeafSystem):
+    """Holds the peak of a wrench over each logging period, so that sampling it misses nothing.
+
+    A discrete update at the start of every simulator step (every plant step at least) folds
+    the input into the held peak: per component the value of largest magnitude (its sign
+    kept), and the largest norm of the force ``u[:3]``. At each multiple of ``period`` the hold
+    restarts. The output is the held peak folded with the present input, so a logger sampling
+    it every ``period`` s sees the peak over every step since its previous sample, each step in
+    exactly one sample.
+
+    Input ports:
+        u: (6,) the wrench (the station's ``true_contact_wrench``).
+    Output ports:
+        peak: (7,) [per-component peak (6), peak force norm (1)].
+
+    Args:
+        period: the logging period (s).
+    """
+
+    def __init__(self, period: float):
+        super().__init__()
+        self._period = float(period)
+        self._u = self.DeclareVectorInputPort("u", 6)
+        self._held = self.DeclareDiscreteState(7)
+        self.DeclarePerStepDiscreteUpdateEvent(self._fold)
+        self.DeclareVectorOutputPort("peak", 7, self._calc)
+
+    @staticmethod
+    def folded(held: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """``held`` (7,) with the wrench ``u`` (6,) folded in."""
+        out = np.array(held, dtype=float)
+        bigger = np.abs(u) > np.abs(out[:6])
+        out[:6][bigger] = u[bigger]
+        out[6] = max(out[6], float(np.linalg.norm(u[:3])))
+        return out
+
+    def _fold(self, context, discrete_state) -> None:
+        k = context.get_time() / self._period
+        if abs(k - round(k)) < 1e-6:  # a sample was taken at this time: the hold restarts
+            discrete_state.set_value(np.zeros(7))
+            return
+        discrete_state.set_value(self.folded(context.get_discrete_state_vector().value(),
+                                             self._u.Eval(context)))
+
+    def _calc(self, context, output) -> None:
+        output.SetFromVector(self.folded(context.get_discrete_state_vector().value(),
+                                         self._u.Eval(context)))
+
+
 class RunLogger:
     """The recorders of one run in a Diagram, sampling every ``period`` s into the Context.
 
     A :class:`~pydrake.systems.primitives.VectorLogSink` per vector signal (robot state, TCP
-    pose, elbow position, wrench estimate, progress, insertion depth) and a
-    :class:`StatusLogger` for the solver statistics and the task status. Signals not given are
-    recorded as NaN (vectors) or default values.
+    pose, elbow position, wrench estimate, progress, insertion depth; the true contact wrench
+    through a :class:`PeakHold`) and a :class:`StatusLogger` for the solver statistics and the
+    task status. Signals not given are recorded as NaN (vectors) or default values.
 
     Args:
         builder: the DiagramBuilder of the Diagram to record.
@@ -174,7 +244,8 @@ class RunLogger:
     """
 
     VECTOR_SIGNALS = {PORT_ROBOT_STATE: 2 * NQ, PORT_TCP_POSE: 7, PORT_ELBOW_POSITION: 3,
-                      PORT_WRENCH_ESTIMATE: 6, PORT_PROGRESS: 3, "insertion_depth": 1}
+                      PORT_WRENCH_ESTIMATE: 6, PORT_PROGRESS: 3, "insertion_depth": 1,
+                      PORT_TRUE_CONTACT_WRENCH: 6}
 
     def __init__(self, builder, period: float, vector_sources: dict, solver_stats=None,
                  task_status=None):
@@ -184,10 +255,14 @@ class RunLogger:
                              f"one, from {', '.join(self.VECTOR_SIGNALS)}")
         self.sinks = {}
         for name, port in vector_sources.items():
-            sink = builder.AddNamedSystem(
-                f"log_{name}", VectorLogSink(self.VECTOR_SIGNALS[name], period))
+            if name == PORT_TRUE_CONTACT_WRENCH:
+                hold = builder.AddNamedSystem(f"peak_{name}", PeakHold(period))
+                builder.Connect(port, hold.get_input_port())
+                port = hold.get_output_port()
+            sink = builder.AddNamedSystem(f"log_{name}", VectorLogSink(port.size(), period))
             builder.Connect(port, sink.get_input_port())
             self.sinks[name] = sink
+        self.context = None
         self.status_logger = builder.AddNamedSystem("log_status", StatusLogger(period))
         for port, source in ((PORT_SOLVER_STATS, solver_stats), (PORT_TASK_STATUS, task_status)):
             if source is not None:
@@ -203,22 +278,37 @@ class RunLogger:
             sink.FindMutableLog(context).Clear()
         self.status_logger.clear(self.status_logger.GetMyMutableContextFromRoot(context))
 
-    def log(self, context) -> RunLog:
-        """The samples recorded so far in ``context`` (the Diagram's root context)."""
+    def track(self, context) -> None:
+        """Remembers ``context`` (the root context a simulation advances) as :attr:`context`, so
+        that a caller whose simulation was interrupted can still read what was recorded."""
+        self.context = context
+
+    def log(self, context, partial: bool = False) -> RunLog:
+        """The samples recorded so far in ``context`` (the Diagram's root context).
+
+        Args:
+            context: the root context.
+            partial: the simulation was interrupted (an exception inside a step): the samples
+                every recorder has taken, no pending one read from the inputs.
+        """
         vectors = {name: sink.FindLog(context) for name, sink in self.sinks.items()}
         t = np.array(next(iter(vectors.values())).sample_times())
         rows = self.status_logger.samples(self.status_logger.GetMyContextFromRoot(context),
-                                          t[-1] if len(t) else -np.inf)
+                                          t[-1] if len(t) and not partial else -np.inf)
         n = len(t)
+        if partial:
+            n = min([len(rows)] + [v.num_samples() for v in vectors.values()])
+            t, rows = t[:n], rows[:n]
         if len(rows) != n:
             raise RuntimeError(f"RunLogger: {n} vector samples but {len(rows)} status samples")
 
         def arr(name):
+            width = 7 if name == PORT_TRUE_CONTACT_WRENCH else self.VECTOR_SIGNALS[name]
             if name not in vectors:
-                return np.full((n, self.VECTOR_SIGNALS[name]), np.nan)
-            return np.ascontiguousarray(vectors[name].data().T).reshape(n, -1)
+                return np.full((n, width), np.nan)
+            return np.ascontiguousarray(vectors[name].data()[:, :n].T).reshape(n, -1)
 
-        state = arr(PORT_ROBOT_STATE)
+        state, true = arr(PORT_ROBOT_STATE), arr(PORT_TRUE_CONTACT_WRENCH)
         stats: list[SolverStats] = [r[1] for r in rows]
         status: list[TaskStatus] = [r[2] for r in rows]
         return RunLog(
@@ -235,6 +325,7 @@ class RunLogger:
             task_state=[str(getattr(x.state, "value", x.state)) for x in status],
             task_reason=[x.reason for x in status],
             reaction=[x.reaction for x in status],
+            true_wrench=true[:, :6], true_force_peak=true[:, 6],
         )
 
 
