@@ -1,10 +1,17 @@
 """The report of one run: the figures external checks read (JSON keys), and its printed summary.
 
 The report's keys: ``scenario``, ``success``, ``task_state``, ``task_reason``, ``sim_time_s``,
-``wall_time_s``, ``realtime_factor``, ``goal_offset_m``, ``mpc`` (``solver``, ``steps``,
-``solve_ms`` as median/p95/p99/max, ``failures``), ``mps`` (per-MP tracking, see
-:func:`mp_tracking`), ``max_contact_force_N``, ``force_bound_excess_N``, ``insertion_depth_m``,
+``wall_time_s``, ``realtime_factor``, ``interrupted``, ``goal_offset_m``, ``mpc``
+(``solver``, ``steps``, ``solve_ms`` as median/p95/p99/max, ``failures``), ``mps`` (per-MP
+tracking, see :func:`mp_tracking`), ``max_contact_force_N``, ``max_estimated_force_N``,
+``contact_force_source``, ``force_bound_excess_N``, ``insertion_depth_m``,
 ``insertion_target_m``, ``elbow_z_max_m``, ``elbow_z_max_run_m``, ``elbow_z_limit_m``.
+
+The contact force is judged on the truth where there is one: in simulation the plant's contact
+forces and the snap-fit socket's force on the tool (the station's ``true_contact_wrench``, held at
+its peak over every plant step), not the filtered estimate the controller sees, which smooths an
+impact's peak away. ``contact_force_source`` says which it was (``plant`` or ``estimate``).
+Every value is JSON: a figure that does not exist is null, never NaN or Infinity.
 """
 
 from __future__ import annotations
@@ -86,19 +93,48 @@ def mp_tracking(log: RunLog, reference: PathReference, window: MpWindow,
             for i, mp in enumerate(window.mps)]
 
 
-def force_bound_excess(log: RunLog, window: MpWindow) -> float:
-    """Largest excess (N) of a measured contact force over the force bound ``F_max`` of the MP
-    running at that moment (per world axis); <= 0 when every bound held.
+def _finite_max(x) -> float | None:
+    """The largest finite value of ``x``, or None if it has none."""
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    return float(np.max(x)) if x.size else None
 
-    Every sample while the task runs counts, its reaction motions included: a reaction keeps
-    the bounds of the MP it reacts for (the sequencer's reaction MPs), and a press-through
-    spiral is where a connector's release is most likely to hit its stop.
+
+def contact_force(log: RunLog) -> tuple[np.ndarray, str]:
+    """The contact force the bounds are judged on: ((T, 3) per-axis force, its source).
+
+    The true force (the per-sample peaks of :attr:`RunLog.true_wrench`) where it was recorded
+    (simulation: ``"plant"``), else the estimate (``"estimate"``).
+    """
+    if log.has_true_force():
+        return log.true_wrench[:, :3], "plant"
+    return log.wrench[:, :3], "estimate"
+
+
+def force_bound_excess(log: RunLog, window: MpWindow) -> float | None:
+    """Largest excess (N) of the contact force over the force bound ``F_max`` of the MP running
+    at that moment; <= 0 when every bound held, None when no running MP bounds any axis.
+
+    The bounds are per world axis (``F_max`` is a box, paper eq. (2)), so each axis's force
+    ``|F_i|`` is compared with its own bound, never the norm. The force is the true one in
+    simulation (:func:`contact_force`: per axis the peak over the plant steps of each sample's
+    period), the estimate otherwise. A sample's period may straddle an MP switch, so it is held
+    to the looser bound of the MPs at its two ends. Every sample while the task runs counts,
+    its reaction motions included: a reaction keeps the bounds of the MP it reacts for (the
+    sequencer's reaction MPs), and a press-through spiral is where a connector's release is
+    most likely to hit its stop.
     """
     running = np.array([st == "running" for st in log.task_state], dtype=bool)
     if not np.any(running):
-        return 0.0
-    bound = window.stacked("F_max", log.active_mp[running])[:, :3]
-    return float(np.max(np.abs(log.wrench[running, :3]) - bound))
+        return None
+    force, _ = contact_force(log)
+    previous = np.concatenate([log.active_mp[:1], log.active_mp[:-1]])
+    bound = np.maximum(window.stacked("F_max", log.active_mp[running])[:, :3],
+                       window.stacked("F_max", previous[running])[:, :3])
+    bounded = np.isfinite(bound)
+    if not np.any(bounded):
+        return None
+    return _finite_max((np.abs(force[running]) - bound)[bounded])
 
 
 def elbow_z_max(log: RunLog, window: MpWindow) -> float | None:
@@ -117,7 +153,8 @@ def elbow_z_max(log: RunLog, window: MpWindow) -> float | None:
 
 
 def make_report(loop, log: RunLog, timing: dict, options, run_name: str,
-                insertion_target_m: float | None = None, demo_trace=None) -> dict:
+                insertion_target_m: float | None = None, demo_trace=None,
+                interrupted: bool = False) -> dict:
     """The run report (the keys of the module docstring).
 
     Args:
@@ -128,10 +165,12 @@ def make_report(loop, log: RunLog, timing: dict, options, run_name: str,
         run_name: the report's ``scenario`` (the showcase's or the task's name).
         insertion_target_m: the depth a successful run reaches (m), or None.
         demo_trace: the demonstration on the task's progress, or None.
+        interrupted: the simulation was interrupted (Ctrl-C): the log ends early.
 
     Returns:
-        The report. ``success`` is the sequencer's verdict, no force bound exceeded and the
-        insertion target (if any) reached.
+        The report. ``success`` is the sequencer's verdict, no force bound exceeded (by the
+        true force in simulation, :func:`force_bound_excess`), the insertion target (if any)
+        reached, and the run not interrupted.
     """
     window = to_window(loop.task)
     reference = loop.reference.reference_for(loop.goal)
@@ -140,12 +179,14 @@ def make_report(loop, log: RunLog, timing: dict, options, run_name: str,
     failures = int(log.total_failures[-1]) if len(log.total_failures) else 0
     task_ok = bool(log.task_state) and log.task_state[-1] == TaskState.SUCCEEDED.value
     depth = float(log.insertion_depth[-1]) if len(log.insertion_depth) else 0.0
-    force_norm = np.linalg.norm(log.wrench[:, :3], axis=1) if len(log.t) else np.zeros(1)
+    estimated = _finite_max(np.linalg.norm(log.wrench[:, :3], axis=1)) if len(log.t) else None
+    _, source = contact_force(log)
+    true_peak = _finite_max(log.true_force_peak) if source == "plant" else None
     excess = force_bound_excess(log, window)
-    run_elbow_max = float(np.max(log.elbow[:, 2])) if len(log.t) else None
-    success = (task_ok and excess <= 0.0
+    run_elbow_max = _finite_max(log.elbow[:, 2]) if len(log.t) else None
+    success = (task_ok and not interrupted and (excess is None or excess <= 0.0)
                and (insertion_target_m is None or depth >= insertion_target_m))
-    return {
+    return json_safe({
         "scenario": run_name,
         "success": bool(success),
         "task_state": log.task_state[-1] if log.task_state else "running",
@@ -153,19 +194,36 @@ def make_report(loop, log: RunLog, timing: dict, options, run_name: str,
         "sim_time_s": float(timing["sim_time_s"]),
         "wall_time_s": float(timing["wall_time_s"]),
         "realtime_factor": float(timing["realtime_factor"]),
+        "interrupted": bool(interrupted),
         "goal_offset_m": [float(x) for x in options.goal_offset],
         "mpc": {"solver": options.solver, "steps": int(len(solved)),
                 "solve_ms": percentile_summary(solved), "failures": failures},
         "mps": mp_tracking(log, reference, window, demo_trace),
-        "max_contact_force_N": float(np.max(force_norm)),
-        "force_bound_excess_N": float(excess),
+        "max_contact_force_N": true_peak if source == "plant" else estimated,
+        "max_estimated_force_N": estimated,
+        "contact_force_source": source,
+        "force_bound_excess_N": excess,
         "insertion_depth_m": depth,
         "insertion_target_m": insertion_target_m,
         "elbow_z_max_m": elbow_z_max(log, window) if options.elbow_z_max is not None
         else run_elbow_max,
         "elbow_z_max_run_m": run_elbow_max,
         "elbow_z_limit_m": None if options.elbow_z_max is None else float(options.elbow_z_max),
-    }
+    })
+
+
+def json_safe(value):
+    """``value`` with every non-finite float (NaN, +-Infinity, which JSON has not) as None, and
+    numpy scalars as Python numbers, in nested dicts and lists."""
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
 
 
 def _mp_line(mp: dict) -> str:
@@ -189,18 +247,37 @@ def print_summary(report: dict) -> None:
     print(f"{report['scenario']}: success={report['success']} ({report['task_state']}"
           f"{': ' + report['task_reason'] if report['task_reason'] else ''})")
     print(f"  simulated {report['sim_time_s']:.2f} s in {report['wall_time_s']:.2f} s "
-          f"(real-time factor {report['realtime_factor']:.2f})")
+          f"(real-time factor {report['realtime_factor'] or 0.0:.2f})")
     if sm["median"] is not None:
         print(f"  MPC {m['solver']}: {m['steps']} steps, solve ms median {sm['median']:.2f} "
               f"p95 {sm['p95']:.2f} p99 {sm['p99']:.2f} max {sm['max']:.2f}, "
               f"failures {m['failures']}")
     for mp in report["mps"]:
         print(_mp_line(mp))
-    if report["force_bound_excess_N"] > 0:
-        print(f"  force bound exceeded by {report['force_bound_excess_N']:.1f} N")
+    if report.get("interrupted"):
+        print(f"  interrupted at t = {report['sim_time_s']:.2f} s: the report holds the run "
+              f"up to there")
+    excess = report["force_bound_excess_N"]
+    if excess is not None and excess > 0:
+        print(f"  force bound exceeded by {excess:.1f} N "
+              f"({report.get('contact_force_source', 'estimate')} force)")
     elbow = ("-" if report["elbow_z_max_m"] is None else f"{report['elbow_z_max_m']:.4f} m")
-    if report["elbow_z_limit_m"] is not None:
+    if report["elbow_z_limit_m"] is not None and report["elbow_z_max_run_m"] is not None:
         elbow += (f" under the bound {report['elbow_z_limit_m']} m (whole run, the move to the "
                   f"start included: {report['elbow_z_max_run_m']:.4f} m)")
-    print(f"  max contact force {report['max_contact_force_N']:.1f} N, insertion depth "
+    print(f"  max contact force {_newtons(report['max_contact_force_N'])} "
+          f"({report.get('contact_force_source', 'estimate')}; estimated "
+          f"{_newtons(report.get('max_estimated_force_N'))}), insertion depth "
           f"{1e3 * report['insertion_depth_m']:.1f} mm, elbow z max {elbow}")
+
+
+def _newtons(x: float | None) -> str:
+    return "-" if x is None else f"{x:.1f} N"
+
+
+def exit_status(report: dict) -> int:
+    """The command line's exit status of a run: 0 succeeded, 1 did not, 130 interrupted (the
+    shell's status of a Ctrl-C)."""
+    if report.get("interrupted"):
+        return 130
+    return 0 if report["success"] else 1
