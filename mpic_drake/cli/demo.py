@@ -6,7 +6,7 @@ simulation (or ``--demo FILE``), segment, train the DMPs, execute with MPIC-PF, 
 
 ``station``: the station on its own, pressing on the board (:mod:`mpic_drake.cli.station_demo`).
 
-Exit status 2 on bad input.
+Exit status 2 on bad input, 130 on Ctrl-C during the run.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def run(args) -> int:
 
 
 def _run_showcase(args) -> int:
-    from mpic_drake.execution.report import print_summary
+    from mpic_drake.execution.report import exit_status, print_summary
     from mpic_drake.execution.showcases import run_showcase
 
     options = options_from_args(args, args.name)
@@ -69,7 +69,7 @@ def _run_showcase(args) -> int:
                        ("recording", options.html)):
         if path is not None:
             print(f"  {what}: {path}")
-    return 0 if report["success"] else 1
+    return exit_status(report)
 
 
 def _run_station(args) -> int:

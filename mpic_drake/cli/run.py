@@ -4,7 +4,7 @@ The task file is one that ``mpic-drake train`` wrote (it names its DMP file). Th
 ``--station FILE``, else ``station.yaml`` (or ``scenario.yaml``) beside the task, else the default
 station with the tool recorded in the task's demonstration.
 
-Exit status: 0 when the run succeeded, 1 when it did not, 2 on bad input.
+Exit status: 0 when the run succeeded, 1 when it did not, 2 on bad input, 130 on Ctrl-C.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     """Executes the trained task and prints the report's summary."""
-    from mpic_drake.execution.report import print_summary
+    from mpic_drake.execution.report import exit_status, print_summary
     from mpic_drake.execution.run import load_trained_task, run_trained, station_config_for_task
 
     try:
@@ -66,4 +66,4 @@ def run(args) -> int:
     except (ValueError, FileNotFoundError) as e:
         return fail("run", f"error: {e}")
     print_summary(report)
-    return 0 if report["success"] else 1
+    return exit_status(report)

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,6 +21,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from mpic_drake.execution.run_log import RunLog
+from mpic_drake.files import atomic_write_bytes
 from mpic_drake.messages import MpWindow, PathReference
 
 _DEMO = dict(color="tab:red", lw=1.2, label="demonstration")
@@ -157,6 +159,12 @@ def _over_progress(path: Path, title: str, ylabel: str, xlabel: str, measured, r
 
 
 def _save(fig, path: Path) -> Path:
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    """Writes ``fig`` as a PNG to ``path`` atomically (rendered to memory, then written beside
+    the target and renamed) and closes it."""
+    buffer = io.BytesIO()
+    try:
+        fig.savefig(buffer, format="png", dpi=110)
+    finally:
+        plt.close(fig)
+    atomic_write_bytes(path, buffer.getvalue())
     return path

@@ -3,19 +3,25 @@
 :func:`run_trained` is what ``mpic-drake run`` and ``mpic-drake demo`` do after training;
 :func:`load_trained_task` and :func:`station_config_for_task` read what ``mpic-drake train``
 wrote.
+
+The output files are checked before the run (:func:`check_output_paths`: a path that cannot be
+written is an error before any simulation) and written atomically (:func:`mpic_drake.files.
+atomic_write`). A Ctrl-C during the simulation ends it cleanly: the report (marked
+``interrupted``), the plots and the recording of the run up to there are written.
 """
 
 from __future__ import annotations
 
 import json
 import sys
+import time
 from pathlib import Path
 
 from mpic_drake.dmp import TaskDmps
 from mpic_drake.execution.closed_loop import ClosedLoop, RunOptions, build_closed_loop, simulate
 from mpic_drake.execution.report import make_report
 from mpic_drake.execution.run_log import RunLog
-from mpic_drake.files import atomic_write
+from mpic_drake.files import atomic_write_bytes, check_writable
 from mpic_drake.station.build import StationConfig, load_station_config
 from mpic_drake.task.load import load_task
 from mpic_drake.task.schema import Task
@@ -25,12 +31,26 @@ from mpic_drake.task.to_spec import to_window
 STATION_FILES = ("station.yaml", "scenario.yaml")
 
 
+def check_output_paths(options: RunOptions) -> None:
+    """Raises :class:`~mpic_drake.files.OutputPathError` (a ValueError) for an output path of
+    ``options`` (``--report``, ``--plots``, ``--html``) that cannot be written; creates nothing.
+
+    Called before any long work (teaching, training, simulation), so that a bad path fails at
+    once instead of after the run.
+    """
+    for what, path, folder in (("--report", options.report, False),
+                               ("--plots", options.plots_dir, True),
+                               ("--html", options.html, False)):
+        if path is not None:
+            check_writable(path, what, folder=folder)
+
+
 def write_outputs(loop: ClosedLoop, log: RunLog, report: dict, options: RunOptions,
                   demo_trace=None) -> None:
-    """Writes the report JSON, the plots and the HTML recording that ``options`` asks for."""
+    """Writes the report JSON, the plots and the HTML recording that ``options`` asks for, each
+    file atomically."""
     if options.report is not None:
-        text = json.dumps(report, indent=2).encode()
-        atomic_write(options.report, lambda f: f.write(text))
+        atomic_write_bytes(options.report, json.dumps(report, indent=2, allow_nan=False).encode())
     if options.plots_dir is not None:
         from mpic_drake.execution.plots import plot_run
 
@@ -75,12 +95,36 @@ def run_trained(task: Task, dmps: TaskDmps, station_config: StationConfig, optio
     Returns:
         (report, log, closed loop).
     """
+    check_output_paths(options)
     loop = build_closed_loop(task, dmps, station_config, options, meshcat=_meshcat_for(options))
-    log, timing = simulate(loop, options)
+    wall0 = time.perf_counter()
+    try:
+        log, timing = simulate(loop, options)
+        interrupted = False
+    except KeyboardInterrupt:
+        log, timing = _interrupted_run(loop, time.perf_counter() - wall0)
+        interrupted = True
     report = make_report(loop, log, timing, options, run_name or task.name,
-                         insertion_target_m, demo_trace)
+                         insertion_target_m, demo_trace, interrupted=interrupted)
     write_outputs(loop, log, report, options, demo_trace)
     return report, log, loop
+
+
+def _interrupted_run(loop: ClosedLoop, wall: float) -> tuple[RunLog, dict]:
+    """The log and timing of a simulation that a KeyboardInterrupt ended, with a one-line
+    message on stderr."""
+    context = loop.logger.context
+    sim_time = context.get_time()
+    if sys.stderr.isatty():
+        print(file=sys.stderr)  # ends the progress bar's line
+    print(f"interrupted at t = {sim_time:.2f} s (Ctrl-C): writing what was recorded",
+          file=sys.stderr)
+    if loop.meshcat is not None:
+        loop.meshcat.StopRecording()
+        loop.meshcat.PublishRecording()
+    return loop.logger.log(context, partial=True), {
+        "sim_time_s": sim_time, "wall_time_s": wall,
+        "realtime_factor": sim_time / wall if wall > 0 else 0.0}
 
 
 def load_trained_task(path) -> tuple[Task, TaskDmps, Path]:

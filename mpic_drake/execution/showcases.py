@@ -96,7 +96,7 @@ def run_showcase(name: str, options, demo_file: Path | None = None, teach_seed: 
     Raises:
         ValueError: an unknown name, a demonstration that does not fit the task.
     """
-    from mpic_drake.execution.run import run_trained
+    from mpic_drake.execution.run import check_output_paths, run_trained
     from mpic_drake.station.build import StationConfig
     from mpic_drake.task.load import load_task
     from mpic_drake.task.skills import task_path
@@ -107,6 +107,7 @@ def run_showcase(name: str, options, demo_file: Path | None = None, teach_seed: 
     if name not in SHOWCASES:
         raise ValueError(f"unknown showcase '{name}', valid: {', '.join(SHOWCASES)}")
     spec = SHOWCASES[name]
+    check_output_paths(options)  # before teaching and training: a bad path fails at once
     task = load_task(task_path(spec.task_file))
     if demo_file is not None:
         demo = load_demonstration(demo_file)

@@ -26,6 +26,8 @@ from pydrake.geometry import (
 )
 from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
 
+from mpic_drake.files import atomic_write_bytes
+
 # Animation frame rate of recordings and live drawing (Hz).
 PUBLISH_RATE = 32.0
 
@@ -76,14 +78,14 @@ def start_recording(meshcat: Meshcat) -> None:
 
 
 def export_html(meshcat: Meshcat, path: str | Path) -> Path:
-    """Stops a recording (if any), publishes it and writes the self-contained HTML to ``path``.
+    """Stops a recording (if any), publishes it and writes the self-contained HTML to ``path``
+    (atomically: a file beside it, then renamed).
 
     Returns:
         The path written.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     meshcat.StopRecording()
     meshcat.PublishRecording()
-    path.write_text(meshcat.StaticHtml(), encoding="utf-8")
+    atomic_write_bytes(path, meshcat.StaticHtml().encode("utf-8"))
     return path
