@@ -16,7 +16,8 @@ def atomic_write(path: Path, write) -> None:
     """Calls ``write(file_object)`` on a temporary file beside ``path``, then renames it.
 
     An exception (a KeyboardInterrupt too) while writing removes the temporary file and leaves
-    ``path`` as it was.
+    ``path`` as it was. The file gets the permissions a plain ``open`` would give it (the
+    process's umask), not the temporary file's owner-only ones.
 
     Args:
         path: the target file (its folder is created).
@@ -30,11 +31,19 @@ def atomic_write(path: Path, write) -> None:
             write(f)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def _umask() -> int:
+    """The process's umask (reading it means setting it: it is set back at once)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

@@ -99,6 +99,11 @@ def test_an_interrupted_write_leaves_the_old_file_and_no_temporary(tmp_path):
         atomic_write(path, half_then_ctrl_c)
     assert path.read_text() == '{"old": true}'
     assert [p.name for p in tmp_path.iterdir()] == ["report.json"]
+    atomic_write(path, lambda f: f.write(b"{}"))
+    assert path.read_text() == "{}"
+    mask = os.umask(0o022)
+    os.umask(mask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~mask  # as open() makes it, not 0o600
     with pytest.raises(KeyboardInterrupt):
         atomic_write(tmp_path / "new.json", half_then_ctrl_c)
     assert [p.name for p in tmp_path.iterdir()] == ["report.json"]

@@ -2,7 +2,8 @@
 
 * positions over progress with the demonstration, the DMP reference and the measurement
   (Figs. 3 and 6);
-* forces over progress with the force-controlled spans shaded (Figs. 4 and 7);
+* forces over progress with the force-controlled spans shaded (Figs. 4 and 7), the estimate
+  the controller saw and, in simulation, the plant's true contact force (its 10 ms peaks);
 * path dynamics ``s, sdot, sddot`` over time (Fig. 5);
 * the elbow's z over time with its bound (Fig. 8);
 * the MPC's solve time per step.
@@ -27,6 +28,7 @@ from mpic_drake.messages import MpWindow, PathReference
 _DEMO = dict(color="tab:red", lw=1.2, label="demonstration")
 _REF = dict(color="tab:blue", ls="--", lw=1.2, label="reference (DMP)")
 _MEAS = dict(color="navy", lw=1.4, label="measured")
+_TRUE = dict(color="tab:orange", lw=0.8, alpha=0.8, label="true (plant, 10 ms peaks)")
 
 
 @dataclass
@@ -97,7 +99,7 @@ def plot_run(log: RunLog, out_dir, *, title: str, reference: PathReference | Non
     files.append(_over_progress(
         out / "forces.png", f"{title}: interaction force", "$F_{}$ [N]",
         "progress $s$ (grey: force-controlled)", (s_meas, log.wrench), ref_w, demo_w, window,
-        shade_force=True))
+        shade_force=True, truth=(s_meas, log.true_wrench) if log.has_true_force() else None))
 
     # Path dynamics (Fig. 5), elbow height (Fig. 8), solve time per step: over time.
     ok = log.solve_ms > 0
@@ -138,14 +140,15 @@ def _over_time(path: Path, title: str, ylabel: str | None, series, hline=None,
 
 
 def _over_progress(path: Path, title: str, ylabel: str, xlabel: str, measured, reference,
-                   demo, window: MpWindow | None, shade_force: bool) -> Path:
+                   demo, window: MpWindow | None, shade_force: bool, truth=None) -> Path:
     """Three stacked x, y, z panels over progress; each series is (s (K,), values (K, >=3))."""
     fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
     for k, name in enumerate("xyz"):
         ax = axes[k]
         if shade_force:
             _shade_force_spans(ax, window, k)
-        for series, style in ((demo, _DEMO), (reference, _REF), (measured, _MEAS)):
+        for series, style in ((demo, _DEMO), (reference, _REF), (truth, _TRUE),
+                              (measured, _MEAS)):
             if series is not None:
                 ax.plot(series[0], series[1][:, k], **style)
         _mp_boundaries(ax, window)
