@@ -12,6 +12,7 @@ with its own log.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -205,18 +206,20 @@ class PeakHold(LeafSystem):
         self.DeclareVectorOutputPort("peak", 7, self._calc)
 
     @staticmethod
-    def folded(held: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """``held`` (7,) with the wrench ``u`` (6,) folded in."""
-        out = np.array(held, dtype=float)
-        bigger = np.abs(u) > np.abs(out[:6])
-        out[:6][bigger] = u[bigger]
-        out[6] = max(out[6], float(np.linalg.norm(u[:3])))
+    def folded(held, u) -> list[float]:
+        """``held`` (7,) with the wrench ``u`` (6,) folded in (on floats: it runs every step)."""
+        out = [float(x) for x in held]
+        u = [float(x) for x in u]
+        for i in range(6):
+            if abs(u[i]) > abs(out[i]):
+                out[i] = u[i]
+        out[6] = max(out[6], math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2]))
         return out
 
     def _fold(self, context, discrete_state) -> None:
         k = context.get_time() / self._period
         if abs(k - round(k)) < 1e-6:  # a sample was taken at this time: the hold restarts
-            discrete_state.set_value(np.zeros(7))
+            discrete_state.set_value([0.0] * 7)
             return
         discrete_state.set_value(self.folded(context.get_discrete_state_vector().value(),
                                              self._u.Eval(context)))

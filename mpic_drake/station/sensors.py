@@ -104,9 +104,13 @@ class StationSensors(LeafSystem):
 PORT_TRUE_CONTACT_WRENCH = "true_contact_wrench"
 
 
-def _shifted(f: np.ndarray, m_Q: np.ndarray, p_WQ: np.ndarray, p_WT: np.ndarray) -> np.ndarray:
-    """The moment about T of a force ``f`` applied at Q with moment ``m_Q`` (world axes)."""
-    return m_Q + np.cross(p_WQ - p_WT, f)
+def _shifted(f, m_Q, p_WQ, p_WT) -> np.ndarray:
+    """The moment about T of a force ``f`` applied at Q with moment ``m_Q`` (world axes; on
+    floats, as np.cross costs more than the sum on 3-vectors, and this runs every plant step)."""
+    fx, fy, fz = (float(x) for x in f)
+    rx, ry, rz = (float(a) - float(b) for a, b in zip(p_WQ, p_WT, strict=True))
+    return np.asarray(m_Q, dtype=float) + [ry * fz - rz * fy, rz * fx - rx * fz,
+                                          rx * fy - ry * fx]
 
 
 class TrueContactWrench(LeafSystem):
@@ -179,7 +183,7 @@ class TrueContactWrench(LeafSystem):
             if sign:
                 f_env = sign * info.contact_force()
                 f += f_env
-                m += _shifted(f_env, np.zeros(3), info.contact_point(), p_WT)
+                m += _shifted(f_env, (0.0, 0.0, 0.0), info.contact_point(), p_WT)
         for i in range(results.num_hydroelastic_contacts()):
             info = results.hydroelastic_contact_info(i)
             surface = info.contact_surface()
