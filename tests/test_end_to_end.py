@@ -17,8 +17,13 @@ from mpic_drake.execution.showcases import SHOWCASES, run_showcase
 from mpic_drake.task.to_spec import to_window
 
 REPORT_KEYS = {"scenario", "success", "sim_time_s", "wall_time_s", "realtime_factor",
-               "goal_offset_m", "mpc", "mps", "max_contact_force_N", "insertion_depth_m",
-               "elbow_z_max_m", "elbow_z_limit_m"}
+               "interrupted", "goal_offset_m", "mpc", "mps", "max_contact_force_N",
+               "max_estimated_force_N", "contact_force_source", "force_bound_excess_N",
+               "insertion_depth_m", "elbow_z_max_m", "elbow_z_limit_m"}
+
+
+def _no_constants(name):
+    raise AssertionError(f"the report holds {name}, which JSON has not")
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +36,7 @@ def peg_run(tmp_path_factory):
 
 def test_report_file_has_the_documented_keys(peg_run):
     report, _, _, out = peg_run
-    on_disk = json.loads((out / "report.json").read_text())
+    on_disk = json.loads((out / "report.json").read_text(), parse_constant=_no_constants)
     assert REPORT_KEYS <= set(on_disk)
     assert set(on_disk["mpc"]) >= {"solver", "steps", "solve_ms", "failures"}
     assert set(on_disk["mpc"]["solve_ms"]) == {"median", "p95", "p99", "max"}
@@ -99,3 +104,50 @@ def test_controller_outputs_stay_finite_and_the_solver_healthy(peg_run):
     assert report["mpc"]["steps"] > 0
     assert report["mpc"]["failures"] <= 0.05 * report["mpc"]["steps"]
 
+
+
+def test_the_force_is_judged_on_the_plants_truth_which_peaks_over_the_estimate(peg_run):
+    report, log, loop, _ = peg_run
+    assert report["contact_force_source"] == "plant" and log.has_true_force()
+    assert report["max_contact_force_N"] == pytest.approx(float(np.max(log.true_force_peak)))
+    assert report["max_estimated_force_N"] == pytest.approx(
+        float(np.max(np.linalg.norm(log.wrench[:, :3], axis=1))))
+    # The filtered estimate smooths the contacts' peaks: the truth is larger.
+    assert report["max_contact_force_N"] > report["max_estimated_force_N"]
+    # The excess is per axis on the true per-period peaks, against the running MP's bound.
+    window = to_window(loop.task)
+    running = np.array([st == "running" for st in log.task_state])
+    bound = window.stacked("F_max", log.active_mp[running])[:, :3]
+    finite = np.isfinite(bound)
+    direct = np.max((np.abs(log.true_wrench[running, :3]) - bound)[finite])
+    assert report["force_bound_excess_N"] >= direct - 1e-9
+
+
+def test_ctrl_c_ends_the_run_cleanly_with_a_report_of_what_was_recorded(peg_run, tmp_path,
+                                                                         monkeypatch, capsys):
+    from mpic_drake.execution import closed_loop
+    from mpic_drake.execution.report import exit_status
+    from mpic_drake.execution.run import run_trained
+    from mpic_drake.station.config import StationConfig
+
+    _, _, loop, _ = peg_run
+    monitor = closed_loop._TaskEndMonitor.__call__
+
+    def ctrl_c_at_a_quarter_second(self, context):
+        if context.get_time() >= 0.25:
+            raise KeyboardInterrupt
+        return monitor(self, context)
+
+    monkeypatch.setattr(closed_loop._TaskEndMonitor, "__call__", ctrl_c_at_a_quarter_second)
+    options = RunOptions(report=tmp_path / "report.json", plots_dir=tmp_path / "plots",
+                         progress_bar=False, max_sim_time=2.0)
+    report, log, _ = run_trained(loop.task, loop.dmps, StationConfig(tool="peg"), options)
+    err = capsys.readouterr().err
+    assert err.strip().count("\n") == 0 and "interrupted at t = 0.25 s (Ctrl-C)" in err, err
+    assert report["interrupted"] and not report["success"] and exit_status(report) == 130
+    assert report["sim_time_s"] == pytest.approx(0.25, abs=2e-3)
+    assert 24 <= len(log.t) <= 26 and log.has_true_force()
+    on_disk = json.loads((tmp_path / "report.json").read_text(), parse_constant=_no_constants)
+    assert on_disk["interrupted"] is True and on_disk["task_state"] == "running"
+    assert len(list((tmp_path / "plots").glob("*.png"))) == 5
+    assert not [p for p in tmp_path.rglob(".*") if p.is_file()]  # no temporary file left
