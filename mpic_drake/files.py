@@ -82,7 +82,7 @@ def check_writable(path, what: str, folder: bool = False) -> None:
     try:
         fd, tmp = tempfile.mkstemp(prefix=".mpic-drake-check.", dir=base)
     except OSError as e:
-        raise OutputPathError(f"{what} {path}: cannot be written: {base}: "
-                              f"{e.strerror or e}") from None
+        raise OutputPathError(f"{what} {path}: cannot be written: no file can be created in "
+                              f"{base} ({e.strerror or e})") from None
     os.close(fd)
     os.unlink(tmp)
