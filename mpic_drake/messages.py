@@ -334,12 +334,28 @@ class SolverStatus(str, enum.Enum):
     MAX_ITER = "max_iter"  # iteration cap hit, solution used
     FALLBACK = "fallback"  # failure or overrun: the shifted previous plan was applied
     HOLD = "hold"  # repeated failures: holding position
+    FAULT = "fault"  # a non-finite or stale measurement: holding position, no solve
     NOT_RUN = "not_run"  # before the first solve
 
 
 @dataclass(frozen=True)
 class SolverStats:
-    """The value of the ``solver_stats`` port (one MPC cycle)."""
+    """The value of the ``solver_stats`` port (one MPC cycle).
+
+    Attributes:
+        solve_time_ms: wall time of the cycle's solve (0 when none ran).
+        iterations: QP iterations of the solve.
+        status: what the MPC did (:class:`SolverStatus`).
+        cost: the QP objective of the plan (NaN without one).
+        consecutive_failures, total_failures: failed solves in a row and in all.
+        backend: the solver backend's name.
+        overrun: the solve took longer than ``budget_ms``.
+        overruns: solves over the budget so far.
+        budget_ms: the time a solve may take (the controller period by default).
+        fault: why the controller holds on its measurements (status ``fault``), e.g.
+            ``"wrench estimate not finite"``; "" when there is no fault.
+        fault_cycles: cycles held on a measurement fault so far.
+    """
 
     solve_time_ms: float = 0.0
     iterations: int = 0
@@ -348,6 +364,11 @@ class SolverStats:
     consecutive_failures: int = 0
     total_failures: int = 0
     backend: str = ""
+    overrun: bool = False
+    overruns: int = 0
+    budget_ms: float = 0.0
+    fault: str = ""
+    fault_cycles: int = 0
 
 
 class TaskState(str, enum.Enum):
@@ -369,6 +390,9 @@ class TaskStatus:
         reason: why the last transition happened.
         time: when it happened (s).
         reaction: the kind of the reaction motion in progress ("" when none).
+        fault: what is wrong with the inputs now ("" when nothing), e.g. a non-finite wrench
+            estimate: no transition happens while it lasts, and the task fails if it lasts
+            longer than the sequencer's fault timeout.
     """
 
     state: TaskState = TaskState.RUNNING
@@ -377,3 +401,4 @@ class TaskStatus:
     reason: str = ""
     time: float = 0.0
     reaction: str = ""
+    fault: str = ""

@@ -295,7 +295,7 @@ def test_stuck_and_force_exceeded_trigger_their_reactions():
     rig = Rig(task)
     rig.run(s=0.1, wrench=[6.0, 0.0, -7.0, 0, 0, 0])
     assert rig.status.state == TaskState.RUNNING
-    rig.run(s=0.1, wrench=[6.0, 0.0, -9.0, 0, 0, 0])  # |f| = 10.8 N
+    rig.run(0.03, s=0.1, wrench=[6.0, 0.0, -9.0, 0, 0, 0])  # |f| = 10.8 N for 3 samples
     assert rig.status.state == TaskState.FAILED and "exceeds 10" in rig.status.reason
 
 
@@ -451,7 +451,7 @@ def test_reaction_timeout_and_force_during_a_spiral_fail_the_task():
     rig = Rig(task)
     rig.run(0.15, s=0.5)
     assert rig.status.reaction == "spiral"
-    rig.run(s=0.1, wrench=[0, 0, -30.0, 0, 0, 0])
+    rig.run(0.03, s=0.1, wrench=[0, 0, -30.0, 0, 0, 0])
     assert rig.status.state == TaskState.FAILED and "exceeds 20" in rig.status.reason
 
 
@@ -561,3 +561,85 @@ def test_two_contexts_of_one_sequencer_advanced_interleaved_match_each_alone():
     assert interleaved == alone
     # And a new Context of the sequencer that ran both reproduces a run.
     assert _run_alone(seq, "B") == alone["B"]
+
+
+SPIKE = np.array([0.0, 0.0, -200.0, 0.0, 0.0, 0.0])
+
+
+def test_one_force_spike_does_not_end_the_task_three_samples_in_a_row_do():
+    """``force_exceeded`` fires after its dwell (default 0.02 s: the third 10 ms sample over
+    the limit), so one bad sample of the estimate does not end the task."""
+    task = _task([_mp("a", (0.0, 1.0), errors=[_error("force_exceeded", 50.0, "hold")])])
+    rig = Rig(task)
+    rig.run(0.02, s=0.1, wrench=PRESS)
+    for n in (1, 2):  # one, then two samples over the limit, each followed by a good one
+        rig.run(0.01 * n, wrench=SPIKE)
+        rig.run(0.01, wrench=PRESS)
+        assert rig.status.state == TaskState.RUNNING
+    rig.run(0.03, wrench=SPIKE)
+    assert rig.status.state == TaskState.FAILED
+    assert "|force| = 200.00 exceeds 50 for 0.02 s" in rig.status.reason
+    task.mps()[0].conditions.errors[0].dwell_s = 0.0  # no dwell: the first sample fires
+    rig = Rig(task)
+    rig.run(0.02, s=0.1, wrench=PRESS)
+    rig.run(0.01, wrench=SPIKE)
+    assert rig.status.state == TaskState.FAILED
+
+
+def test_a_nan_wrench_violates_every_force_limit_and_meets_no_threshold():
+    from mpic_drake.sequencer.conditions import (
+        CompiledThreshold,
+        error_fired,
+        force_violated,
+    )
+    from mpic_drake.task.to_spec import tool_map
+
+    task = _task([_mp("a", (0.0, 1.0))])
+    axes = tool_map(task)
+    nan = np.array([np.nan, 0.0, 0.0, 0.0, 0.0, 0.0])
+    for axis in ("force", "fx", "torque"):
+        err = ErrorCondition(kind="force_exceeded", limit=10.0, axis=axis, dwell_s=0.0)
+        wrench = nan if axis != "torque" else np.roll(nan, 3)
+        assert force_violated(err, axes, wrench)
+        why = error_fired(err, axes, 1.0, wrench, entry_time=0.0, anchor_t=0.0, anchor_s=0.0,
+                          violated_since=1.0)
+        assert "not finite" in why
+        assert not force_violated(err, axes, np.zeros(6))
+    for greater, smaller in ((None, -3.0), (3.0, None), (-1e9, 1e9)):
+        th = CompiledThreshold("wrench", 0.0, 0, 1.0, greater, smaller, "t")
+        assert not th.met(nan, None)
+    th = CompiledThreshold("position", 0.0, 2, 1.0, None, 1.0, "p")
+    assert th.met(np.zeros(6), np.zeros(3)) and not th.met(np.zeros(6), np.full(3, np.nan))
+
+
+def test_a_nan_wrench_holds_the_task_and_fails_it_after_the_fault_timeout():
+    """While the estimate is NaN no threshold, transition or success happens (the controller
+    holds); a short NaN window is ridden out, a long one fails the task, holding."""
+    task = _task([_mp("a", (0.0, 0.5), thresholds=[Threshold(axis="fz", smaller=-3.0)]),
+                  _mp("b", (0.5, 1.0), errors=[_error("force_exceeded", 50.0, "retreat_up")])])
+    rig = Rig(task, seq=TaskSequencer(task, fault_timeout_s=0.2))
+    nan = np.full(6, np.nan)
+    rig.run(0.02, s=0.1, wrench=nan)
+    assert rig.status.state == TaskState.RUNNING and rig.window.active == 0
+    assert rig.status.fault == "wrench estimate not finite"
+    rig.run(0.05, s=0.5)  # the MP's end reached, but the wrench is unknown: no transition
+    assert rig.window.active == 0 and rig.status.state == TaskState.RUNNING
+    rig.run(0.01, wrench=PRESS)
+    assert rig.window.active == 1 and rig.status.fault == ""
+    rig.run(0.05, s=1.0, wrench=nan)  # the task's end, the estimate NaN: never a success
+    assert rig.status.state == TaskState.RUNNING and rig.status.reaction == ""
+    rig.run(0.15)  # NaN at t = 0.08 ... 0.27 s: 0.19 s
+    assert rig.status.state == TaskState.RUNNING
+    rig.run(0.01)
+    assert rig.status.state == TaskState.FAILED and rig.window.hold
+    assert "wrench estimate not finite for 0.20 s" in rig.status.reason
+    # A NaN sample counts as over the force limit: an overload right after it fires at once.
+    rig = Rig(task, seq=TaskSequencer(task, fault_timeout_s=0.2))
+    rig.run(0.02, s=0.6, wrench=PRESS)
+    assert rig.window.active == 1
+    rig.run(0.03, wrench=nan)
+    rig.run(0.01, wrench=SPIKE)
+    assert rig.status.reaction == "retreat_up" and "exceeds 50" in rig.status.reason
+    rig = Rig(task)
+    rig.run(0.02, s=0.3, wrench=PRESS, pose=np.full(7, np.nan))
+    assert rig.status.fault == "TCP pose not finite" and rig.window.active == 0

@@ -63,6 +63,8 @@ class CompiledThreshold:
             v = self.sign * wrench[self.index]
         else:
             v = self.sign * (position[self.index] - (goal[self.index] if self.relative else 0.0))
+        if not np.isfinite(v):  # an unknown value meets no bound
+            return False
         return ((self.greater is None or v > self.greater)
                 and (self.smaller is None or v < self.smaller))
 
@@ -155,9 +157,45 @@ class MpConditions:
         return [c.text for c, m in zip(self.thresholds, since, strict=True)
                 if m is not None and t - m >= c.dwell_s - DWELL_SLACK]
 
+    def violated_since(self, previous: tuple[float | None, ...], t: float,
+                       wrench: np.ndarray, axes) -> tuple[float | None, ...]:
+        """Per error condition, since when its force limit has been violated without a break
+        (None: not violated now, or not a ``force_exceeded`` condition).
+
+        A non-finite wrench violates every force limit (:func:`force_violated`).
+
+        Args:
+            previous: the same tuple of the last update (``()`` on entering the MP).
+            t: time (s).
+            wrench: (6,) wrench estimate.
+            axes: the task's tool map.
+        """
+        previous = previous or (None,) * len(self.errors)
+        return tuple((t if prev is None else prev) if force_violated(err, axes, wrench) else None
+                     for err, prev in zip(self.errors, previous, strict=True))
+
+
+def force_value(err: ErrorCondition, axes, wrench: np.ndarray) -> float:
+    """The value a ``force_exceeded`` condition compares with its limit (NaN stays NaN)."""
+    if err.axis == "force":
+        return float(np.linalg.norm(wrench[:3]))
+    if err.axis == "torque":
+        return float(np.linalg.norm(wrench[3:]))
+    index, _ = axes.axis_to_world(WRENCH_AXES.index(err.axis), err.frame)
+    return abs(float(wrench[index]))
+
+
+def force_violated(err: ErrorCondition, axes, wrench: np.ndarray) -> bool:
+    """Whether ``err`` is a ``force_exceeded`` condition whose limit ``wrench`` violates; a
+    non-finite value (an unknown force) violates it."""
+    if err.kind != "force_exceeded":
+        return False
+    value = force_value(err, axes, wrench)
+    return not np.isfinite(value) or value > err.limit
+
 
 def error_fired(err: ErrorCondition, axes, t: float, wrench: np.ndarray, *, entry_time: float,
-                anchor_t: float, anchor_s: float) -> str:
+                anchor_t: float, anchor_s: float, violated_since: float | None = None) -> str:
     """A description if ``err`` fires now, else ''. (``missed`` is checked at the span's end.)
 
     Args:
@@ -168,24 +206,35 @@ def error_fired(err: ErrorCondition, axes, t: float, wrench: np.ndarray, *, entr
         entry_time: when the MP was entered (``timeout``).
         anchor_t, anchor_s: the last time ``s`` advanced by ``min_progress``, and that ``s``
             (``stuck``).
+        violated_since: ``force_exceeded``: since when its limit has been violated without a
+            break (:meth:`MpConditions.violated_since`; None: not violated now). It fires
+            after ``err.dwell_s``.
     """
     if err.kind == "force_exceeded":
-        if err.axis == "force":
-            value = float(np.linalg.norm(wrench[:3]))
-        elif err.axis == "torque":
-            value = float(np.linalg.norm(wrench[3:]))
-        else:
-            index, _ = axes.axis_to_world(WRENCH_AXES.index(err.axis), err.frame)
-            value = abs(float(wrench[index]))
-        if value > err.limit:
-            return f"|{err.axis}| = {value:.2f} exceeds {err.limit:g}"
-    elif err.kind == "stuck":
+        if violated_since is None or t - violated_since < err.dwell_s - DWELL_SLACK:
+            return ""
+        value = force_value(err, axes, wrench)
+        dwell = f" for {t - violated_since:.2f} s" if err.dwell_s > 0 else ""
+        if not np.isfinite(value):
+            return f"|{err.axis}| is not finite ({value}): the wrench estimate is unusable"
+        return f"|{err.axis}| = {value:.2f} exceeds {err.limit:g}{dwell}"
+    if err.kind == "stuck":
         if t - anchor_t > err.limit:
             return (f"stuck: s advanced < {err.min_progress:g} in {t - anchor_t:.2f} "
                     f"s at s = {anchor_s:.4f}")
     elif err.kind == "timeout":
         if t - entry_time > err.limit:
             return f"timeout: {t - entry_time:.2f} s in the MP (limit {err.limit:g} s)"
+    return ""
+
+
+def input_fault(wrench: np.ndarray, pose: np.ndarray | None) -> str:
+    """What makes the inputs unusable ("" when nothing): a non-finite wrench estimate or TCP
+    pose is an unknown value, never a number to compare (nor 0)."""
+    if not np.all(np.isfinite(wrench)):
+        return "wrench estimate not finite"
+    if pose is not None and not np.all(np.isfinite(pose)):
+        return "TCP pose not finite"
     return ""
 
 

@@ -30,8 +30,10 @@ from mpic_drake.messages import (
     TaskStatus,
 )
 from mpic_drake.sequencer.conditions import (
+    DWELL_SLACK,
     MpConditions,
     error_fired,
+    input_fault,
     mp_goals,
     no_reference_error,
     require_pose,
@@ -69,6 +71,11 @@ class SequencerState:
         reaction: the reaction motion in progress, if any.
         retries: (M,) retries used per MP.
         met_since: per threshold of the active MP, since when it has been met (None: not met).
+        violated: per error condition of the active MP, since when its force limit has been
+            violated without a break (None: not violated; see
+            :meth:`~mpic_drake.sequencer.conditions.MpConditions.violated_since`).
+        fault_since: since when the inputs have been unusable (a non-finite wrench or pose;
+            None: they are fine).
         goals: the last ``path_reference`` seen and the goal positions it gives the MPs with
             goal-relative thresholds (a memo: one evaluation per reference object; a moved goal
             is a new object, never a mutated one).
@@ -87,6 +94,8 @@ class SequencerState:
     retries: tuple[int, ...]
     met_since: tuple[float | None, ...] = ()
     goals: tuple[PathReference, dict[int, np.ndarray]] | None = None
+    violated: tuple[float | None, ...] = ()
+    fault_since: float | None = None
 
     def __deepcopy__(self, memo):
         # Drake deep-copies abstract state values on every update. The state is immutable, so
@@ -125,11 +134,21 @@ class TaskSequencer(LeafSystem):
         end_tolerance: ``s`` within this of the end of the task (or of a reaction's path, or of
             the MP start a ``retreat_path`` goes back to) counts as reached.
         boundary_tolerance: ``s >= s_{i+1} - boundary_tolerance`` ends MP ``i`` on progress.
+        fault_timeout_s: how long a non-finite wrench estimate (or TCP pose) may last before
+            the task fails, holding. While it lasts nothing moves the task on: no threshold is
+            met, no transition or reaction starts, and the task never succeeds; the force
+            limits of the error conditions count it as violated (docs/architecture.md §4.2).
+            The controller holds position meanwhile
+            (:class:`~mpic_drake.mpc.controller.MpicPfController`).
     """
 
     def __init__(self, task: Task, period: float = 0.01, end_tolerance: float = 1e-3,
-                 boundary_tolerance: float = 1e-9):
+                 boundary_tolerance: float = 1e-9, fault_timeout_s: float = 0.5):
         super().__init__()
+        if not fault_timeout_s > 0:
+            raise ValueError(f"TaskSequencer: fault_timeout_s must be > 0, got "
+                             f"{float(fault_timeout_s)}")
+        self._fault_timeout = float(fault_timeout_s)
         task = validate_task(copy.deepcopy(task))  # later edits of the caller's task do not leak in
         self._task = task
         self._end_tol = float(end_tolerance)
@@ -249,13 +268,37 @@ class TaskSequencer(LeafSystem):
                 state = old.replace(jump_from=None, jump_to=None)
             else:
                 s = old.jump_to
+        violated = self._conditions[state.active].violated_since(state.violated, t, wrench,
+                                                                 self._axes)
+        if violated != state.violated:
+            state = state.replace(violated=violated)
+        fault = input_fault(wrench, pose)
+        if fault:
+            return self._step_fault(t, state, fault)
+        if state.fault_since is not None:
+            state = state.replace(fault_since=None,
+                                  status=dataclasses.replace(state.status, fault=""))
         if state.mode == Mode.REACTION:
             return self._step_reaction(t, state, s, wrench, pose)
         return self._step_nominal(t, state, s, wrench, pose, reference)
 
-    def _fired(self, err: ErrorCondition, t, state, wrench) -> str:
+    def _step_fault(self, t, state, fault: str) -> SequencerState:
+        """Unusable inputs: nothing moves the task on (a threshold's dwell restarts); after
+        ``fault_timeout_s`` the task fails, holding."""
+        since = t if state.fault_since is None else state.fault_since
+        if t - since >= self._fault_timeout - DWELL_SLACK:
+            return self._fail(t, state, f"MP '{state.status.active_mp_name}': {fault} for "
+                              f"{t - since:.2f} s (fault timeout {self._fault_timeout:g} s) "
+                              "-> hold")
+        if state.fault_since is None:
+            return state.replace(fault_since=t, met_since=(),
+                                 status=dataclasses.replace(state.status, fault=fault))
+        return state
+
+    def _fired(self, k: int, err: ErrorCondition, t, state, wrench) -> str:
         return error_fired(err, self._axes, t, wrench, entry_time=state.entry_time,
-                           anchor_t=state.anchor_t, anchor_s=state.anchor_s)
+                           anchor_t=state.anchor_t, anchor_s=state.anchor_s,
+                           violated_since=state.violated[k])
 
     def _step_nominal(self, t, state, s, wrench, pose, reference):
         i = state.active
@@ -263,8 +306,8 @@ class TaskSequencer(LeafSystem):
         # Stuck bookkeeping: the last time s advanced by min_progress.
         if cond.min_progress is not None and s - state.anchor_s >= cond.min_progress:
             state = state.replace(anchor_s=s, anchor_t=t)
-        for err in cond.errors:
-            why = self._fired(err, t, state, wrench)
+        for k, err in enumerate(cond.errors):
+            why = self._fired(k, err, t, state, wrench)
             if why:
                 return self._react(t, state, s, err, f"MP '{cond.name}': {why}", pose)
         goal = None
@@ -327,9 +370,9 @@ class TaskSequencer(LeafSystem):
         if t - r.start_time > spec.timeout_s:
             return self._fail(t, state, f"{label}: not finished after {spec.timeout_s:g} s")
         if spec.kind == "spiral":  # it presses into the workpiece: the MP's force limits hold
-            for err in origin.errors:
+            for k, err in enumerate(origin.errors):
                 if err.kind == "force_exceeded":
-                    why = self._fired(err, t, state, wrench)
+                    why = self._fired(k, err, t, state, wrench)
                     if why:
                         return self._fail(t, state, f"{label}: {why}")
             return self._step_spiral(t, state, s, pose, label)
@@ -373,7 +416,7 @@ class TaskSequencer(LeafSystem):
             anchor_s=max(s_anchor, float(self._b[i])), anchor_t=t,
             jump_from=None if jump is None else jump[0],
             jump_to=None if jump is None else jump[1],
-            reaction=reaction, met_since=())
+            reaction=reaction, met_since=(), violated=())
 
     def _finish(self, t, state, reason, s_reset=None) -> SequencerState:
         last = self._last

@@ -249,6 +249,9 @@ class ErrorCondition:
         frame: ``world`` or ``tool``.
         min_progress: ``stuck`` only: the advance of ``s`` that counts as progress.
         reaction: the reaction.
+        dwell_s: ``force_exceeded`` only: it fires once the limit has been exceeded (or the
+            wrench estimate non-finite) without a break for this long (s), so that one bad
+            sample does not end a task; 0.02 s is three 10 ms samples, a reaction within 20 ms.
     """
 
     kind: str = "timeout"
@@ -257,6 +260,7 @@ class ErrorCondition:
     frame: str = "world"
     min_progress: float = 1e-3
     reaction: Reaction = field(default_factory=Reaction)
+    dwell_s: float = 0.02
 
 
 @dataclass

@@ -302,6 +302,7 @@ def _validate_error(ck: _Checker, err: ErrorCondition, cond: Conditions, path: s
     ck.choice(f"{path}.axis", err.axis, FORCE_LIMIT_AXES)
     ck.choice(f"{path}.frame", err.frame, FRAMES)
     ck.number(f"{path}.min_progress", err.min_progress, low=0.0, strict=True)
+    ck.number(f"{path}.dwell_s", err.dwell_s, low=0.0)
     _validate_reaction(ck, err.reaction, f"{path}.reaction")
 
 
