@@ -51,6 +51,7 @@ from mpic_drake.messages import (
 )
 from mpic_drake.mpc.backends import BACKENDS
 from mpic_drake.mpc.controller import MpicPfController
+from mpic_drake.mpc.measurements import STALE_S
 from mpic_drake.sequencer.system import TaskSequencer
 from mpic_drake.station.build import Station, StationConfig, make_station
 from mpic_drake.task.schema import Task
@@ -199,7 +200,8 @@ def build_closed_loop(task: Task, dmps: TaskDmps, station_config: StationConfig,
     reference = builder.AddNamedSystem("dmp_reference", DmpReference(dmps))
     sequencer = builder.AddNamedSystem("task_sequencer", TaskSequencer(task))
     controller = builder.AddNamedSystem(
-        "mpic_pf", MpicPfController(station.kinematics(), backend=options.solver, q_d0=q0))
+        "mpic_pf", MpicPfController(station.kinematics(), backend=options.solver, q_d0=q0,
+                                    stale_s=STALE_S))
     goal_source = builder.AddNamedSystem("goal", ConstantValueSource(AbstractValue.Make(goal)))
     _connect(builder, st, goal_source, reference, sequencer, controller)
     logger = _add_logger(builder, st, sequencer, controller)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from mpic_drake.execution.run_log import RunLog, percentile_summary
-from mpic_drake.messages import MpWindow, PathReference, TaskState
+from mpic_drake.messages import MpWindow, PathReference, SolverStatus, TaskState
 from mpic_drake.task.to_spec import to_window
 
 
@@ -116,6 +116,26 @@ def elbow_z_max(log: RunLog, window: MpWindow) -> float | None:
     return float(np.max(log.elbow[nominal, 2][bounded])) if np.any(bounded) else None
 
 
+def mpc_figures(log: RunLog, solver: str, budget_ms: float) -> dict:
+    """The report's ``mpc`` section.
+
+    Keys: ``solver``; ``steps`` (cycles that solved); ``solve_ms`` (median/p95/p99/max);
+    ``failures`` (failed solves as the controller counts them; a hold ordered by the sequencer
+    is none); ``overruns`` (solves slower than ``overrun_budget_ms``, the controller period by
+    default) and ``overrun_max_ms`` (the slowest of them, None when none); ``fault_cycles``
+    (cycles the controller held on a non-finite or stale measurement).
+    """
+    solved = log.solve_ms[log.solve_ms > 0]
+    over = solved[solved > budget_ms]
+    return {"solver": solver, "steps": int(len(solved)),
+            "solve_ms": percentile_summary(solved),
+            "failures": int(log.total_failures[-1]) if len(log.total_failures) else 0,
+            "overruns": int(len(over)), "overrun_budget_ms": float(budget_ms),
+            "overrun_max_ms": float(np.max(over)) if len(over) else None,
+            "fault_cycles": int(sum(st == SolverStatus.FAULT.value
+                                    for st in log.solver_status))}
+
+
 def make_report(loop, log: RunLog, timing: dict, options, run_name: str,
                 insertion_target_m: float | None = None, demo_trace=None) -> dict:
     """The run report (the keys of the module docstring).
@@ -135,9 +155,6 @@ def make_report(loop, log: RunLog, timing: dict, options, run_name: str,
     """
     window = to_window(loop.task)
     reference = loop.reference.reference_for(loop.goal)
-    solved = log.solve_ms[log.solve_ms > 0]
-    # Failed solves as the controller counts them (a hold ordered by the sequencer is none).
-    failures = int(log.total_failures[-1]) if len(log.total_failures) else 0
     task_ok = bool(log.task_state) and log.task_state[-1] == TaskState.SUCCEEDED.value
     depth = float(log.insertion_depth[-1]) if len(log.insertion_depth) else 0.0
     force_norm = np.linalg.norm(log.wrench[:, :3], axis=1) if len(log.t) else np.zeros(1)
@@ -154,8 +171,7 @@ def make_report(loop, log: RunLog, timing: dict, options, run_name: str,
         "wall_time_s": float(timing["wall_time_s"]),
         "realtime_factor": float(timing["realtime_factor"]),
         "goal_offset_m": [float(x) for x in options.goal_offset],
-        "mpc": {"solver": options.solver, "steps": int(len(solved)),
-                "solve_ms": percentile_summary(solved), "failures": failures},
+        "mpc": mpc_figures(log, options.solver, getattr(loop.controller, "budget_ms", 10.0)),
         "mps": mp_tracking(log, reference, window, demo_trace),
         "max_contact_force_N": float(np.max(force_norm)),
         "force_bound_excess_N": float(excess),
@@ -193,7 +209,9 @@ def print_summary(report: dict) -> None:
     if sm["median"] is not None:
         print(f"  MPC {m['solver']}: {m['steps']} steps, solve ms median {sm['median']:.2f} "
               f"p95 {sm['p95']:.2f} p99 {sm['p99']:.2f} max {sm['max']:.2f}, "
-              f"failures {m['failures']}")
+              f"failures {m['failures']}, overruns {m.get('overruns', 0)} (> "
+              f"{m.get('overrun_budget_ms', 10.0):g} ms), measurement-fault cycles "
+              f"{m.get('fault_cycles', 0)}")
     for mp in report["mps"]:
         print(_mp_line(mp))
     if report["force_bound_excess_N"] > 0:

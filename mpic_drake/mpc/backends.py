@@ -35,7 +35,9 @@ def make_solver(backend: str, model: MpicModel, sqp_iterations: int = 1, **optio
     """Builds the solver named ``backend`` for ``model``.
 
     Args:
-        backend: one of :data:`BACKENDS`.
+        backend: one of :data:`BACKENDS`, or a custom backend: a callable
+            ``backend(model, **options)`` that returns the solver (e.g. a wrapper that injects
+            solver errors, or another QP solver).
         model: the §4.3 model (with the arm's kinematics and the OCP constants).
         sqp_iterations: Gauss-Newton steps per cycle for the QP backends (1 = RTI).
         **options: passed to the backend (``osqp_settings``, ``reuse_max``, ``reuse_rtol``
@@ -47,6 +49,8 @@ def make_solver(backend: str, model: MpicModel, sqp_iterations: int = 1, **optio
     Raises:
         ValueError: for an unknown backend name.
     """
+    if callable(backend):
+        return backend(model, **options)
     from mpic_drake.mpc.osqp_workspace import OsqpQpSolver
     from mpic_drake.mpc.sqp import SqpSolver
 

@@ -31,6 +31,7 @@ from mpic_drake.messages import (
 )
 from mpic_drake.mpc.backends import make_solver
 from mpic_drake.mpc.linearize import MpcProblem
+from mpic_drake.mpc.measurements import MeasurementMonitor, MonitorState
 from mpic_drake.mpc.ocp import IA, IF, IS, IV, NU, MpicModel, OcpConfig, Trajectory
 from mpic_drake.robot import panda_params
 from mpic_drake.robot.kinematics import PandaKinematics
@@ -55,6 +56,8 @@ class _Memory:
         epoch: the sequencer's epoch seen last.
         cycle: updates so far.
         consecutive_failures, total_failures: failed cycles in a row and in all.
+        overruns: solves over the time budget.
+        monitor: the measurement monitor's state; fault_cycles: cycles held on a fault.
         stats: the value of the ``solver_stats`` port.
         last_solve: ``(problem, guess, result)`` of the latest solve (see
             :meth:`MpicPfController.last_solve`).
@@ -66,6 +69,9 @@ class _Memory:
     cycle: int = 0
     consecutive_failures: int = 0
     total_failures: int = 0
+    overruns: int = 0
+    monitor: MonitorState = MonitorState()
+    fault_cycles: int = 0
     stats: SolverStats = SolverStats()
     last_solve: tuple | None = None
 
@@ -89,12 +95,18 @@ class MpicPfController(LeafSystem):
         q_d(t) = q_d,k + (t - t_k) qdot_d,k
         s(t) = s_k + (t - t_k) sdot_k + (t - t_k)^2 / 2 sddot_k
 
-    Safety: when the solver fails, returns a non-finite or infeasible plan, or overruns its time
-    budget, the previous plan shifted by one period is applied instead; after
-    ``max_consecutive_failures`` such cycles in a row the controller holds position
-    (``qdot_d = 0``, ``sdot = 0``) and reports :attr:`SolverStatus.HOLD` until a solve succeeds
-    again. ``q_d`` is always clipped to the active MP's joint box and ``qdot_d`` to its velocity
-    bound, and no output is ever NaN.
+    Safety: when the solver fails (it raises any ``Exception``, or returns a non-finite or
+    infeasible plan) or overruns ``overrun_ms``, the previous plan shifted by one period is
+    applied instead; after ``max_consecutive_failures`` such cycles in a row the controller holds
+    position (``qdot_d = 0``, ``sdot = 0``) and reports :attr:`SolverStatus.HOLD` until a solve
+    succeeds again. A non-finite robot state or wrench estimate, or a stale estimate, is a fault
+    (:mod:`~mpic_drake.mpc.measurements`), never a number: the controller holds the last
+    commanded ``q_d`` with ``qdot_d = 0`` and the progress frozen, without solving, reports
+    :attr:`SolverStatus.FAULT` with the reason in ``SolverStats.fault``, and resumes (from a
+    cold start) once the measurements have been valid for ``resume_s``. Every solve is timed
+    against ``budget_ms`` (the period): ``SolverStats.overrun`` and ``overruns``. ``q_d`` is
+    always clipped to the active MP's joint box and ``qdot_d`` to its velocity bound, and no
+    output is ever NaN.
 
     The ``mp_window`` carries the sequencer's discrete events: on a new ``epoch`` with
     ``s_reset`` set, ``s`` jumps to ``s_reset`` (the plan's progress moves with it); a
@@ -115,7 +127,8 @@ class MpicPfController(LeafSystem):
     Args:
         kinematics: vectorised kinematics of the arm with the tool's TCP
             (``station.kinematics()``).
-        backend: solver backend, see :mod:`mpic_drake.mpc.backends`.
+        backend: solver backend, see :mod:`mpic_drake.mpc.backends`: a name, or a callable
+            ``model -> solver`` (a custom backend).
         config: OCP constants (N, T, PD gains, penalties).
         period: controller period (s).
         q_d0: initial ``q_d``; default: the measured ``q`` at initialisation.
@@ -123,6 +136,16 @@ class MpicPfController(LeafSystem):
         max_consecutive_failures: failed cycles in a row before holding position.
         overrun_ms: a solve slower than this counts as a failure (``None``: never; wall-clock
             overruns in a simulation depend on the machine's load, so this is off by default).
+        budget_ms: a solve slower than this is an overrun, counted and flagged in the
+            statistics (default: the period).
+        resume_s: after a measurement fault, how long the measurements must be valid before
+            the controller resumes (s).
+        stale_s: a wrench estimate bitwise unchanged this long while the arm is commanded to
+            move is stale (s; None: never), see
+            :class:`~mpic_drake.mpc.measurements.MeasurementMonitor`. Off by default: an ideal
+            estimator (the §4.3 model plant in free air) reads exactly 0 N while moving; the
+            closed loop on the station, whose estimate is live, sets it to
+            :data:`~mpic_drake.mpc.measurements.STALE_S`.
         fault_injector: ``callable(cycle) -> bool``; True makes that cycle's solve count as a
             failure (for tests of the safety logic).
         first_sqp_iterations: Gauss-Newton iterations of the first (cold) solve.
@@ -138,7 +161,9 @@ class MpicPfController(LeafSystem):
                  q_d0: np.ndarray | None = None, s0: float = 0.0,
                  max_consecutive_failures: int = 5, overrun_ms: float | None = None,
                  fault_injector: Callable[[int], bool] | None = None,
-                 first_sqp_iterations: int = 5, force_gain: float = 0.3, **backend_options):
+                 first_sqp_iterations: int = 5, force_gain: float = 0.3,
+                 budget_ms: float | None = None, resume_s: float = 0.03,
+                 stale_s: float | None = None, **backend_options):
         super().__init__()
         if not period > 0:
             raise ValueError(f"MpicPfController: period must be > 0, got {period}")
@@ -148,10 +173,15 @@ class MpicPfController(LeafSystem):
         self.cfg = config or OcpConfig()
         self.model = MpicModel(kinematics, self.cfg)
         self.solver = make_solver(backend, self.model, **backend_options)
-        self.backend = backend
+        self.backend = backend if isinstance(backend, str) else getattr(self.solver, "name",
+                                                                        "custom")
         self.period = float(period)
         self.max_consecutive_failures = int(max_consecutive_failures)
         self.overrun_ms = overrun_ms
+        self.budget_ms = 1e3 * self.period if budget_ms is None else float(budget_ms)
+        if not self.budget_ms > 0:
+            raise ValueError(f"MpicPfController: budget_ms must be > 0, got {self.budget_ms}")
+        self.monitor = MeasurementMonitor(resume_s=float(resume_s), stale_s=stale_s)
         self.fault_injector = fault_injector
         self.first_sqp_iterations = int(first_sqp_iterations)
         if not 0.0 < force_gain <= 1.0:
@@ -243,10 +273,20 @@ class MpicPfController(LeafSystem):
         limits = _MpLimits.at(window, s)
         sdot = float(np.clip(sdot, limits.sdot_min, limits.sdot_max))
         q_d = np.clip(q_d, limits.q_min, limits.q_max)
-        z_init = self._initial_state(context, q_d, s, sdot, plan)
+        x = np.asarray(self._state_port.Eval(context))
+        F = np.asarray(self._wrench_port.Eval(context))
+        moving = bool(np.max(np.abs(xd_old[_QDD])) > self.monitor.moving_speed)
+        mem.monitor, fault = self.monitor.check(mem.monitor, t, x, F, moving)
         mem.cycle += 1
-        plan, status, solve_ms, iterations, cost = self._plan(mem, plan, z_init, reference,
-                                                              window)
+        if fault:  # hold without solving; the next solve starts cold
+            plan, status, solve_ms, iterations, cost = None, SolverStatus.FAULT, 0.0, 0, np.nan
+            mem.fault_cycles += 1
+        else:
+            z_init = self._initial_state(x[:NQ], F, q_d, s, sdot, plan)
+            plan, status, solve_ms, iterations, cost = self._plan(mem, plan, z_init, reference,
+                                                                  window)
+        overrun = solve_ms > self.budget_ms
+        mem.overruns += overrun
         w0 = None if plan is None else plan.w[0]
         if w0 is None or not np.all(np.isfinite(w0)):
             w0 = np.zeros(NU)
@@ -264,7 +304,10 @@ class MpicPfController(LeafSystem):
         mem.stats = SolverStats(solve_time_ms=solve_ms, iterations=int(iterations),
                                 status=status, cost=float(cost),
                                 consecutive_failures=mem.consecutive_failures,
-                                total_failures=mem.total_failures, backend=self.backend)
+                                total_failures=mem.total_failures, backend=self.backend,
+                                overrun=bool(overrun), overruns=mem.overruns,
+                                budget_ms=self.budget_ms, fault=fault,
+                                fault_cycles=mem.fault_cycles)
         state.get_mutable_abstract_state(0).set_value(mem)
 
     @staticmethod
@@ -281,18 +324,12 @@ class MpicPfController(LeafSystem):
             mem.epoch = window.epoch
         return s
 
-    def _initial_state(self, context, q_d: np.ndarray, s: float, sdot: float,
-                       plan: Trajectory | None) -> np.ndarray:
-        """The OCP's initial state ``z = [q, q_d, F, s, sdot]`` from the measurements.
+    def _initial_state(self, q: np.ndarray, F: np.ndarray, q_d: np.ndarray, s: float,
+                       sdot: float, plan: Trajectory | None) -> np.ndarray:
+        """The OCP's initial state ``z = [q, q_d, F, s, sdot]`` from the (finite) measurements.
 
-        Non-finite measurements are replaced (``q`` by ``q_d``, ``F`` by 0); ``F`` passes the
-        observer ``F_pred + L (F_meas - F_pred)`` with the plan's prediction.
+        ``F`` passes the observer ``F_pred + L (F_meas - F_pred)`` with the plan's prediction.
         """
-        q = np.asarray(self._state_port.Eval(context))[:NQ]
-        F = np.asarray(self._wrench_port.Eval(context))
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(F))):
-            q = np.where(np.isfinite(q), q, q_d)
-            F = np.where(np.isfinite(F), F, 0.0)
         if plan is not None and self.force_gain < 1.0:
             F_pred = plan.z[0, IF]
             F = F_pred + self.force_gain * (F - F_pred)
@@ -345,7 +382,7 @@ class MpicPfController(LeafSystem):
                                             state=mem.solver_state)
             else:
                 res = self.solver.solve(problem, guess, state=mem.solver_state)  # copies guess
-        except (RuntimeError, ValueError, np.linalg.LinAlgError):
+        except Exception:  # any solver error is a failed solve (KeyboardInterrupt still stops)
             res = None
         solve_ms = 1e3 * (time.perf_counter() - t0)
         if res is not None:
