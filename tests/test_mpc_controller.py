@@ -6,11 +6,20 @@ import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import InitializeParams, Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
 from mpic_drake.dmp.tabulated import TabulatedPathReference
-from mpic_drake.messages import INF, MpWindow, SolverStatus
+from mpic_drake.messages import (
+    INF,
+    PORT_DESIRED_STATE,
+    PORT_ROBOT_STATE,
+    PORT_WRENCH_ESTIMATE,
+    MpWindow,
+    SolverStatus,
+)
+from mpic_drake.mpc.backends import make_solver
 from mpic_drake.mpc.controller import MpicPfController
+from mpic_drake.mpc.measurements import MeasurementMonitor, MonitorState
 from mpic_drake.mpc.model_plant import ModelPlant, PlaneContact, fixed_reference_loop
 from mpic_drake.mpc.problems import hybrid_mp, line_table, single_line, tcp_pose
 from mpic_drake.robot import panda_params as pp
@@ -372,3 +381,180 @@ def test_a_cloned_context_continues_like_its_original(bench_loop):
         np.testing.assert_allclose(b[0][:7], a[0][:7], atol=1e-4)  # q_d
         np.testing.assert_allclose(b[0][7:], a[0][7:], atol=1e-3)  # qdot_d, up to 0.2 rad/s
         np.testing.assert_allclose(b[1], a[1], atol=1e-3)  # s, sdot, sddot (~1 1/s^2)
+
+
+# -- measurement faults, solver errors, overruns ------------------------------------------------
+
+
+class _WrenchTap(LeafSystem):
+    """Passes the plant's wrench estimate through ``change(t, wrench)`` (a faulty sensor)."""
+
+    def __init__(self, change):
+        super().__init__()
+        self._change = change
+        self._in = self.DeclareVectorInputPort("wrench_in", 6)
+        self.DeclareVectorOutputPort(PORT_WRENCH_ESTIMATE, 6, self._calc)
+
+    def _calc(self, context, output):
+        w = np.array(self._in.Eval(context))
+        output.SetFromVector(self._change(context.get_time(), w))
+
+
+def _faulty_plant(kin, q0, change):
+    """The model plant with its wrench estimate through a :class:`_WrenchTap`, as one Diagram
+    with the ports a plant has."""
+    b = DiagramBuilder()
+    plant = b.AddNamedSystem("model", ModelPlant(kin, q0))
+    tap = b.AddNamedSystem("tap", _WrenchTap(change))
+    b.Connect(plant.GetOutputPort(PORT_WRENCH_ESTIMATE), tap.get_input_port())
+    b.ExportOutput(plant.GetOutputPort(PORT_ROBOT_STATE), PORT_ROBOT_STATE)
+    b.ExportOutput(tap.get_output_port(), PORT_WRENCH_ESTIMATE)
+    b.ExportInput(plant.GetInputPort(PORT_DESIRED_STATE), PORT_DESIRED_STATE)
+    return b.Build()
+
+
+def _live(t, w):
+    """A live estimate: the model's (0 N in free air) plus a small drift, new every cycle."""
+    return w + np.array([1e-3 * t, 0.0, 0.0, 0.0, 0.0, 0.0])
+
+
+def _fault_run(change, t_end=1.0, **options):
+    kin = PandaKinematics()
+    q0 = pp.Q_HOME
+    ref, win, _ = single_line(kin, q0, [0.0, 0.1, 0.0])
+    ctrl = MpicPfController(kin, **options)
+    sim, read = _closed_loop(_faulty_plant(kin, q0, change), ctrl, ref, win, ["robot_state"])
+    rows = []
+    for k in range(round(t_end / 0.01)):  # row k: after the update at k * 0.01 s
+        sim.AdvanceTo((k + 0.5) * 0.01)
+        rows.append(((k + 0.5) * 0.01, read()))
+    return rows
+
+
+def _fault_rows(rows):
+    return [k for k, (_, r) in enumerate(rows) if r["stats"].status == SolverStatus.FAULT]
+
+
+def test_a_nan_wrench_window_holds_never_commands_nan_and_resumes_after():
+    def nan_window(t, w):  # NaN in the updates at 0.30 ... 0.34 s
+        return np.full(6, np.nan) if 0.295 < t < 0.345 else _live(t, w)
+
+    rows = _fault_run(nan_window, resume_s=0.03)
+    desired = np.array([r["desired"] for _, r in rows])
+    progress = np.array([r["progress"] for _, r in rows])
+    assert np.all(np.isfinite(desired)) and np.all(np.isfinite(progress))
+    held = _fault_rows(rows)
+    # 5 NaN cycles, then 3 cycles (resume_s = 0.03) of valid estimates before resuming.
+    assert len(held) == 8 and held == list(range(held[0], held[0] + 8))
+    assert all(rows[k][1]["stats"].fault == "wrench estimate not finite" for k in held)
+    assert rows[-1][1]["stats"].fault_cycles == 8 and rows[-1][1]["stats"].fault == ""
+    a, b = held[0], held[-1]
+    # Holding: the last commanded q_d (no jump), zero qdot_d, the progress frozen.
+    assert np.max(np.abs(desired[a, :7] - desired[a - 1, :7])) < 0.01 * 0.5 + 1e-12
+    np.testing.assert_array_equal(desired[a:b + 1, 7:], 0.0)
+    assert np.ptp(desired[a:b + 1, :7], axis=0).max() == 0.0
+    assert np.ptp(progress[a:b + 1, 0]) == 0.0 and np.all(progress[a:b + 1, 1] == 0.0)
+    # Resumed: solving again, the arm moves on and reaches the end.
+    assert rows[b + 1][1]["stats"].status in (SolverStatus.SOLVED, SolverStatus.MAX_ITER)
+    assert progress[b + 5, 0] > progress[b, 0] and progress[-1, 0] > progress[b, 0] + 0.1
+    assert rows[-1][1]["stats"].total_failures == 0
+
+
+def test_a_stale_wrench_is_a_fault_until_it_changes():
+    frozen = np.array([0.5, -0.2, -3.0, 0.0, 0.0, 0.0])
+
+    def stuck_sensor(t, w):  # the same value from the update at 0.30 s on, live from 0.50 s
+        return frozen.copy() if 0.295 < t < 0.495 else _live(t, w)
+
+    rows = _fault_run(stuck_sensor, stale_s=0.05, resume_s=0.03)
+    held = _fault_rows(rows)
+    # Unchanged at 0.31 ... 0.35 s: stale at 0.35 s, held until 0.50 s + resume_s.
+    assert len(held) == 18 and held == list(range(held[0], held[0] + 18))
+    assert "stale" in rows[held[0]][1]["stats"].fault
+    desired = np.array([r["desired"] for _, r in rows])
+    np.testing.assert_array_equal(desired[held[1]:held[-1] + 1, 7:], 0.0)
+    assert rows[-1][1]["progress"][0] > rows[held[-1]][1]["progress"][0] + 0.1
+    # Off by default: the model plant's ideal estimate is exactly 0 N in free air.
+    rows = _fault_run(lambda t, w: w, t_end=0.5)
+    assert not _fault_rows(rows)
+
+
+def test_the_monitor_judges_staleness_only_while_the_arm_moves():
+    mon = MeasurementMonitor(resume_s=0.0, stale_s=0.05)
+    x, w = np.zeros(14), np.ones(6)
+    st, fault = MonitorState(), ""
+    for k in range(20):  # a still arm may read a constant estimate
+        st, fault = mon.check(st, 0.01 * k, x, w, moving=False)
+        assert fault == ""
+    faults = []
+    for k in range(20, 30):
+        st, fault = mon.check(st, 0.01 * k, x, w, moving=True)
+        faults.append(fault)
+    # Unchanged over 0.19 ... 0.24 s of motion (0.05 s): stale from the fifth moving cycle.
+    assert faults[:4] == [""] * 4 and all("stale" in f for f in faults[4:])
+    st, fault = mon.check(st, 0.30, x, w, moving=False)  # held: still stale
+    assert "stale" in fault
+    st, fault = mon.check(st, 0.31, x, 2 * w, moving=False)  # it changed: resumes (resume_s 0)
+    assert fault == ""
+    bad = x.copy()
+    bad[3] = np.inf
+    assert mon.check(st, 0.32, bad, w, moving=False)[1] == "robot state not finite"
+    assert MeasurementMonitor(stale_s=None).check(st, 9.0, x, 2 * w, moving=True)[1] == ""
+
+
+class _RaisingSolver:
+    """A custom backend: the rti solver, raising ``errors[call]`` on some calls."""
+
+    def __init__(self, model, errors):
+        self.inner = make_solver("rti", model)
+        self.name = "raising"
+        self.errors = errors
+        self.calls = 0
+
+    def solve(self, problem, guess, state=None):
+        self.calls += 1
+        if self.calls in self.errors:
+            raise self.errors[self.calls]
+        return self.inner.solve(problem, guess, state=state)
+
+
+class OddSolverError(Exception):
+    """An exception type no solver is known for."""
+
+
+def test_an_exception_of_any_type_in_the_solver_is_a_failed_solve():
+    import osqp
+
+    errors = {20: osqp.OSQPException("injected"), 21: ArithmeticError("injected"),
+              22: OddSolverError("injected"), 40: ZeroDivisionError("injected")}
+    errors.update({k: LookupError("injected") for k in range(60, 200)})
+    rows = _fault_run(_live, t_end=1.0, max_consecutive_failures=5,
+                      backend=lambda model: _RaisingSolver(model, errors))
+    status = [r["stats"].status for _, r in rows]
+    assert rows[0][1]["stats"].backend == "raising"
+    assert status[19:22] == [SolverStatus.FALLBACK] * 3 and status[39] == SolverStatus.FALLBACK
+    assert status[22] == SolverStatus.SOLVED
+    assert status[59:63] == [SolverStatus.FALLBACK] * 4
+    assert all(st == SolverStatus.HOLD for st in status[64:])
+    assert rows[-1][1]["stats"].total_failures == 4 + 41  # calls 60 ... 100 of 100
+    desired = np.array([r["desired"] for _, r in rows])
+    assert np.all(np.isfinite(desired))
+    np.testing.assert_array_equal(desired[65:, 7:], 0.0)
+
+
+def test_keyboard_interrupt_in_the_solver_still_stops_the_run():
+    with pytest.raises(KeyboardInterrupt):
+        _fault_run(_live, t_end=0.2,
+                   backend=lambda model: _RaisingSolver(model, {5: KeyboardInterrupt()}))
+
+
+def test_every_solve_is_timed_against_the_period():
+    kin = PandaKinematics()
+    assert MpicPfController(kin).budget_ms == 10.0
+    # A budget no solve can meet: every solve is an overrun, counted, and still applied.
+    rows = _fault_run(_live, t_end=0.2, budget_ms=1e-9)
+    stats = [r["stats"] for _, r in rows]
+    assert all(st.overrun and st.budget_ms == 1e-9 for st in stats)
+    assert [st.overruns for st in stats] == list(range(1, len(stats) + 1))
+    assert all(st.status in (SolverStatus.SOLVED, SolverStatus.MAX_ITER) for st in stats)
+    assert stats[-1].total_failures == 0
