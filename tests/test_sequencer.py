@@ -643,3 +643,13 @@ def test_a_nan_wrench_holds_the_task_and_fails_it_after_the_fault_timeout():
     rig = Rig(task)
     rig.run(0.02, s=0.3, wrench=PRESS, pose=np.full(7, np.nan))
     assert rig.status.fault == "TCP pose not finite" and rig.window.active == 0
+
+
+def test_a_negative_error_dwell_is_rejected_with_its_path():
+    task = skills.peg_in_hole_task()
+    err = next(e for mp in task.mps() for e in mp.conditions.errors
+               if e.kind == "force_exceeded")
+    assert err.dwell_s == 0.02  # the default: a reaction on the third sample over the limit
+    err.dwell_s = -1.0
+    with pytest.raises(ValueError, match=r"errors\[0\]\.dwell_s: must be >= 0.0 \(got -1.0\)"):
+        TaskSequencer(task)
