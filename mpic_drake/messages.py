@@ -355,6 +355,8 @@ class SolverStats:
         fault: why the controller holds on its measurements (status ``fault``), e.g.
             ``"wrench estimate not finite"``; "" when there is no fault.
         fault_cycles: cycles held on a measurement fault so far.
+        error: the exception the solver raised in the cycle (``"OSQPException: ..."``; a
+            failed solve), "" when none.
     """
 
     solve_time_ms: float = 0.0
@@ -369,6 +371,7 @@ class SolverStats:
     budget_ms: float = 0.0
     fault: str = ""
     fault_cycles: int = 0
+    error: str = ""
 
 
 class TaskState(str, enum.Enum):

@@ -534,6 +534,8 @@ def test_an_exception_of_any_type_in_the_solver_is_a_failed_solve():
     assert rows[0][1]["stats"].backend == "raising"
     assert status[19:22] == [SolverStatus.FALLBACK] * 3 and status[39] == SolverStatus.FALLBACK
     assert status[22] == SolverStatus.SOLVED
+    assert [rows[k][1]["stats"].error for k in (19, 20, 21, 22)] == [
+        "OSQPException: injected", "ArithmeticError: injected", "OddSolverError: injected", ""]
     assert status[59:63] == [SolverStatus.FALLBACK] * 4
     assert all(st == SolverStatus.HOLD for st in status[64:])
     assert rows[-1][1]["stats"].total_failures == 4 + 41  # calls 60 ... 100 of 100

@@ -58,6 +58,7 @@ class _Memory:
         consecutive_failures, total_failures: failed cycles in a row and in all.
         overruns: solves over the time budget.
         monitor: the measurement monitor's state; fault_cycles: cycles held on a fault.
+        solver_error: the exception the solver raised in the last cycle ("" if none).
         stats: the value of the ``solver_stats`` port.
         last_solve: ``(problem, guess, result)`` of the latest solve (see
             :meth:`MpicPfController.last_solve`).
@@ -72,6 +73,7 @@ class _Memory:
     overruns: int = 0
     monitor: MonitorState = MonitorState()
     fault_cycles: int = 0
+    solver_error: str = ""
     stats: SolverStats = SolverStats()
     last_solve: tuple | None = None
 
@@ -278,6 +280,7 @@ class MpicPfController(LeafSystem):
         moving = bool(np.max(np.abs(xd_old[_QDD])) > self.monitor.moving_speed)
         mem.monitor, fault = self.monitor.check(mem.monitor, t, x, F, moving)
         mem.cycle += 1
+        mem.solver_error = ""
         if fault:  # hold without solving; the next solve starts cold
             plan, status, solve_ms, iterations, cost = None, SolverStatus.FAULT, 0.0, 0, np.nan
             mem.fault_cycles += 1
@@ -307,7 +310,7 @@ class MpicPfController(LeafSystem):
                                 total_failures=mem.total_failures, backend=self.backend,
                                 overrun=bool(overrun), overruns=mem.overruns,
                                 budget_ms=self.budget_ms, fault=fault,
-                                fault_cycles=mem.fault_cycles)
+                                fault_cycles=mem.fault_cycles, error=mem.solver_error)
         state.get_mutable_abstract_state(0).set_value(mem)
 
     @staticmethod
@@ -382,8 +385,9 @@ class MpicPfController(LeafSystem):
                                             state=mem.solver_state)
             else:
                 res = self.solver.solve(problem, guess, state=mem.solver_state)  # copies guess
-        except Exception:  # any solver error is a failed solve (KeyboardInterrupt still stops)
+        except Exception as exc:  # any error is a failed solve (KeyboardInterrupt still stops)
             res = None
+            mem.solver_error = f"{type(exc).__name__}: {exc}"
         solve_ms = 1e3 * (time.perf_counter() - t0)
         if res is not None:
             mem.solver_state = res.state
