@@ -7,7 +7,9 @@ The Diagram wires every system of the product::
          ^   ^                              |   +--progress--> TaskSequencer |
          |   +-- wrench_estimate, tcp_pose -+---- robot_state, wrench -------+
 
-plus a ConstantValueSource of the goal offset and the run's recorders (:mod:`run_log`).
+plus a ConstantValueSource of the goal offset and the run's recorders (:mod:`run_log`). With
+wrench faults (:mod:`~mpic_drake.execution.faults`) a ``wrench_faults`` system sits between the
+station's ``wrench_estimate`` and all its consumers (the recorders too).
 :func:`build_closed_loop` builds it for a task and its DMPs on a station; :func:`simulate` runs it
 until the task has succeeded or failed (plus a settle time) or a time limit.
 """
@@ -28,6 +30,14 @@ from pydrake.systems.primitives import ConstantValueSource
 
 from mpic_drake.dmp import TaskDmps
 from mpic_drake.dmp.reference import DmpReference
+from mpic_drake.execution.faults import (
+    Fault,
+    FaultySolver,
+    WrenchFaults,
+    offset_board_pose,
+    solver_faults,
+    wrench_faults,
+)
 from mpic_drake.execution.planning import (
     complete_generated_mps,
     goal_offset_for,
@@ -76,6 +86,9 @@ class RunOptions:
         settle_time: simulated time after the task finished (s).
         progress_bar: print a progress bar on stderr.
         title: name of the run in plots and the report.
+        faults: faults to inject (:mod:`~mpic_drake.execution.faults`; parsed ``--fault``).
+        board_offset: (DX m, DY m, DYAW degrees) the workpiece moved in the simulated world
+            only: unlike ``goal_offset``, the controller and the task's goal are not told.
     """
 
     solver: str = "rti"
@@ -90,6 +103,8 @@ class RunOptions:
     settle_time: float = 0.3
     progress_bar: bool = True
     title: str = "task"
+    faults: tuple[Fault, ...] = ()
+    board_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass
@@ -98,7 +113,7 @@ class ClosedLoop:
 
     Attributes:
         diagram: the Diagram (subsystems ``station``, ``dmp_reference``, ``task_sequencer``,
-            ``mpic_pf``, ``goal`` and the recorders).
+            ``mpic_pf``, ``goal``, the recorders and, with wrench faults, ``wrench_faults``).
         station: the station (plant, PD, estimator) inside it.
         reference, sequencer, controller: the systems of docs/architecture.md §2.
         logger: the run's recorders; ``logger.log(context)`` is the :class:`RunLog`.
@@ -132,39 +147,63 @@ def _check(task: Task, dmps: TaskDmps, options: RunOptions) -> None:
 
 
 def _moved_station_config(config: StationConfig, options: RunOptions) -> StationConfig:
-    """A copy of ``config`` with the board moved by the goal offset and the run's seed."""
+    """A copy of ``config`` with the board moved by the goal offset (which the task's goal
+    follows) and the board offset (which it does not), and the run's seed."""
     config = copy.deepcopy(config)
     offset = np.asarray(options.goal_offset, dtype=float)
     config.board_pose.translation = (np.asarray(config.board_pose.translation)
                                      + offset).tolist()
+    if any(options.board_offset):
+        config.board_pose = offset_board_pose(config.board_pose, options.board_offset)
     config.random_seed = int(options.seed)
     return config
 
 
-def _connect(builder: DiagramBuilder, st, goal_source, reference, sequencer, controller) -> None:
-    """The wires of docs/architecture.md §2 between the station and the control systems."""
+def _connect(builder: DiagramBuilder, st, goal_source, reference, sequencer, controller,
+             wrench) -> None:
+    """The wires of docs/architecture.md §2 between the station and the control systems;
+    ``wrench`` is the wrench estimate's source (the station's, or the faults')."""
     c = builder.Connect
     c(goal_source.get_output_port(), reference.GetInputPort(PORT_GOAL))
     c(reference.GetOutputPort(PORT_PATH_REFERENCE), controller.GetInputPort(PORT_PATH_REFERENCE))
     c(reference.GetOutputPort(PORT_PATH_REFERENCE), sequencer.GetInputPort(PORT_PATH_REFERENCE))
     c(sequencer.GetOutputPort(PORT_MP_WINDOW), controller.GetInputPort(PORT_MP_WINDOW))
     c(st.GetOutputPort(PORT_ROBOT_STATE), controller.GetInputPort(PORT_ROBOT_STATE))
-    c(st.GetOutputPort(PORT_WRENCH_ESTIMATE), controller.GetInputPort(PORT_WRENCH_ESTIMATE))
+    c(wrench, controller.GetInputPort(PORT_WRENCH_ESTIMATE))
     c(controller.GetOutputPort(PORT_DESIRED_STATE), st.GetInputPort(PORT_DESIRED_STATE))
     c(controller.GetOutputPort(PORT_PROGRESS), sequencer.GetInputPort(PORT_PROGRESS))
-    c(st.GetOutputPort(PORT_WRENCH_ESTIMATE), sequencer.GetInputPort(PORT_WRENCH_ESTIMATE))
+    c(wrench, sequencer.GetInputPort(PORT_WRENCH_ESTIMATE))
     c(st.GetOutputPort(PORT_TCP_POSE), sequencer.GetInputPort(PORT_TCP_POSE))
 
 
-def _add_logger(builder: DiagramBuilder, st, sequencer, controller) -> RunLogger:
-    """The run's recorders, sampling at the MPC's period."""
+def _add_logger(builder: DiagramBuilder, st, sequencer, controller, wrench) -> RunLogger:
+    """The run's recorders, sampling at the MPC's period; the wrench logged is ``wrench``,
+    what the controller saw (with the faults, if any)."""
     vectors = {name: st.GetOutputPort(name) for name in (
-        PORT_ROBOT_STATE, PORT_TCP_POSE, PORT_ELBOW_POSITION, PORT_WRENCH_ESTIMATE,
-        "insertion_depth")}
+        PORT_ROBOT_STATE, PORT_TCP_POSE, PORT_ELBOW_POSITION, "insertion_depth")}
+    vectors[PORT_WRENCH_ESTIMATE] = wrench
     vectors[PORT_PROGRESS] = controller.GetOutputPort(PORT_PROGRESS)
     return RunLogger(builder, controller.period, vectors,
                      solver_stats=controller.GetOutputPort(PORT_SOLVER_STATS),
                      task_status=sequencer.GetOutputPort(PORT_TASK_STATUS))
+
+
+def _add_faults(builder: DiagramBuilder, st, controller: MpicPfController,
+                options: RunOptions):
+    """Adds the run's faults: ``wrench_faults`` (a :class:`WrenchFaults` on the station's
+    estimate, driven by the controller's progress) and the controller's solver wrapped in a
+    :class:`FaultySolver` seeded from the run's seed. Returns the wrench estimate's source."""
+    if solver_faults(options.faults):
+        controller.solver = FaultySolver(controller.solver, solver_faults(options.faults),
+                                         seed=options.seed)
+    if not wrench_faults(options.faults):
+        return st.GetOutputPort(PORT_WRENCH_ESTIMATE)
+    faults = builder.AddNamedSystem("wrench_faults", WrenchFaults(options.faults,
+                                                                  controller.period))
+    builder.Connect(st.GetOutputPort(PORT_WRENCH_ESTIMATE),
+                    faults.GetInputPort(PORT_WRENCH_ESTIMATE))
+    builder.Connect(controller.GetOutputPort(PORT_PROGRESS), faults.GetInputPort(PORT_PROGRESS))
+    return faults.GetOutputPort(PORT_WRENCH_ESTIMATE)
 
 
 def build_closed_loop(task: Task, dmps: TaskDmps, station_config: StationConfig,
@@ -174,8 +213,9 @@ def build_closed_loop(task: Task, dmps: TaskDmps, station_config: StationConfig,
     Args:
         task: the task (its MP spans must match ``dmps.boundaries``).
         dmps: the DMPs of every MP (generated MPs are planned here).
-        station_config: the station; its board is moved by ``options.goal_offset``.
-        options: run options (solver, goal offset, elbow bound).
+        station_config: the station; its board is moved by ``options.goal_offset`` and
+            ``options.board_offset``.
+        options: run options (solver, goal offset, elbow bound, faults, board offset).
         meshcat: a Meshcat to draw into (None: none unless the station config asks).
 
     Returns:
@@ -201,8 +241,9 @@ def build_closed_loop(task: Task, dmps: TaskDmps, station_config: StationConfig,
     controller = builder.AddNamedSystem(
         "mpic_pf", MpicPfController(station.kinematics(), backend=options.solver, q_d0=q0))
     goal_source = builder.AddNamedSystem("goal", ConstantValueSource(AbstractValue.Make(goal)))
-    _connect(builder, st, goal_source, reference, sequencer, controller)
-    logger = _add_logger(builder, st, sequencer, controller)
+    wrench = _add_faults(builder, st, controller, options)
+    _connect(builder, st, goal_source, reference, sequencer, controller, wrench)
+    logger = _add_logger(builder, st, sequencer, controller, wrench)
     diagram = builder.Build()
     diagram.set_name("mpic_drake_execution")
     return ClosedLoop(diagram=diagram, station=station, reference=reference,
