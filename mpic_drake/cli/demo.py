@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from mpic_drake.cli.arguments import fail
-from mpic_drake.cli.run import add_run_arguments, options_from_args
+from mpic_drake.cli.run import add_run_arguments, options_from_args, print_perturbations
 from mpic_drake.execution.showcases import SHOWCASES
 
 STATION_HELP = "the station alone: hold a pose pressing on the board"
@@ -65,6 +65,7 @@ def _run_showcase(args) -> int:
     except (ValueError, FileNotFoundError) as e:
         return fail(f"demo {args.name}", f"error: {e}")
     print_summary(report)
+    print_perturbations(report)
     for what, path in (("report", options.report), ("plots", options.plots_dir),
                        ("recording", options.html)):
         if path is not None:

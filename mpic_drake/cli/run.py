@@ -10,11 +10,37 @@ Exit status: 0 when the run succeeded, 1 when it did not, 2 on bad input.
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from mpic_drake.cli.arguments import LazyChoices, fail
 
 SOLVERS = LazyChoices("mpic_drake.mpc.backends", "BACKENDS")
+
+FAULT_HELP = ("inject a fault (repeatable): ft-nan:S:DURATION, ft-spike:S:NEWTONS, "
+              "ft-stale:S:DURATION (from the progress S on; DURATION s), solver-error:RATE, "
+              "solver-delay:RATE:MS (per solve, seeded by --seed)")
+
+
+def fault_argument(text: str):
+    """argparse's ``type`` of ``--fault``: the parsed fault, or a clear error (exit 2)."""
+    from mpic_drake.execution.faults import parse_fault
+
+    try:
+        return parse_fault(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def finite_float(text: str) -> float:
+    """argparse's ``type`` of a finite number."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: '{text}'") from None
+    if not math.isfinite(x):
+        raise argparse.ArgumentTypeError(f"not a finite number: '{text}'")
+    return x
 
 
 def add_run_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,6 +59,12 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
                         help="random seed (sensor noise; the simulated worker in demo)")
     parser.add_argument("--max-time", type=float, default=None, help="simulated time limit (s)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--fault", action="append", type=fault_argument, default=[],
+                        metavar="KIND:ARGS", help=FAULT_HELP)
+    parser.add_argument("--board-offset", nargs=3, type=finite_float, default=(0.0, 0.0, 0.0),
+                        metavar=("DX", "DY", "DYAW"),
+                        help="move the workpiece in the simulated world only (m, m, degrees): "
+                             "the controller and the task are not told")
 
 
 def options_from_args(args, title: str):
@@ -43,7 +75,24 @@ def options_from_args(args, title: str):
                       elbow_z_max=args.elbow_z_max, meshcat=args.meshcat, html=args.html,
                       plots_dir=args.plots, report=args.report, seed=args.seed,
                       max_sim_time=args.max_time, progress_bar=not args.no_progress,
-                      title=title)
+                      title=title, faults=tuple(args.fault),
+                      board_offset=tuple(args.board_offset))
+
+
+def print_perturbations(report: dict) -> None:
+    """A line of the faults and the board offset the run had, if any."""
+    faults = report.get("faults") or []
+    b = report.get("board_offset") or {}
+    parts = [f"faults {', '.join(faults)}"] if faults else []
+    if any(b.values()):
+        parts.append(f"board offset {1e3 * b['dx_m']:g} mm, {1e3 * b['dy_m']:g} mm, "
+                     f"{b['dyaw_deg']:g} deg (controller not told)")
+    for key, what in (("injected_solver_errors", "solver errors"),
+                      ("injected_solver_delays", "solver delays")):
+        if key in report:
+            parts.append(f"{report[key]} injected {what}")
+    if parts:
+        print(f"  perturbed: {'; '.join(parts)}")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -66,4 +115,5 @@ def run(args) -> int:
     except (ValueError, FileNotFoundError) as e:
         return fail("run", f"error: {e}")
     print_summary(report)
+    print_perturbations(report)
     return 0 if report["success"] else 1

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mpic_drake.execution.faults import perturbations_report
 from mpic_drake.execution.run_log import RunLog, percentile_summary
 from mpic_drake.messages import MpWindow, PathReference, TaskState
 from mpic_drake.task.to_spec import to_window
@@ -165,6 +166,7 @@ def make_report(loop, log: RunLog, timing: dict, options, run_name: str,
         else run_elbow_max,
         "elbow_z_max_run_m": run_elbow_max,
         "elbow_z_limit_m": None if options.elbow_z_max is None else float(options.elbow_z_max),
+        **perturbations_report(options, getattr(loop.controller, "solver", None)),  # issue 12
     }
 
 
