@@ -203,6 +203,11 @@ def test_solver_delay_sleeps_at_its_rate_and_the_sqp_entry_draws_too(monkeypatch
     assert set(sleeps) == {0.05}
     assert solver.name == "counting"  # other attributes are the wrapped solver's
     assert not hasattr(FaultySolver(object(), []), "sqp")
+    sleeps.clear()
+    both = FaultySolver(_CountingSolver(), [parse_fault("solver-delay:1:5"),
+                                            parse_fault("solver-delay:1:7")])
+    both.solve(None, None)
+    assert sleeps == [0.005, 0.007]  # repeated delay faults each sleep
 
 
 # In the closed loop ----------------------------------------------------------------------------

@@ -153,9 +153,10 @@ class FaultySolver:
     """The controller's solver with the ``solver-error`` and ``solver-delay`` faults.
 
     Each solve (``solve``, or ``sqp.solve`` for the first, cold one when the wrapped solver has
-    an ``sqp``) draws two uniforms from the wrapper's generator: with probability
-    ``delay_rate`` it sleeps ``delay_ms`` first, with probability ``error_rate`` it raises
-    :class:`InjectedSolverError` instead of solving. The generator is seeded from ``seed``
+    an ``sqp``) draws uniforms from the wrapper's generator: for each ``solver-delay`` fault,
+    with probability RATE it sleeps MS ms first; then with probability ``error_rate`` (the
+    ``solver-error`` faults' rates added, at most 1) it raises :class:`InjectedSolverError`
+    instead of solving. The generator is seeded from ``seed``
     (independently of the sensor noise); a closed loop builds its own wrapper, so each run
     draws the same stream (:meth:`reset` starts it again). Other attributes are the wrapped
     solver's.
@@ -171,10 +172,8 @@ class FaultySolver:
     def __init__(self, inner, faults: Sequence[Fault], seed: int = 0):
         self._inner = inner
         self.error_rate = sum(f.value("RATE") for f in faults if f.kind == "solver-error")
-        self.delay_rate, self.delay_ms = 0.0, 0.0
-        for f in faults:
-            if f.kind == "solver-delay":
-                self.delay_rate, self.delay_ms = f.value("RATE"), f.value("MS")
+        self.delays_ms = [(f.value("RATE"), f.value("MS")) for f in faults
+                          if f.kind == "solver-delay"]
         self.error_rate = min(self.error_rate, 1.0)
         self._seed = int(seed)
         self.reset()
@@ -190,12 +189,13 @@ class FaultySolver:
 
     def inject(self) -> None:
         """One solve's draw: maybe sleep, maybe raise :class:`InjectedSolverError`."""
-        u_delay, u_error = self._rng.random(2)
+        u = self._rng.random(1 + len(self.delays_ms))
         self.calls += 1
-        if u_delay < self.delay_rate:
-            self.delays += 1
-            time.sleep(1e-3 * self.delay_ms)
-        if u_error < self.error_rate:
+        for (rate, ms), u_delay in zip(self.delays_ms, u[1:], strict=True):
+            if u_delay < rate:
+                self.delays += 1
+                time.sleep(1e-3 * ms)
+        if u[0] < self.error_rate:
             self.errors += 1
             raise InjectedSolverError(f"injected solver error (solve {self.calls}, "
                                       f"rate {self.error_rate:g})")
