@@ -10,21 +10,27 @@ import numpy as np
 import pytest
 
 from mpic_drake.cli.main import main
+from mpic_drake.robot.kinematics import PandaKinematics
 from mpic_drake.teaching import session
 from mpic_drake.teaching.csv_log import save_csv
+from mpic_drake.teaching.import_checks import pose_vectors, tool_in_flange
 from mpic_drake.teaching.recording import Demonstration, load, load_npz, save_npz
 
 TASKS = Path(str(resources.files("mpic_drake.task.tasks")))
 SNAP_TASK = TASKS / "snap_ethernet.yaml"
 
 
+def fk_poses(q, tool: str) -> np.ndarray:
+    """(K, 7) TCP poses FK(q) of ``tool``."""
+    return pose_vectors(PandaKinematics(tool_in_flange(tool)).tcp_pose(q))
+
+
 def synthetic_demo(with_segments: bool = True) -> Demonstration:
-    """A 4 s demonstration: a min-jerk descent, then pressing with a ramped force from 2 s."""
+    """A 4 s demonstration: a min-jerk joint move, then pressing with a ramped force from 2 s;
+    its TCP pose is FK(q) of the RJ45 plug's TCP (train checks it)."""
     t = np.arange(0.0, 4.0, 0.005)
     tau = np.clip(t / 2.0, 0.0, 1.0)
     blend = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
-    p = np.column_stack([0.6 + 0.01 * blend, 0.09 * blend, 0.1 - 0.06 * blend])
-    quat = np.tile([0.0, 1.0, 0.0, 0.0], (len(t), 1))
     wrench = np.zeros((len(t), 6))
     wrench[:, 2] = -np.clip(t - 2.0, 0.0, None) * 8.0
     q = np.outer(blend, np.linspace(0.1, 0.4, 7)) + np.array([0, 0.3, 0, -2.0, 0, 2.3, 0.8])
@@ -33,7 +39,7 @@ def synthetic_demo(with_segments: bool = True) -> Demonstration:
         meta["segments"] = [{"name": "approach", "t_start": 0.0, "t_end": 2.0},
                             {"name": "insert", "t_start": 2.0, "t_end": float(t[-1])}]
     return Demonstration(t=t, q=q, v=np.gradient(q, t, axis=0),
-                         tcp_pose=np.column_stack([p, quat]), wrench=wrench, metadata=meta)
+                         tcp_pose=fk_poses(q, "rj45"), wrench=wrench, metadata=meta)
 
 
 def test_teach_writes_npz_or_csv_and_a_plot(tmp_path, monkeypatch, capsys):

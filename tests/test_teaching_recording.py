@@ -115,19 +115,19 @@ def test_nan_non_monotonic_and_non_unit_quaternion_are_rejected(tmp_path):
     demo = make_demo()
     v = demo.v.copy()
     v[7, 3] = np.nan
-    with pytest.raises(DemonstrationError, match=r"'v' has a non-finite value .* sample 7, "
-                                                 r"column 3"):
+    # Rows from 1 (sample 7 is row 8), columns by their CSV names, plain numbers.
+    with pytest.raises(DemonstrationError, match=re.escape(
+            "field 'v' (column v4) has a non-finite value (nan) at row 8")):
         load_npz(write_npz(tmp_path / "nan.npz", v=v))
     t = demo.t.copy()
     t[10] = t[9]
-    # Array indices from 0, plain numbers (no numpy reprs).
     with pytest.raises(DemonstrationError, match=re.escape(
-            f"field 't' must increase strictly; t[10] = {float(t[10])!r} follows "
-            f"t[9] = {float(t[9])!r}")):
+            f"field 't' must increase strictly; row 11 has {float(t[10])!r} after "
+            f"{float(t[9])!r} in row 10")):
         load_npz(write_npz(tmp_path / "time.npz", t=t))
     pose = demo.tcp_pose.copy()
     pose[4, 3:] *= 1.1
-    with pytest.raises(DemonstrationError, match=r"unit quaternion; sample 4 has norm 1.1"):
+    with pytest.raises(DemonstrationError, match=r"unit quaternion; row 5 has norm 1.1"):
         load_npz(write_npz(tmp_path / "quat.npz", tcp_pose=pose))
 
 

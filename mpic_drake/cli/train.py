@@ -11,12 +11,17 @@ Cuts the demonstration (``.npz`` or ``.csv``) into the segments that the task's 
 Segments: ``--spans`` (seconds), ``--fractions`` (of the duration), ``--auto`` (contact onset/loss
 and force peaks), else those recorded with a simulated demonstration (:mod:`mpic_drake.training`).
 
+Before training, the demonstration's meaning is checked (:mod:`mpic_drake.teaching.import_checks`):
+a TCP pose that does not match FK(q) of the recording's tool is bad input, a wrench whose sign
+contradicts the contact is a warning on stderr.
+
 Exit status: 0 on success, 2 on bad input (the message names the file and field).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from mpic_drake.cli.arguments import fail
@@ -77,6 +82,17 @@ def _load_demonstration(path: Path, wrench_sign: float):
         raise _BadInput(str(e)) from None
 
 
+def _check_demonstration(path: Path, demo) -> list[str]:
+    """What the demonstration means (pose against FK(q), wrench sign): warnings, or bad input."""
+    from mpic_drake.teaching.import_checks import check_recording
+    from mpic_drake.teaching.recording import DemonstrationError
+
+    try:
+        return check_recording(demo, source=str(path))
+    except DemonstrationError as e:
+        raise _BadInput(str(e)) from None
+
+
 def _load_task(path: Path):
     """The task and the number of demonstration segments it uses."""
     from mpic_drake.task.load import TaskFileError, load_task
@@ -126,6 +142,8 @@ def run(args) -> int:
 
     try:
         demo = _load_demonstration(args.demo, args.wrench_sign)
+        for warning in _check_demonstration(args.demo, demo):
+            print(f"mpic-drake train: {warning}", file=sys.stderr)
         task, n_segments = _load_task(args.task)
         segments, how, dmps = _train(args, demo, task, n_segments)
     except _BadInput as e:

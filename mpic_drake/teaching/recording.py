@@ -36,6 +36,11 @@ DEFAULT_UNITS = {"t": "s", "q": "rad", "v": "rad/s", "tcp_pose": "m, unit quater
 
 # name -> number of columns of each required field (in file order).
 _FIELDS = {"q": NQ, "v": NQ, "tcp_pose": 7, "wrench": 6}
+# name -> the CSV names of its columns (csv_log.CSV_COLUMNS), for the messages.
+_COLUMN_NAMES = {"t": ["t"], "q": [f"q{i}" for i in range(1, NQ + 1)],
+                 "v": [f"v{i}" for i in range(1, NQ + 1)],
+                 "tcp_pose": ["x", "y", "z", "qw", "qx", "qy", "qz"],
+                 "wrench": ["fx", "fy", "fz", "mx", "my", "mz"]}
 
 #: Tolerance on ``| ||quat|| - 1 |`` accepted by the readers (CSV logs print few digits).
 QUAT_NORM_TOL = 1e-3
@@ -44,9 +49,9 @@ QUAT_NORM_TOL = 1e-3
 class DemonstrationError(ValueError):
     """A demonstration (file or arrays) is malformed; the message names the field and file.
 
-    Samples of arrays (``.npz``) are named by their index from 0 (``t[10]``, ``sample 7``), the
-    data rows of a CSV file by their number from 1 (``row 4``), lines of a file by their line
-    number.
+    Samples are named by their row, counted from 1 (the data row of a CSV file, the sample
+    index + 1 of an ``.npz`` array: ``row 4``), columns by their CSV name (``v4``), lines of a
+    file by their line number; numbers are written plainly (``0.05``, not ``np.float64(0.05)``).
     """
 
 
@@ -137,7 +142,7 @@ def validate_arrays(arrays: dict, channels: dict, source: str) -> tuple[dict, di
         DemonstrationError: naming the field and the sample.
     """
     out = {}
-    t = np.array(arrays["t"], dtype=float)
+    t = _as_float(arrays["t"], "t", source)
     if t.ndim != 1:
         raise DemonstrationError(f"{source}: field 't' must have shape (K,), got {t.shape}")
     k = len(t)
@@ -145,7 +150,7 @@ def validate_arrays(arrays: dict, channels: dict, source: str) -> tuple[dict, di
         raise DemonstrationError(f"{source}: field 't' holds {k} samples, need at least 2")
     out["t"] = t
     for name, n in _FIELDS.items():
-        a = np.array(arrays[name], dtype=float)
+        a = _as_float(arrays[name], name, source)
         if a.shape != (k, n):
             raise DemonstrationError(
                 f"{source}: field '{name}' must have shape ({k}, {n}), got {a.shape}")
@@ -154,26 +159,26 @@ def validate_arrays(arrays: dict, channels: dict, source: str) -> tuple[dict, di
         bad = ~np.isfinite(a)
         if bad.any():
             row = int(np.argwhere(bad)[0][0])
-            col = "" if a.ndim == 1 else f", column {int(np.argwhere(bad)[0][1])}"
+            col = "" if a.ndim == 1 else f" (column {_COLUMN_NAMES[name][np.argwhere(bad)[0][1]]})"
             raise DemonstrationError(
-                f"{source}: field '{name}' has a non-finite value ({a[bad][0]}) at sample "
-                f"{row}{col}")
+                f"{source}: field '{name}'{col} has a non-finite value ({float(a[bad][0])}) at "
+                f"row {row + 1}")
     dt = np.diff(t)
     if np.any(dt <= 0):
         i = int(np.argmax(dt <= 0))
         raise DemonstrationError(
-            f"{source}: field 't' must increase strictly; t[{i + 1}] = {float(t[i + 1])!r} "
-            f"follows t[{i}] = {float(t[i])!r}")
+            f"{source}: field 't' must increase strictly; row {i + 2} has {float(t[i + 1])!r} "
+            f"after {float(t[i])!r} in row {i + 1}")
     norms = np.linalg.norm(out["tcp_pose"][:, 3:], axis=1)
     err = np.abs(norms - 1.0)
     if np.any(err > QUAT_NORM_TOL):
         i = int(np.argmax(err))
         raise DemonstrationError(
             f"{source}: field 'tcp_pose' columns qw, qx, qy, qz must be a unit quaternion; "
-            f"sample {i} has norm {norms[i]:.6g}")
+            f"row {i + 1} has norm {float(norms[i]):.6g}")
     ch_out = {}
     for name, a in dict(channels).items():
-        a = np.array(a, dtype=float)
+        a = _as_float(a, f"channel_{name}", source)
         if a.ndim < 1 or a.shape[0] != k:
             raise DemonstrationError(
                 f"{source}: channel '{name}' must have {k} rows (one per sample), got shape "
@@ -182,6 +187,16 @@ def validate_arrays(arrays: dict, channels: dict, source: str) -> tuple[dict, di
             raise DemonstrationError(f"{source}: channel '{name}' has non-finite values")
         ch_out[str(name)] = a
     return out, ch_out
+
+
+def _as_float(a, name: str, source: str) -> np.ndarray:
+    """A float copy of field ``name``; a non-numeric array is a :class:`DemonstrationError`."""
+    try:
+        return np.array(a, dtype=float)
+    except (TypeError, ValueError):
+        dtype = getattr(a, "dtype", type(a).__name__)
+        raise DemonstrationError(f"{source}: field '{name}' is not numeric (dtype {dtype})") \
+            from None
 
 
 # ------------------------------------------------------------------------------------------------
@@ -250,7 +265,7 @@ def load_npz(path) -> Demonstration:
         if missing:
             raise DemonstrationError(f"{path}: missing field(s) {', '.join(missing)}")
         try:
-            meta = json.loads(str(data["metadata"]))
+            meta = json.loads(str(_npz_array(data, "metadata", path)))
         except json.JSONDecodeError as e:
             raise DemonstrationError(f"{path}: field 'metadata' is not JSON ({e})") from e
         if not isinstance(meta, dict):
@@ -261,10 +276,23 @@ def load_npz(path) -> Demonstration:
         missing_meta = [k for k in REQUIRED_METADATA if k not in meta]
         if missing_meta:
             raise DemonstrationError(f"{path}: metadata lacks {', '.join(missing_meta)}")
-        arrays = {k: data[k] for k in ("t", *_FIELDS)}
-        channels = {k[len("channel_"):]: data[k] for k in data.files if k.startswith("channel_")}
+        arrays = {k: _npz_array(data, k, path) for k in ("t", *_FIELDS)}
+        channels = {k[len("channel_"):]: _npz_array(data, k, path) for k in data.files
+                    if k.startswith("channel_")}
     checked, ch = validate_arrays(arrays, channels, source=str(path))
     return Demonstration(metadata=meta, channels=ch, **checked)
+
+
+def _npz_array(data, key: str, path: Path) -> np.ndarray:
+    """``data[key]``; an array of Python objects (read only with pickle) is a one-line error."""
+    try:
+        return data[key]
+    except ValueError:  # numpy: "Object arrays cannot be loaded when allow_pickle=False"
+        fix = ("JSON text (numpy.array(json.dumps(metadata)))" if key == "metadata"
+               else "a plain numeric array (numpy.asarray(x, dtype=float))")
+        raise DemonstrationError(f"{path}: field '{key}' is an array of Python objects (dtype "
+                                 f"object), which is not read (no pickle); save it as {fix}") \
+            from None
 
 
 def load(path, **csv_options) -> Demonstration:
