@@ -135,3 +135,30 @@ def test_train_fails_clearly_on_bad_input(tmp_path, capsys):
     assert main(["train", str(demo_path), "--task", str(SNAP_TASK), "--out", out,
                            "--spans", "0:x"]) == 2
     assert "--spans '0:x'" in capsys.readouterr().err
+
+
+def test_train_rejects_a_flange_pose_log_and_warns_on_a_flipped_wrench(tmp_path, capsys):
+    demo = synthetic_demo(with_segments=False)
+    out = str(tmp_path / "o")
+    flange = Demonstration(demo.t, demo.q, demo.v, fk_poses_of_flange(demo.q), demo.wrench,
+                           demo.metadata)
+    path = save_csv(flange, tmp_path / "flange.csv")
+    assert main(["train", str(path), "--task", str(SNAP_TASK), "--out", out, "--auto"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"mpic-drake train: {path}: tcp_pose does not match FK(q) of the TCP "
+                          "of tool 'rj45': 154.7 mm at row ")
+    assert "did you log the flange instead of the TCP? use tcp_from_flange(poses, 'rj45')" in err
+    assert not (tmp_path / "o").exists()
+    # The wrench acting on the robot: trained, with a warning naming the option that fixes it.
+    path = save_csv(demo, tmp_path / "demo.csv")
+    assert main(["train", str(path), "--task", str(SNAP_TASK), "--out", out, "--auto",
+                 "--wrench-sign", "-1"]) == 0
+    err = capsys.readouterr().err
+    assert err.startswith(f"mpic-drake train: {path}: warning: f_z is positive")
+    assert "--wrench-sign -1" in err
+    assert main(["train", str(path), "--task", str(SNAP_TASK), "--out", out, "--auto"]) == 0
+    assert "warning" not in capsys.readouterr().err
+
+
+def fk_poses_of_flange(q) -> np.ndarray:
+    return pose_vectors(PandaKinematics().tcp_pose(q))

@@ -211,13 +211,14 @@ def _frames(tool: str | None) -> list[tuple[str, np.ndarray, str]]:
 
 
 def _match(X_WF, X_FL, readings, position_tol, angle_tol):
-    """The first reading ``(name, X)`` within tolerance of ``FK(q) X_FL``: (name, mm, deg)."""
+    """The closest reading ``(name, X)`` within tolerance of ``FK(q) X_FL``: (name, mm, deg)."""
     X_fk = X_WF @ X_FL
+    hits = []
     for name, X in readings:
         dp, da = _pose_errors(X_fk, X)
         if dp.max() <= position_tol and da.max() <= angle_tol:
-            return name, 1e3 * float(dp.max()), float(np.degrees(da.max()))
-    return None
+            hits.append((name, 1e3 * float(dp.max()), float(np.degrees(da.max()))))
+    return min(hits, key=lambda h: (h[1], h[2])) if hits else None
 
 
 def check_pose_against_fk(demo: Demonstration, tool: str | None, source: str,
@@ -238,10 +239,12 @@ def check_pose_against_fk(demo: Demonstration, tool: str | None, source: str,
     readings = [("", pose_matrices(demo.tcp_pose)),
                 ("as (x, y, z, w)", pose_matrices(swap_quaternion_order(demo.tcp_pose)))]
     if tool is None:
-        for other in _tools():
-            if _match(X_WF, tool_in_flange(other), readings[:1], position_tol, angle_tol):
-                return [f"{source}: warning: metadata names no 'tool'; tcp_pose matches FK(q) "
-                        f"of the TCP of tool '{other}' (give it as metadata 'tool')"]
+        hits = [(hit[1], other) for other in _tools()
+                if (hit := _match(X_WF, tool_in_flange(other), readings[:1], position_tol,
+                                  angle_tol))]
+        if hits:
+            return [f"{source}: warning: metadata names no 'tool'; tcp_pose matches FK(q) of "
+                    f"the TCP of tool '{min(hits)[1]}' (give it as metadata 'tool')"]
         what = "any tool's TCP (metadata names no 'tool')"
     else:
         dp, da = _pose_errors(X_WF @ tool_in_flange(tool), readings[0][1])
@@ -271,12 +274,13 @@ def _diagnosis(demo, X_WF, tool, readings, position_tol, angle_tol) -> str:
         if hit:
             return (f"the quaternions match FK when read as (x, y, z, w) (to {hit[1]:.1f} mm, "
                     f"{hit[2]:.1f} deg): reorder the columns to (qw, qx, qy, qz)")
-    for name, X_FL, advice in _frames(tool):
-        hit = _match(X_WF, X_FL, readings, position_tol, angle_tol)
-        if hit:
-            order = (" with its quaternions read as (x, y, z, w) (reorder the columns to "
-                     "(qw, qx, qy, qz))" if hit[0] else "")
-            return f"the pose matches {name}{order} to {hit[1]:.1f} mm, {hit[2]:.1f} deg: {advice}"
+    hits = [(hit, name, advice) for name, X_FL, advice in _frames(tool)
+            if (hit := _match(X_WF, X_FL, readings, position_tol, angle_tol))]
+    if hits:
+        hit, name, advice = min(hits, key=lambda h: (h[0][1], h[0][2]))
+        order = (" with its quaternions read as (x, y, z, w) (reorder the columns to "
+                 "(qw, qx, qy, qz))" if hit[0] else "")
+        return f"the pose matches {name}{order} to {hit[1]:.1f} mm, {hit[2]:.1f} deg: {advice}"
     X_T = X_WF @ tool_in_flange(tool or _tools()[0])
     offset = readings[0][1][:, :3, 3] - X_T[:, :3, 3]
     _, da = _pose_errors(X_T, readings[0][1])
