@@ -252,7 +252,7 @@ def check_pose_against_fk(demo: Demonstration, tool: str | None, source: str,
             return []
         what = f"the TCP of tool '{tool}': {_mismatch(dp, da, position_tol, angle_tol)}"
     raise DemonstrationError(f"{source}: tcp_pose does not match FK(q) of {what}; "
-                             f"{_diagnosis(demo, X_WF, tool, readings, position_tol, angle_tol)}")
+                             f"{_diagnosis(X_WF, tool, readings, position_tol, angle_tol)}")
 
 
 def _mismatch(dp, da, position_tol, angle_tol) -> str:
@@ -267,7 +267,7 @@ def _mismatch(dp, da, position_tol, angle_tol) -> str:
             f"{float(np.degrees(angle_tol)):.1f} deg)")
 
 
-def _diagnosis(demo, X_WF, tool, readings, position_tol, angle_tol) -> str:
+def _diagnosis(X_WF, tool, readings, position_tol, angle_tol) -> str:
     """What the recorded pose matches instead: a quaternion order, a frame, or neither."""
     if tool is not None:
         hit = _match(X_WF, tool_in_flange(tool), readings[1:], position_tol, angle_tol)
