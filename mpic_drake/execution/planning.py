@@ -17,14 +17,22 @@ Generated MPs (``segment: null`` in the task file) get their DMPs here, for this
 from __future__ import annotations
 
 import copy
+from dataclasses import dataclass
 
 import numpy as np
 
 from mpic_drake.dmp import Dmp, MpDmps, PoseDmp, QuaternionDmp, TaskDmps
 from mpic_drake.dmp.reference import DmpReference
 from mpic_drake.messages import GoalOffset
-from mpic_drake.robot.ik import elbow_down_ik, solve_tcp_ik, straight_tcp_joint_path
+from mpic_drake.robot import panda_params as pp
+from mpic_drake.robot.ik import (
+    elbow_down_ik,
+    lowest_elbow_z,
+    solve_tcp_ik,
+    straight_tcp_joint_path,
+)
 from mpic_drake.so3 import matrix_to_quat, quat_to_matrix
+from mpic_drake.station.board import BOARD_SIZE
 from mpic_drake.task.schema import CartesianBox, Task
 
 _GENERATED_GRID = 200  # samples of a generated path fitted by a DMP
@@ -92,11 +100,19 @@ def _min_jerk(n: int) -> np.ndarray:
     return 10 * tau**3 - 15 * tau**4 + 6 * tau**5
 
 
-def joint_waypoint_dmps(path: np.ndarray, name: str) -> MpDmps:
-    """A joint-space DMP through ``path`` (K, 7) (evenly spaced along it), timed minimum-jerk."""
+def joint_waypoint_dmps(path: np.ndarray, name: str, knots=None) -> MpDmps:
+    """A joint-space DMP through ``path`` (K, 7), timed minimum-jerk.
+
+    Args:
+        path: (K, 7) the configurations passed through.
+        name: the MP's name.
+        knots: (K,) increasing path parameters of the points in [0, 1] (default: evenly
+            spaced).
+    """
     from scipy.interpolate import CubicSpline
 
-    spline = CubicSpline(np.linspace(0.0, 1.0, len(path)), path, axis=0)
+    knots = np.linspace(0.0, 1.0, len(path)) if knots is None else np.asarray(knots, float)
+    spline = CubicSpline(knots, path, axis=0)
     s = np.linspace(0.0, 1.0, _GENERATED_GRID)
     return MpDmps(joint=Dmp.fit(s, spline(_min_jerk(_GENERATED_GRID))), name=name)
 
@@ -109,14 +125,222 @@ def lift_path_dmps(p_start, quat, lift_m: float, name: str) -> MpDmps:
     return MpDmps(pose=PoseDmp(Dmp.fit(s, p), QuaternionDmp.fit(s, quats)), name=name)
 
 
-def _to_next_start(task: Task, i: int, ref, boundaries, kin, q_entry: np.ndarray):
+# The generated move to the start (plan_start_move): the straight-TCP path is kept while its
+# peak joint rate |dq/dtau| is at most STRAIGHT_RATE_RATIO times that of the joint-space line
+# between the same ends (the least any path between them has) plus STRAIGHT_RATE_SLACK (rad).
+STRAIGHT_RATE_RATIO = 2.0
+STRAIGHT_RATE_SLACK = 0.1
+# The joint-space alternative goes to a pose this far above the start (m; raised up to
+# LIFT_MAX_M until the TCP clears the floor), then straight down.
+LIFT_M = 0.05
+LIFT_MAX_M = 0.30
+# The TCP stays this far above the board's top surface (m) on a joint-space move.
+FLOOR_MARGIN = 0.02
+# A goal configuration closer than this to a joint limit (rad) is taken only if no other is.
+LIMIT_MARGIN = 0.1
+
+
+@dataclass
+class StartMove:
+    """A planned move to a start pose (:func:`plan_start_move`).
+
+    Attributes:
+        path: (K, 7) the configurations passed through, the first the start, the last q_goal.
+        knots: (K,) their path parameters in [0, 1] (proportional to the joint distance).
+        q_goal: (7,) the configuration at the start pose.
+        kind: ``"straight"`` (the TCP on a straight line) or ``"lifted"`` (joint space to a
+            pose above the start, then straight down).
+    """
+
+    path: np.ndarray
+    knots: np.ndarray
+    q_goal: np.ndarray
+    kind: str
+
+
+def peak_joint_rate(path: np.ndarray, knots=None) -> float:
+    """The largest ``|dq/dtau|`` (rad per unit path parameter) between consecutive points."""
+    knots = np.linspace(0.0, 1.0, len(path)) if knots is None else np.asarray(knots, float)
+    return float(np.max(np.abs(np.diff(path, axis=0)) / np.diff(knots)[:, None]))
+
+
+def _rate_bound(q_a, q_b) -> float:
+    """The peak ``|dq/dtau|`` a well-behaved straight-TCP path from ``q_a`` to ``q_b`` keeps."""
+    return STRAIGHT_RATE_RATIO * float(np.max(np.abs(np.asarray(q_b) - q_a))) + STRAIGHT_RATE_SLACK
+
+
+def _arc_knots(path: np.ndarray) -> np.ndarray:
+    """(K,) path parameters proportional to the joint-space distance along ``path``."""
+    d = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    return d / d[-1] if d[-1] > 0 else np.linspace(0.0, 1.0, len(path))
+
+
+def _goal_ik(kin, q_start, p, R, elbow_z: float | None) -> np.ndarray:
+    """The IK of the start pose for a joint-space move from ``q_start``.
+
+    Seeded from ``q_start`` and from the configuration above the board
+    (``panda_params.Q0_ABOVE_BOARD``, where the tasks are demonstrated): a seed far from the
+    pose may end on a joint limit or fail. Of the solutions, the one nearest ``q_start`` (the
+    largest joint change) that keeps :data:`LIMIT_MARGIN` from the limits.
+    """
+    found = []
+    for seed in (q_start, np.asarray(pp.Q0_ABOVE_BOARD)):
+        try:
+            q = solve_tcp_ik(kin, p, R, q_seed=seed)
+        except ValueError:
+            continue
+        if elbow_z is not None:
+            q = elbow_down_ik(kin, p, R, q, elbow_z)
+        near_limit = np.min(np.minimum(q - pp.Q_MIN, pp.Q_MAX - q)) < LIMIT_MARGIN
+        found.append((near_limit, float(np.max(np.abs(q - q_start))), len(found), q))
+    if not found:
+        raise ValueError(f"the start pose p = {np.round(p, 4).tolist()} m is out of reach "
+                         "(no inverse kinematics)")
+    return min(found)[-1]
+
+
+def _joint_line(q_a, q_b, n: int = 41) -> np.ndarray:
+    """(n, 7) the straight joint-space line from ``q_a`` to ``q_b``."""
+    return q_a + np.linspace(0.0, 1.0, n)[:, None] * (q_b - q_a)
+
+
+def _lifted_move(kin, q_start, q_goal, p, R, floor_z: float) -> StartMove | None:
+    """Joint space from ``q_start`` to the start pose lifted, then straight down (or None).
+
+    The lift grows from :data:`LIFT_M` to :data:`LIFT_MAX_M` until the TCP on the joint-space
+    line stays above ``floor_z`` (or the start's own height, if that is lower) and the descent is
+    well-behaved; if no lift is enough, the move first goes straight up from ``q_start`` by the
+    same lift.
+    """
+    X0 = kin.tcp_pose(q_start)[0]
+    floor = min(floor_z, float(X0[2, 3]) - 1e-3)
+    for rise_first in (False, True):
+        lift = LIFT_M
+        while lift <= LIFT_MAX_M + 1e-9:
+            head = [q_start[None]]
+            if rise_first:
+                head = _straight_piece(kin, q_start, X0[:3, 3] + [0.0, 0.0, lift], X0[:3, :3])
+            move = None if head is None else _via_above(kin, head, q_goal, p, R, lift, floor)
+            if move is not None:
+                return move
+            lift *= 2.0
+    return None
+
+
+def _straight_piece(kin, q_a, p_b, R_b) -> list | None:
+    """[the straight-TCP path from ``q_a`` to the pose ``(p_b, R_b)``], None if ill-behaved."""
+    try:
+        q_b = solve_tcp_ik(kin, p_b, R_b, q_seed=q_a)
+    except ValueError:
+        return None
+    piece = straight_tcp_joint_path(kin, q_a, q_b, n=11, max_rate=_rate_bound(q_a, q_b))
+    return None if piece is None else [piece]
+
+
+def _via_above(kin, head: list, q_goal, p, R, lift: float, floor: float) -> StartMove | None:
+    """``head``, then joint space to the start pose ``lift`` above, then straight down."""
+    down = _straight_piece(kin, q_goal, np.asarray(p) + [0.0, 0.0, lift], R)
+    if down is None:
+        return None
+    down = down[0][::-1]
+    line = _joint_line(head[-1][-1], down[0])
+    if np.min(kin.evaluate(line).p_tcp[:, 2]) < floor:
+        return None
+    path = np.concatenate([*head, line[1:], down[1:]])
+    return StartMove(path, _arc_knots(path), q_goal, "lifted")
+
+
+def plan_start_move(kin, q_start, p, R, elbow_z: float | None = None,
+                    floor_z: float | None = None) -> StartMove:
+    """Plans the generated move from ``q_start`` to the TCP pose ``(p, R)``.
+
+    First the straight TCP line (:func:`~mpic_drake.robot.ik.straight_tcp_joint_path`, to the
+    IK seeded from ``q_start``): a joint-space line can swing the TCP down onto the board near
+    the workpiece. It is kept while well-behaved: its peak joint rate is at most
+    :data:`STRAIGHT_RATE_RATIO` times the joint-space line's (plus :data:`STRAIGHT_RATE_SLACK`).
+    From a configuration far from the start the sequential IK of the line slides along the
+    arm's self-motion (joints 1 and 3 out and back) and the rate is many times that: then the
+    move goes in joint space to a pose above the start, IK seeded sensibly
+    (:func:`_goal_ik`), with the TCP kept above the floor, and straight down from there.
+
+    Args:
+        kin: the station's kinematics.
+        q_start: (7,) where the move begins.
+        p, R: (3,), (3, 3) the start pose of the TCP.
+        elbow_z: the elbow's height at the goal (m; lowered there by
+            :func:`~mpic_drake.robot.ik.elbow_down_ik`), or None.
+        floor_z: the lowest TCP height on a joint-space move (m); default the board's top
+            surface on the table plus :data:`FLOOR_MARGIN`.
+
+    Returns:
+        The StartMove.
+
+    Raises:
+        ValueError: the pose is out of reach, or no move keeps the TCP above the floor.
+    """
+    q_start = np.asarray(q_start, float)
+    floor_z = BOARD_SIZE[2] + FLOOR_MARGIN if floor_z is None else float(floor_z)
+    q_goal = None
+    try:
+        q_goal = solve_tcp_ik(kin, p, R, q_seed=q_start)
+        if elbow_z is not None:
+            q_goal = elbow_down_ik(kin, p, R, q_goal, elbow_z)
+        path = straight_tcp_joint_path(kin, q_start, q_goal,
+                                       max_rate=_rate_bound(q_start, q_goal))
+        if path is not None:
+            return StartMove(path, np.linspace(0.0, 1.0, len(path)), q_goal, "straight")
+    except ValueError:
+        pass
+    q_goal = _goal_ik(kin, q_start, p, R, elbow_z)
+    move = _lifted_move(kin, q_start, q_goal, p, R, floor_z)
+    if move is None:
+        raise ValueError(f"no move from q = {np.round(q_start, 4).tolist()} to the start pose "
+                         f"p = {np.round(p, 4).tolist()} m keeps the TCP above "
+                         f"z = {floor_z:.3f} m")
+    return move
+
+
+def check_elbow_bound(kin, p, R, q_goal, z_max: float, where: str) -> None:
+    """Raises ValueError if the elbow bound ``z_max`` is under the lowest elbow the start pose
+    ``(p, R)`` allows (:func:`~mpic_drake.robot.ik.lowest_elbow_z`, on the elbow circle of
+    ``q_goal``'s branch): the bounded MPs would start violating it (paper §III-B).
+
+    Args:
+        kin: the station's kinematics.
+        p, R: the start pose of the bounded MP.
+        q_goal: (7,) the planned configuration there (its elbow lowered as far as planned).
+        z_max: the bound (m).
+        where: the MP named in the message.
+    """
+    if kin.evaluate(np.asarray(q_goal, float)[None]).p_elbow[0, 2] <= z_max:
+        return
+    z_low = lowest_elbow_z(kin, p, R, q_goal)
+    if z_low > z_max:
+        raise ValueError(f"{where}: elbow bound z <= {float(z_max):.4f} m (--elbow-z-max) is "
+                         f"below what its start pose p = {np.round(p, 4).tolist()} m allows: "
+                         f"the lowest elbow there is z = {z_low:.4f} m")
+
+
+def board_floor_z(station) -> float:
+    """The lowest TCP height of a generated joint-space move: the board's top surface in
+    world (its pose's height plus :data:`~mpic_drake.station.board.BOARD_SIZE`) plus
+    :data:`FLOOR_MARGIN` (m)."""
+    return float(station.config.board_pose.translation[2]) + BOARD_SIZE[2] + FLOOR_MARGIN
+
+
+def _to_next_start(task: Task, i: int, ref, boundaries, kin, q_entry: np.ndarray,
+                   floor_z: float | None = None):
     """MP ``i``'s joint move from ``q_entry`` to the IK of the next MP's reference start.
 
     With an elbow bound on the next MP, the goal configuration brings the elbow
-    :data:`ELBOW_IK_MARGIN` under it (same TCP pose, another point of the self-motion).
+    :data:`ELBOW_IK_MARGIN` under it (same TCP pose, another point of the self-motion); a bound
+    under the lowest elbow the start pose allows is an error (:func:`check_elbow_bound`).
 
     Returns:
         (the MP's DMPs, the goal configuration).
+
+    Raises:
+        ValueError: no next MP, no pose to move to, an unreachable start or elbow bound.
     """
     mps = task.mps()
     mp = mps[i]
@@ -125,12 +349,15 @@ def _to_next_start(task: Task, i: int, ref, boundaries, kin, q_entry: np.ndarray
     nxt = ref.evaluate(np.array([boundaries[i + 1]]))
     if not nxt.has_pose[0]:
         raise ValueError(f"MP '{mp.name}': the next MP has no pose to move to")
-    R = quat_to_matrix(nxt.quat[0])
-    q_goal = solve_tcp_ik(kin, nxt.p[0], R, q_seed=q_entry)
+    p, R = nxt.p[0], quat_to_matrix(nxt.quat[0])
     z_max = elbow_z_upper(mps[i + 1])
     if z_max is not None:
-        q_goal = elbow_down_ik(kin, nxt.p[0], R, q_goal, z_max - ELBOW_IK_MARGIN)
-    return joint_waypoint_dmps(straight_tcp_joint_path(kin, q_entry, q_goal), mp.name), q_goal
+        q_low = elbow_down_ik(kin, p, R, _goal_ik(kin, q_entry, p, R, None),
+                              z_max - ELBOW_IK_MARGIN)
+        check_elbow_bound(kin, p, R, q_low, z_max, f"MP '{mps[i + 1].name}'")
+    move = plan_start_move(kin, q_entry, p, R,
+                           None if z_max is None else z_max - ELBOW_IK_MARGIN, floor_z)
+    return joint_waypoint_dmps(move.path, mp.name, move.knots), move.q_goal
 
 
 def _lift(task: Task, i: int, ref, boundaries, kin, q_entry: np.ndarray) -> MpDmps:
@@ -176,7 +403,8 @@ def complete_generated_mps(task: Task, dmps: TaskDmps, station, q0,
                  for k, e in enumerate(entries)]
         ref = DmpReference(TaskDmps(dmps.boundaries, trial)).reference_for(goal)
         if mp.objective.generated == "to_next_start":
-            entries[i], q_entry = _to_next_start(task, i, ref, dmps.boundaries, kin, q_entry)
+            entries[i], q_entry = _to_next_start(task, i, ref, dmps.boundaries, kin, q_entry,
+                                                 board_floor_z(station))
         elif mp.objective.generated == "lift":
             entries[i] = _lift(task, i, ref, dmps.boundaries, kin, q_entry)
         else:

@@ -1,5 +1,6 @@
 """Inverse kinematics on the DH chain of :mod:`mpic_drake.robot.kinematics`: a TCP pose, a TCP pose
-with the elbow's height, and a joint path along which the TCP moves on a straight line.
+with the elbow's height, the lowest elbow a TCP pose allows, and a joint path along which the TCP
+moves on a straight line.
 
 Hand-written least squares (scipy) on the numpy chain rather than Drake's ``InverseKinematics``:
 not for speed -- Drake's ``InverseKinematics`` with SNOPT solves the same TCP pose problem much
@@ -62,7 +63,8 @@ def solve_tcp_ik(kinematics: PandaKinematics, p_WT, R_WT=None, q_seed=None,
     return q
 
 
-def straight_tcp_joint_path(kin, q_start, q_goal, n: int = 41) -> np.ndarray:
+def straight_tcp_joint_path(kin, q_start, q_goal, n: int = 41,
+                            max_rate: float | None = None) -> np.ndarray | None:
     """Joint configurations from ``q_start`` to ``q_goal`` along which the TCP moves on a straight
     line (orientation slerped) and the elbow's height is drawn linearly towards its goal (from
     the top of its self-motion circle it follows late: it hardly moves there).
@@ -79,9 +81,11 @@ def straight_tcp_joint_path(kin, q_start, q_goal, n: int = 41) -> np.ndarray:
         kin: the station's kinematics.
         q_start, q_goal: (7,) end configurations.
         n: number of points on the path.
+        max_rate: if given, give up (return None) as soon as a step changes a joint by more
+            than ``max_rate / (n - 1)`` rad (a peak ``|dq/dtau|`` over ``max_rate``).
 
     Returns:
-        (n, 7) configurations, the first ``q_start`` and the last ``q_goal``.
+        (n, 7) configurations, the first ``q_start`` and the last ``q_goal``; or None.
     """
     from scipy.spatial.transform import Rotation, Slerp
 
@@ -98,7 +102,11 @@ def straight_tcp_joint_path(kin, q_start, q_goal, n: int = 41) -> np.ndarray:
             return np.concatenate([1e-3 * (x - q_prev), w * (x - q_goal)])
 
         path.append(tcp_elbow_ik(kin, p_d, R_d, z_d, path[-1], pull))
+        if max_rate is not None and np.max(np.abs(path[-1] - path[-2])) * (n - 1) > max_rate:
+            return None
     path.append(q_goal)
+    if max_rate is not None and np.max(np.abs(path[-1] - path[-2])) * (n - 1) > max_rate:
+        return None
     return np.array(path)
 
 
@@ -156,3 +164,32 @@ def elbow_down_ik(kin, p_WT, R_WT, q_init, z_target: float) -> np.ndarray:
     p_d, R_d = np.asarray(p_WT, float), np.asarray(R_WT, float)
     q = tcp_elbow_ik(kin, p_d, R_d, z_target, q_init)
     return solve_tcp_ik(kin, p_d, R_d, q_seed=q, q_nominal=q)
+
+
+def lowest_elbow_z(kin, p_WT, R_WT, q_init, floor: float = -1.0) -> float:
+    """The lowest elbow height (m) among the IK solutions of a TCP pose near ``q_init``.
+
+    With the TCP pose fixed the 7-joint arm keeps one degree of freedom, the self-motion that
+    turns the elbow on its circle around the shoulder-wrist line; this walks the elbow down that
+    circle (:func:`elbow_down_ik` towards ``floor``) until it stops: at the circle's lowest
+    point or where a joint limit ends the circle. The solution is polished to the pose, so the
+    height returned is that of a configuration the arm can take.
+
+    Args:
+        kin: the station's kinematics.
+        p_WT, R_WT: (3,), (3, 3) the TCP pose.
+        q_init: (7,) an IK solution of that pose (the branch of the circle walked).
+        floor: the height aimed at (m), below any the circle can reach.
+
+    Returns:
+        The elbow's z (m) at the lowest configuration found.
+    """
+    q = np.asarray(q_init, float)
+    z = float(kin.evaluate(q[None]).p_elbow[0, 2])
+    for _ in range(4):  # a few steps: the least squares trades the pose against a far target
+        q_new = elbow_down_ik(kin, p_WT, R_WT, q, max(floor, z - 0.25))
+        z_new = float(kin.evaluate(q_new[None]).p_elbow[0, 2])
+        if z_new > z - 1e-4:
+            break
+        q, z = q_new, z_new
+    return z
