@@ -10,8 +10,9 @@ moves along (hand tremor only) would scale its forcing term by the shift over th
 the reference would swing far off its path (docs/architecture.md §8).
 
 Generated MPs (``segment: null`` in the task file) get their DMPs here, for this robot and goal:
-``to_next_start`` is a joint-space move whose TCP goes on a straight line to the next MP's start,
-``lift`` a straight move up.
+``to_next_start`` is a joint-space move to the next MP's start (:func:`plan_start_move`): the TCP on
+a straight line where that line is well-behaved in the joints, else joint space to a pose above the
+start and straight down; ``lift`` is a straight move up.
 """
 
 from __future__ import annotations
