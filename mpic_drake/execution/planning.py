@@ -317,8 +317,9 @@ def check_elbow_bound(kin, p, R, q_goal, z_max: float, where: str) -> None:
         return
     z_low = lowest_elbow_z(kin, p, R, q_goal)
     if z_low > z_max:
-        raise ValueError(f"{where}: elbow bound z <= {float(z_max):.4f} m (--elbow-z-max) is "
-                         f"below what its start pose p = {np.round(p, 4).tolist()} m allows: "
+        raise ValueError(f"{where}: elbow bound z <= {float(z_max):.4f} m (--elbow-z-max or an "
+                         f"elbow box of the task) is below what its start pose "
+                         f"p = {np.round(p, 4).tolist()} m allows: "
                          f"the lowest elbow there is z = {z_low:.4f} m")
 
 
