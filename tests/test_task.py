@@ -1,6 +1,7 @@
 """Tests of the Task-Skill-MP data model: YAML files, validation, conversion to MpSpec, the
 shipped task files and ``mpic-drake validate``."""
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -237,7 +238,15 @@ def test_malformed_files_name_the_field_and_the_value(old, new, path, value):
     if value is not None:
         assert err.value == value
         assert repr(value) in str(err)
-    assert str(err).startswith(f"bad.yaml: {path}: ")
+    # A field of an MP names the MP too (GOOD's MPs are m0 and m1; a renamed one its new name).
+    mp = re.search(r"mps\[(\d)\]", path)
+    where = path
+    if mp is not None:
+        if not path.endswith(".name"):
+            assert err.mp == f"m{mp.group(1)}"
+        if err.mp is not None:
+            where += f" (MP '{err.mp}')"
+    assert str(err).startswith(f"bad.yaml: {where}: ")
 
 
 @pytest.mark.parametrize("text, path, problem", [

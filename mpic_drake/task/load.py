@@ -20,14 +20,16 @@ A file passes three checks, each raising at its first error:
 """
 
 import dataclasses
+import re
 import types
 import typing
 from pathlib import Path
 
-from pydrake.common.yaml import yaml_dump_typed, yaml_load, yaml_load_typed
+import yaml
+from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from mpic_drake.files import atomic_write
-from mpic_drake.task.schema import Task
+from mpic_drake.task.schema import MP, Task
 from mpic_drake.task.validation import TaskFileError, validate_task
 
 __all__ = ["TaskFileError", "dumps_task", "load_task", "loads_task", "save_task",
@@ -61,7 +63,7 @@ def loads_task(text: str, source: str = "<string>") -> Task:
     if not text.strip():
         raise TaskFileError(source, "", "the file is empty", show_value=False)
     try:
-        raw = yaml_load(data=text)
+        raw = _raw_yaml(text)
     except Exception as e:  # the YAML parser's errors: no common base class to name
         first = [line.strip() for line in str(e).strip().splitlines() if line.strip()]
         raise TaskFileError(source, "", "not valid YAML: " + " ".join(first[:4]),
@@ -92,6 +94,27 @@ def save_task(task: Task, path: str | Path) -> None:
     atomic_write(Path(path), lambda f: f.write(text.encode()))
 
 
+class _RawLoader(yaml.SafeLoader):
+    """PyYAML's safe loader (as ``pydrake.common.yaml.yaml_load`` uses it) that also reads a
+    plain exponent number without a point (``1e9``, ``-2E-3``) as a float, as YAML 1.2 and
+    ``yaml_load_typed`` do; PyYAML's YAML 1.1 rules would make it a string, which the schema
+    check would reject as "expected float". Quoted numbers stay strings."""
+
+
+_RawLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"))
+
+
+def _raw_yaml(text: str):
+    """The untyped YAML data of ``text``; root keys starting with ``_`` (anchors, templates)
+    are dropped, as ``yaml_load`` drops them."""
+    raw = yaml.load(text, Loader=_RawLoader)
+    if isinstance(raw, dict):
+        raw = {k: v for k, v in raw.items() if not str(k).startswith("_")}
+    return raw
+
+
 def _unwrap_optional(tp):
     """Returns (inner type, True) for ``X | None``, else (tp, False)."""
     origin = typing.get_origin(tp)
@@ -102,32 +125,35 @@ def _unwrap_optional(tp):
     return tp, False
 
 
-def _check_schema(value, tp, path: str, source: str) -> None:
-    """Checks raw YAML data against a schema type, raising path-named TaskFileErrors."""
+def _check_schema(value, tp, path: str, source: str, mp: str | None = None) -> None:
+    """Checks raw YAML data against a schema type, raising path-named TaskFileErrors (with the
+    name of the MP ``mp`` the field belongs to)."""
     tp, optional = _unwrap_optional(tp)
     if value is None:
         if optional:
             return
-        raise TaskFileError(source, path or "<root>", "must not be empty (null)", value)
+        raise TaskFileError(source, path or "<root>", "must not be empty (null)", value, mp=mp)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise TaskFileError(source, path or "<root>",
-                                f"expected a mapping of {tp.__name__} fields", value)
+                                f"expected a mapping of {tp.__name__} fields", value, mp=mp)
+        if tp is MP and isinstance(value.get("name"), str):
+            mp = value["name"] or None
         hints = typing.get_type_hints(tp)
         known = [f.name for f in dataclasses.fields(tp)]
         for key, item in value.items():
             sub = f"{path}.{key}" if path else str(key)
             if key not in known:
                 raise TaskFileError(source, sub, f"unknown key for {tp.__name__} (known keys: "
-                                    f"{', '.join(known)})", key)
-            _check_schema(item, hints[key], sub, source)
+                                    f"{', '.join(known)})", key, mp=mp)
+            _check_schema(item, hints[key], sub, source, mp)
         return
     if typing.get_origin(tp) is list:
         if not isinstance(value, list):
-            raise TaskFileError(source, path, "expected a list", value)
+            raise TaskFileError(source, path, "expected a list", value, mp=mp)
         (item_tp,) = typing.get_args(tp)
         for i, item in enumerate(value):
-            _check_schema(item, item_tp, f"{path}[{i}]", source)
+            _check_schema(item, item_tp, f"{path}[{i}]", source, mp)
         return
     if tp is bool:
         ok = isinstance(value, bool)
@@ -140,4 +166,4 @@ def _check_schema(value, tp, path: str, source: str) -> None:
     else:  # pragma: no cover - the schema uses only the types above
         raise TypeError(f"unsupported schema type {tp}")
     if not ok:
-        raise TaskFileError(source, path, f"expected {tp.__name__}", value)
+        raise TaskFileError(source, path, f"expected {tp.__name__}", value, mp=mp)

@@ -1,8 +1,31 @@
 """The checks of a task's values (docs/architecture.md §4.2): names, spans tiling [0, 1]
 (eq. (12)), and each MP's objective, strategy, constraints and conditions (eq. (3)).
 
-Every error is a :class:`TaskFileError` naming the source, the field path and the value. The
-types were checked before (:mod:`mpic_drake.task.load`), or by the dataclasses' users in code.
+Every error is a :class:`TaskFileError` naming the source, the field path, the MP and the value
+(as a plain number). The types were checked before (:mod:`mpic_drake.task.load`), or by the
+dataclasses' users in code.
+
+Beyond the signs and shapes, two groups of values are bounded:
+
+* **the Panda's own limits** ([Franka-Lim] in :mod:`mpic_drake.robot.panda_params`): a joint box
+  ``q_min``/``q_max`` within ``Q_MIN``/``Q_MAX`` and an input bound ``qdot_d_max`` within
+  ``V_MAX``; a task may only narrow them.
+* **weights that make the QP of eq. (11) meaningless**: every cost weight must be finite, >= 0
+  and give a Hessian entry of at most :data:`HESSIAN_WEIGHT_MAX` = 1e8 (the weight times the
+  square of its normalisation, ``N_q = 1/pi`` for ``Q_q`` and ``N_F = 1/1370`` for ``Q_F``,
+  docs/architecture.md §4.3), i.e. ``Q_p``, ``R``, ``Q_s``, ``Q_sdot``, ``R_s`` <= 1e8,
+  ``Q_q`` <= 9.87e8 and ``Q_F`` <= 1.88e14. Why 1e8: the presets' largest Hessian entry is
+  1e5 (``Q_p``); the QP's fixed parts do not scale with the weights (the soft bounds' slack
+  penalties 1e1 to 1e4, the ``q_d`` regulariser 1e-8, OSQP's absolute tolerance 1e-4), so
+  scaling a whole MP's weights changes the plan once they are far above those. Measured on
+  the MPC's line problem (:func:`mpic_drake.mpc.problems.single_line`, one SQP solve from
+  rest, 0.5 s horizon): the ``cartesian_motion`` weights x1 advance the progress by 0.21,
+  x1e2 by 0.15, x1e4 (``Q_p`` = 1e9) by 0.0025 -- OSQP reports "solved" for a plan that
+  stands still -- and x1e14 gives "solved inaccurate". 1e8 (x1e3) leaves a decade's margin
+  below the meaningless plans. The environment stiffness ``K_e`` (not a weight, but a factor
+  of the force dynamics) is bounded by :data:`STIFFNESS_MAX` = 1e9 N/m: stiffer than steel
+  on steel, and the series stiffness ``(K_c + K_e)^-1 K_e K_c`` has long saturated at the
+  controller's ``K_c`` there, while 1e300 overflows to NaN.
 """
 
 import dataclasses
@@ -38,20 +61,55 @@ from mpic_drake.task.schema import (
 )
 from mpic_drake.task.to_spec import AxisMap, mp_to_spec, resolve_strategy
 
+# Largest Hessian entry of one cost weight of eq. (11) (module doc: why 1e8).
+HESSIAN_WEIGHT_MAX = 1e8
+# Normalisations of the joint and wrench errors in (11) (mpic_drake.mpc.cost.N_Q, N_F; the
+# task layer must not import the MPC's).
+_NORMALISATION = {"Q_q": 1.0 / math.pi, "Q_F": 1.0 / 1370.0}
+# Largest environment stiffness K_e (N/m, Nm/rad), module doc.
+STIFFNESS_MAX = 1e9
+
+
+def weight_max(name: str) -> float:
+    """The largest value the cost weight ``name`` (``Q_q``, ``Q_p``, ``Q_F``, ``R``, ``Q_s``,
+    ``Q_sdot``, ``R_s``) may take: :data:`HESSIAN_WEIGHT_MAX` over its normalisation squared."""
+    return HESSIAN_WEIGHT_MAX / _NORMALISATION.get(name, 1.0) ** 2
+
+
+def plain(value):
+    """``value`` with numpy scalars and arrays as Python numbers and lists (for messages:
+    ``4.0``, not ``np.float64(4.0)``)."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, list | tuple):
+        return type(value)(plain(v) for v in value)
+    return value
+
 
 class TaskFileError(ValueError):
     """A bad task file or Task: names the source, the field path and the value.
 
+    The message reads ``FILE: PATH (MP 'NAME'): PROBLEM (got VALUE)``, the MP part where the
+    field belongs to one.
+
     Attributes:
         source: the file name (or ``<task>``).
         path: the field path, e.g. ``skills[1].mps[0].strategy.Q_p[2]`` (empty for the file).
-        value: the offending value.
+        value: the offending value (numpy values as plain Python numbers and lists).
         problem: what is wrong.
+        mp: the name of the MP the field belongs to, or None.
     """
 
-    def __init__(self, source: str, path: str, problem: str, value=None, show_value=True):
-        self.source, self.path, self.problem, self.value = source, path, problem, value
+    def __init__(self, source: str, path: str, problem: str, value=None, show_value=True,
+                 mp: str | None = None):
+        value = plain(value)
+        self.source, self.path, self.problem, self.value, self.mp = (source, path, problem,
+                                                                     value, mp)
         where = f"{source}: {path}" if path else source
+        if mp:
+            where += f" (MP '{mp}')"
         shown = f" (got {value!r})" if show_value else ""
         super().__init__(f"{where}: {problem}{shown}")
 
@@ -61,10 +119,23 @@ class _Checker:
 
     def __init__(self, source: str):
         self.source = source
+        self.mp = None  # the name of the MP being checked, for the messages
 
     def fail(self, path, problem, value=None, show_value=True):
         """Raises the error at ``path``."""
-        raise TaskFileError(self.source, path, problem, value, show_value)
+        raise TaskFileError(self.source, path, problem, value, show_value, mp=self.mp)
+
+    def at_most(self, path, values, high, what: str):
+        """Every entry of ``values`` (a number or a list; None passes) is <= ``high``."""
+        if values is None:
+            return
+        if not isinstance(values, list | tuple | np.ndarray):
+            if values > high:
+                self.fail(path, f"must be <= {high:g} ({what})", values)
+            return
+        for i, v in enumerate(values):
+            if v > high:
+                self.fail(f"{path}[{i}]", f"must be <= {high:g} ({what})", v)
 
     def choice(self, path, value, allowed):
         """``value`` is one of the words ``allowed``."""
@@ -133,6 +204,7 @@ def validate_task(task: Task, source: str = "<task>") -> Task:
             ck.fail(f"{sp}.mps", "a skill needs at least one MP", skill.mps)
         for j, mp in enumerate(skill.mps):
             mpath = f"{sp}.mps[{j}]"
+            ck.mp = mp.name or None
             if not mp.name:
                 ck.fail(f"{mpath}.name", "an MP needs a name", mp.name)
             if mp.name in names:
@@ -193,11 +265,16 @@ def _validate_strategy(ck: _Checker, s: ControlStrategy, o: Objective, path: str
     the MP tracks (checked on the resolved, world-aligned numbers)."""
     ck.choice(f"{path}.preset", s.preset, tuple(PRESETS))
     ck.choice(f"{path}.frame", s.frame, FRAMES)
+    too_large = "larger weights make the QP ill-conditioned, see mpic_drake.task.validation"
     for name, n in (("Q_q", NQ), ("Q_p", 6), ("Q_F", 6), ("R", NQ)):
         ck.vector(f"{path}.{name}", getattr(s, name), n, low=0.0)
+        ck.at_most(f"{path}.{name}", getattr(s, name), weight_max(name), too_large)
     ck.vector(f"{path}.K_e", s.K_e, 6, low=0.0, strict=True)
+    ck.at_most(f"{path}.K_e", s.K_e, STIFFNESS_MAX, "stiffer than any contact the model needs")
     for name in ("Q_s", "Q_sdot", "R_s", "sdot_ref"):
         ck.number(f"{path}.{name}", getattr(s, name), low=0.0)
+    for name in ("Q_s", "Q_sdot", "R_s"):
+        ck.at_most(f"{path}.{name}", getattr(s, name), weight_max(name), too_large)
     if s.force_axes is not None:
         ck.axes(f"{path}.force_axes", s.force_axes, WRENCH_AXES)
     q = resolve_strategy(s, axes)
@@ -216,6 +293,7 @@ def _validate_constraints(ck: _Checker, c: Constraints, path: str) -> None:
     """B, field by field: lengths, signs, frames, and non-empty joint and Cartesian boxes."""
     for name in ("q_min", "q_max"):
         ck.vector(f"{path}.{name}", getattr(c, name), NQ)
+    _validate_panda_limits(ck, c, path)
     q_min = panda_params.Q_MIN if c.q_min is None else np.asarray(c.q_min)
     q_max = panda_params.Q_MAX if c.q_max is None else np.asarray(c.q_max)
     for i in range(NQ):
@@ -231,6 +309,20 @@ def _validate_constraints(ck: _Checker, c: Constraints, path: str) -> None:
     ck.number(f"{path}.sdot_max", c.sdot_max, low=0.0, strict=True)
     ck.vector(f"{path}.qdot_d_max", c.qdot_d_max, NQ, low=0.0, strict=True)
     ck.number(f"{path}.sddot_max", c.sddot_max, low=0.0, strict=True)
+
+
+def _validate_panda_limits(ck: _Checker, c: Constraints, path: str) -> None:
+    """The joint box and the input bound lie within the Panda's own limits ([Franka-Lim])."""
+    for i in range(NQ):
+        if c.q_min is not None and c.q_min[i] < panda_params.Q_MIN[i]:
+            ck.fail(f"{path}.q_min[{i}]", f"is below the Panda's limit of joint {i + 1}, "
+                    f"{float(panda_params.Q_MIN[i])} rad", c.q_min[i])
+        if c.q_max is not None and c.q_max[i] > panda_params.Q_MAX[i]:
+            ck.fail(f"{path}.q_max[{i}]", f"is above the Panda's limit of joint {i + 1}, "
+                    f"{float(panda_params.Q_MAX[i])} rad", c.q_max[i])
+        if c.qdot_d_max is not None and c.qdot_d_max[i] > panda_params.V_MAX[i]:
+            ck.fail(f"{path}.qdot_d_max[{i}]", f"is above the Panda's velocity limit of joint "
+                    f"{i + 1}, {float(panda_params.V_MAX[i])} rad/s", c.qdot_d_max[i])
 
 
 def _validate_box(ck: _Checker, box: CartesianBox, path: str) -> None:
