@@ -100,6 +100,56 @@ ROTATION_GOAL_FLOOR = 0.04  # rad, per rotation-vector component: 5 mm at the ha
 WRENCH_GOAL_FLOOR = (1.0, 1.0, 1.0, 0.1, 0.1, 0.1)  # N, Nm (docs/architecture.md §3 order)
 JOINT_GOAL_FLOOR = 0.01  # rad: 5 mm at a ~0.5 m lever
 
+# Sizes a DMP may have (checked before anything is allocated, in files and in fit's arguments).
+# The rollout is the exact discretisation of (4) (mpic_drake.dmp.integrator), so the default
+# 2001-point table is converged; 100001 points (a phase step of 1e-5) is 50 times finer than
+# that. 1000 kernels is 20 times the default and finer than any hand-guided demonstration
+# resolves. The basis table of the rollout holds n_grid x n_basis numbers: at most 1e7 (80 MB).
+N_GRID_MIN, N_GRID_MAX = 3, 100_001
+N_BASIS_MIN, N_BASIS_MAX = 2, 1000
+GRID_BASIS_MAX = 10_000_000
+
+
+def check_count(value, name: str, low: int, high: int) -> int:
+    """``value`` as an int if it is a whole number in ``[low, high]``.
+
+    Args:
+        value: the count (an int, or a float with no fraction; not a bool or a string).
+        name: the field's or the argument's name, for the message.
+        low, high: the bounds.
+
+    Raises:
+        ValueError: naming ``name`` and the value, e.g.
+            ``n_grid must be a whole number in [3, 100001], got 2.5``.
+    """
+    number = isinstance(value, int | float | np.integer | np.floating) and not isinstance(
+        value, bool | np.bool_)
+    if not (number and np.isfinite(value) and float(value).is_integer()
+            and low <= value <= high):
+        shown = value.item() if isinstance(value, np.generic) else value
+        raise ValueError(f"{name} must be a whole number in [{low}, {high}], got {shown!r}")
+    return int(value)
+
+
+def check_alpha(alpha) -> float:
+    """``alpha`` of (4) as a float if it is a finite positive number (ValueError otherwise)."""
+    if (not isinstance(alpha, int | float | np.integer | np.floating) or isinstance(alpha, bool)
+            or not (np.isfinite(alpha) and alpha > 0)):
+        shown = alpha.item() if isinstance(alpha, np.generic) else alpha
+        raise ValueError(f"alpha must be a positive number, got {shown!r}")
+    return float(alpha)
+
+
+def check_sizes(n_basis, n_grid) -> tuple[int, int]:
+    """``(n_basis, n_grid)`` as ints, each within its bounds and their product (the rollout's
+    basis table) at most :data:`GRID_BASIS_MAX` (ValueError naming the field otherwise)."""
+    n_basis = check_count(n_basis, "n_basis", N_BASIS_MIN, N_BASIS_MAX)
+    n_grid = check_count(n_grid, "n_grid", N_GRID_MIN, N_GRID_MAX)
+    if n_basis * n_grid > GRID_BASIS_MAX:
+        raise ValueError(f"n_grid x n_basis = {n_grid} x {n_basis} = {n_grid * n_basis} exceeds "
+                         f"{GRID_BASIS_MAX} (the rollout's basis table); lower n_grid")
+    return n_basis, n_grid
+
 
 def kernel_parameters(n_basis: int) -> tuple[np.ndarray, np.ndarray]:
     """Centres ``c_i`` and widths ``h_i`` of eq. (6) on the phase ``1 - s_loc``.
@@ -111,9 +161,8 @@ def kernel_parameters(n_basis: int) -> tuple[np.ndarray, np.ndarray]:
         (c (N,), h (N,)): centres evenly spaced on [0, 1], widths such that neighbouring kernels
         cross at ``exp(-KERNEL_OVERLAP)``.
     """
-    if int(n_basis) != n_basis or n_basis < 2:
-        raise ValueError(f"n_basis must be an integer >= 2, got {n_basis!r}")
-    c = np.linspace(0.0, 1.0, int(n_basis))
+    n_basis = check_count(n_basis, "n_basis", N_BASIS_MIN, N_BASIS_MAX)
+    c = np.linspace(0.0, 1.0, n_basis)
     spacing = 1.0 / (n_basis - 1)
     h = np.full(int(n_basis), KERNEL_OVERLAP / (0.5 * spacing) ** 2)
     return c, h
@@ -198,9 +247,15 @@ class Dmp(JsonFile):
     goal_scaled: np.ndarray
 
     def __post_init__(self):
-        w = np.array(self.weights, dtype=float)
+        n_grid = check_count(self.n_grid, "n_grid", N_GRID_MIN, N_GRID_MAX)
+        check_alpha(self.alpha)
+        try:
+            w = np.array(self.weights, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError("weights must be an (N, D) table of numbers") from None
         if w.ndim != 2 or w.shape[0] < 2:
             raise ValueError(f"weights must have shape (N >= 2, D), got {w.shape}")
+        check_sizes(w.shape[0], n_grid)
         d = w.shape[1]
         fields = {"weights": w}
         for name in ("y0", "goal", "dy0", "amplitude"):
@@ -213,15 +268,11 @@ class Dmp(JsonFile):
             raise ValueError(f"goal_scaled must be {d} booleans")
         if not np.all(np.isfinite(w)):
             raise ValueError("weights contain NaN or inf")
-        if not (np.isfinite(self.alpha) and self.alpha > 0):
-            raise ValueError(f"alpha must be positive, got {self.alpha}")
-        if int(self.n_grid) != self.n_grid or self.n_grid < 3:
-            raise ValueError(f"n_grid must be an integer >= 3, got {self.n_grid}")
         for name, a in fields.items():
             a.setflags(write=False)
             object.__setattr__(self, name, a)
         object.__setattr__(self, "alpha", float(self.alpha))
-        object.__setattr__(self, "n_grid", int(self.n_grid))
+        object.__setattr__(self, "n_grid", n_grid)
         object.__setattr__(self, "_table", None)
 
     # ---- properties -------------------------------------------------------------------------
@@ -268,13 +319,12 @@ class Dmp(JsonFile):
         Raises:
             ValueError: NaN/inf, non-monotonic or out-of-range ``s``, wrong shapes, fewer
                 samples than kernels; a negative, non-finite or wrongly shaped
-                ``min_goal_distance``.
+                ``min_goal_distance``; ``n_basis`` or ``n_grid`` not a whole number within
+                :data:`N_BASIS_MAX`, :data:`N_GRID_MAX`, :data:`GRID_BASIS_MAX` (checked
+                before anything is allocated).
         """
-        if int(n_basis) != n_basis or n_basis < 2:
-            raise ValueError(f"n_basis must be an integer >= 2, got {n_basis!r}")
-        n_basis = int(n_basis)
-        if not (np.isfinite(alpha) and alpha > 0):
-            raise ValueError(f"alpha must be positive, got {alpha}")
+        n_basis, n_grid = check_sizes(n_basis, n_grid)
+        check_alpha(alpha)
         s, y = check_demo(s, y, n_basis)
         floor = goal_floor(min_goal_distance, y.shape[1])
         n_fit = max(FIT_GRID, 10 * n_basis)

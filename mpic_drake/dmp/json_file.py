@@ -6,6 +6,11 @@ object inside another as its own record, an absent objective as ``null``. Floats
 as Python's shortest round-trip repr (17 significant digits at most), so a load of a saved
 object is exact. Files are replaced atomically (:func:`mpic_drake.files.atomic_write`): a
 crash never leaves a half-written file.
+
+A bad record is a :class:`RecordError` naming the field path inside the record
+(``mps[2].pose.position: n_grid must be a whole number in [3, 100001], got 1e12``); a file's
+error names the file too. The classes' constructors check sizes before they allocate anything
+(:func:`mpic_drake.dmp.dmp.check_sizes`), so a file cannot make a load run out of memory.
 """
 
 from __future__ import annotations
@@ -23,6 +28,30 @@ import numpy as np
 from mpic_drake.files import atomic_write
 
 FORMAT_VERSION = 1
+
+
+class RecordError(ValueError):
+    """A bad value in a DMP record, with the field path inside the record.
+
+    Attributes:
+        path: e.g. ``mps[2].pose.position.n_grid``'s record ``mps[2].pose.position`` (empty
+            for the record itself).
+        problem: what is wrong.
+    """
+
+    def __init__(self, path: str, problem: str):
+        self.path, self.problem = path, problem
+        super().__init__(f"{path}: {problem}" if path else problem)
+
+
+def _within(step: str, err: Exception) -> RecordError:
+    """``err`` (raised inside the field or list item ``step``) with ``step`` prefixed to its
+    path."""
+    if isinstance(err, RecordError) and err.path:
+        sub = err.path if err.path.startswith("[") else "." + err.path
+        return RecordError(step + sub, err.problem)
+    problem = err.problem if isinstance(err, RecordError) else str(err)
+    return RecordError(step, problem)
 
 
 class JsonFile:
@@ -53,7 +82,10 @@ class JsonFile:
         kwargs = {}
         for name, (required, decode) in _decoders(cls).items():
             if name in d:
-                kwargs[name] = decode(d[name])
+                try:
+                    kwargs[name] = decode(d[name])
+                except (ValueError, TypeError) as e:
+                    raise _within(name, e) from None
             elif required:
                 raise ValueError(f"{cls.__name__} record lacks the field '{name}'")
         return cls(**kwargs)
@@ -64,8 +96,16 @@ class JsonFile:
 
     @classmethod
     def load(cls, path):
-        """Reads an object written by :meth:`save` (ValueError naming a bad file or field)."""
-        return cls.from_dict(read_json(path))
+        """Reads an object written by :meth:`save`.
+
+        Raises:
+            ValueError: naming the file and, for a bad value, the field path in the record.
+        """
+        d = read_json(path)
+        try:
+            return cls.from_dict(d)
+        except (ValueError, TypeError) as e:
+            raise ValueError(f"{path}: {e}") from None
 
 
 def _encode(value):
@@ -100,11 +140,23 @@ def _decoder(hint) -> Callable:
         decode = _decoder(inner)
         return lambda v: None if v is None else decode(v)
     if origin is tuple and len(args) == 2 and args[1] is Ellipsis:
-        decode = _decoder(args[0])
-        return lambda v: [decode(x) for x in v]
+        return functools.partial(_decode_list, _decoder(args[0]))
     if hint is str:
         return str
     return lambda v: v
+
+
+def _decode_list(decode: Callable, v) -> list:
+    """The items of the JSON list ``v``, each decoded (errors name the 0-based item)."""
+    if not isinstance(v, list):
+        raise ValueError(f"expected a list, got {type(v).__name__}")
+    out = []
+    for i, x in enumerate(v):
+        try:
+            out.append(decode(x))
+        except (ValueError, TypeError) as e:
+            raise _within(f"[{i}]", e) from None
+    return out
 
 
 def check_type(d, expected: str) -> None:

@@ -22,6 +22,8 @@ from mpic_drake.dmp.dmp import (
     ROTATION_GOAL_FLOOR,
     WRENCH_GOAL_FLOOR,
     Dmp,
+    check_alpha,
+    check_sizes,
 )
 from mpic_drake.dmp.json_file import JsonFile
 from mpic_drake.dmp.pose import PoseDmp
@@ -109,8 +111,15 @@ class MpDmps(JsonFile):
             The MP's DMPs for the objectives given.
 
         Raises:
-            ValueError: bad samples, shapes or floors (naming the MP and the argument).
+            ValueError: bad samples, shapes or floors, or ``n_basis``, ``n_grid``, ``alpha``
+                out of bounds (:func:`~mpic_drake.dmp.dmp.check_sizes`; checked first), naming
+                the MP and the argument.
         """
+        try:  # before anything is fitted or allocated
+            n_basis, n_grid = check_sizes(n_basis, n_grid)
+            check_alpha(alpha)
+        except ValueError as e:
+            raise ValueError(f"MP '{name}': {e}") from None
         if (p is None) != (quat is None):
             raise ValueError(f"MP '{name}': a pose objective needs both p and quat")
         floors = {arg: goal_floor(value, dim, f"MP '{name}': {arg}") for arg, value, dim in (
