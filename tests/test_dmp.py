@@ -531,3 +531,78 @@ def test_floored_dmps_round_trip_exactly(tmp_path):
             assert np.array_equal(getattr(a, name), getattr(b, name))
     g = mp.pose.position.goal + [0.0, 0.1, 0.0]
     assert np.array_equal(back.pose.with_goal(g).rollout(s)[0], mp.pose.with_goal(g).rollout(s)[0])
+
+
+# ---- sizes that cannot be allocated or make no sense (checked before any allocation) ---------
+
+
+@pytest.mark.parametrize("n_grid, shown", [
+    (2, "2"), (2.5, "2.5"), ("2001", "'2001'"), (True, "True"), (None, "None"),
+    (float("nan"), "nan"), (float("inf"), "inf"), (10**12, "1000000000000"),
+    (np.float64(1e7), "10000000.0")])
+def test_a_bad_n_grid_in_fit_is_rejected_naming_it(n_grid, shown):
+    s = np.linspace(0.0, 1.0, 50)
+    with pytest.raises(ValueError) as info:
+        Dmp.fit(s, demo_3d(s), n_basis=10, n_grid=n_grid)
+    assert str(info.value) == f"n_grid must be a whole number in [3, 100001], got {shown}"
+
+
+@pytest.mark.parametrize("n_basis", [1, 3.5, 10**9, "50", -4])
+def test_a_bad_n_basis_in_fit_is_rejected_naming_it(n_basis):
+    s = np.linspace(0.0, 1.0, 50)
+    # 10**9 kernels would ask for a 1e19-number kernel table before any sample check.
+    with pytest.raises(ValueError, match=r"n_basis must be a whole number in \[2, 1000\]"):
+        Dmp.fit(s, demo_3d(s), n_basis=n_basis)
+
+
+def test_the_basis_table_of_n_grid_times_n_basis_is_bounded_and_whole_floats_pass():
+    s = np.linspace(0.0, 1.0, 2000)
+    with pytest.raises(ValueError, match=r"n_grid x n_basis = 100001 x 1000 = 100001000 exceeds "
+                                         r"10000000"):
+        Dmp.fit(s, demo_3d(s), n_basis=1000, n_grid=100_001)
+    dmp = Dmp.fit(s, demo_3d(s), n_basis=10.0, n_grid=501.0)  # e.g. a count read from JSON
+    assert (dmp.n_basis, dmp.n_grid) == (10, 501) and isinstance(dmp.n_grid, int)
+
+
+def test_the_builders_name_the_mp_for_a_bad_size():
+    s = np.linspace(0.0, 1.0, 60)
+    quat = np.tile([1.0, 0.0, 0.0, 0.0], (60, 1))
+    with pytest.raises(ValueError, match=r"^MP 'insert': n_grid must be a whole number in "
+                                         r"\[3, 100001\], got 1$"):
+        MpDmps.fit_segment(s, p=demo_3d(s), quat=quat, n_grid=1, name="insert")
+    with pytest.raises(ValueError, match=r"^MP 'insert': alpha must be a positive number"):
+        MpDmps.fit_segment(s, p=demo_3d(s), quat=quat, alpha=float("nan"), name="insert")
+    with pytest.raises(ValueError, match="n_basis must be a whole number"):
+        PoseDmp.fit(s, demo_3d(s), quat, n_basis=0)
+
+
+@pytest.mark.parametrize("where, value, message", [
+    (("mps", 0, "pose", "position", "n_grid"), 1e12,
+     "mps[0].pose.position: n_grid must be a whole number in [3, 100001], got 1000000000000.0"),
+    (("mps", 0, "pose", "orientation", "dmp", "n_grid"), 1,
+     "mps[0].pose.orientation.dmp: n_grid must be a whole number in [3, 100001], got 1"),
+    (("mps", 1, "wrench", "n_grid"), "big",
+     "mps[1].wrench: n_grid must be a whole number in [3, 100001], got 'big'"),
+    (("mps", 1, "wrench", "alpha"), None, "mps[1].wrench: alpha must be a positive number, "
+     "got None"),
+    (("mps", 1, "wrench", "weights"), [[1.0] * 6] * 1001,
+     "mps[1].wrench: n_basis must be a whole number in [2, 1000], got 1001"),
+    (("mps",), {"a": 1}, "mps: expected a list, got dict"),
+])
+def test_a_dmp_file_with_a_bad_size_names_the_file_and_the_field(tmp_path, where, value,
+                                                                 message):
+    s = np.linspace(0.0, 1.0, 60)
+    quat = np.tile([1.0, 0.0, 0.0, 0.0], (60, 1))
+    task = TaskDmps([0.0, 0.5, 1.0], [
+        MpDmps.fit_segment(s, p=demo_3d(s), quat=quat, n_basis=10, name="approach"),
+        MpDmps.fit_segment(s, wrench=force_demo(s), n_basis=10, name="insert")])
+    d = task.to_dict()
+    record = d
+    for key in where[:-1]:
+        record = record[key]
+    record[where[-1]] = value
+    path = tmp_path / "task_dmps.json"
+    path.write_text(json.dumps(d))
+    with pytest.raises(ValueError) as info:
+        TaskDmps.load(path)
+    assert str(info.value) == f"{path}: {message}"

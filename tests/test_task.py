@@ -11,11 +11,13 @@ import pytest
 from pydrake.common.yaml import yaml_load_typed
 
 from mpic_drake.cli import main as cli
+from mpic_drake.robot import panda_params
 from mpic_drake.task import skills
 from mpic_drake.task.load import TaskFileError, load_task, loads_task, save_task, validate_task
 from mpic_drake.task.schema import MP, CartesianBox, ControlStrategy, Objective, Skill, Task
 from mpic_drake.task.summary import summarize
 from mpic_drake.task.to_spec import AxisMap, to_mp_specs, to_window
+from mpic_drake.task.validation import HESSIAN_WEIGHT_MAX, weight_max
 
 SHIPPED = {
     "snap_ethernet": skills.snap_assembly_task("ethernet"),
@@ -359,3 +361,94 @@ def test_installed_script_validates(tmp_path):
     assert result.returncode == 2
     assert "skills[0].mps[0].strategy.Q_q" in result.stderr and str(bad) in result.stderr
     assert result.stdout == ""
+
+
+# -- limits beyond the Panda's own, weights that make the QP meaningless ----------------------
+
+JOINT = "{preset: joint_motion}"
+HYBRID = "{preset: hybrid_force_motion}"
+
+
+def _constraints(text: str) -> str:
+    return f"{JOINT}\n    constraints: {text}"
+
+
+@pytest.mark.parametrize("old, new, path, message", [
+    (JOINT, _constraints("{q_min: [-2.9, -1.7, -2.8, -3.0, -2.8, 0.0, -2.8]}"),
+     "skills[0].mps[0].constraints.q_min[0]",
+     "is below the Panda's limit of joint 1, -2.8973 rad (got -2.9)"),
+    (JOINT, _constraints("{q_max: [2.8, 1.7, 2.8, 0.0, 2.8, 3.7, 2.8]}"),
+     "skills[0].mps[0].constraints.q_max[3]",
+     "is above the Panda's limit of joint 4, -0.0698 rad (got 0.0)"),
+    (JOINT, _constraints("{qdot_d_max: [0.5, 0.5, 0.5, 0.5, 3.0, 0.5, 0.5]}"),
+     "skills[0].mps[0].constraints.qdot_d_max[4]",
+     "is above the Panda's velocity limit of joint 5, 2.61 rad/s (got 3.0)"),
+    (HYBRID, "{preset: hybrid_force_motion, Q_p: [1e5, 1e5, 0, 1e300, 1e4, 1e4]}",
+     "skills[0].mps[1].strategy.Q_p[3]", "must be <= 1e+08 (larger weights make the QP "
+     "ill-conditioned, see mpic_drake.task.validation) (got 1e+300)"),
+    (HYBRID, "{preset: hybrid_force_motion, Q_sdot: 1e9}", "skills[0].mps[1].strategy.Q_sdot",
+     "must be <= 1e+08"),
+    (HYBRID, "{preset: hybrid_force_motion, frame: tool, Q_F: [0, 0, 1e15, 0, 0, 0]}",
+     "skills[0].mps[1].strategy.Q_F[2]", "must be <= 1.88e+14"),
+    (JOINT, "{preset: joint_motion, Q_q: [1e9, 1, 1, 1, 1, 1, 1]}",
+     "skills[0].mps[0].strategy.Q_q[0]", "must be <= 9.87e+08"),
+    (JOINT, "{preset: joint_motion, R: [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 2e8]}",
+     "skills[0].mps[0].strategy.R[6]", "must be <= 1e+08"),
+    (HYBRID, "{preset: hybrid_force_motion, K_e: [1e4, 1e4, 1e12, 1e2, 1e2, 1e2]}",
+     "skills[0].mps[1].strategy.K_e[2]", "must be <= 1e+09 (stiffer than any contact"),
+    (HYBRID, "{preset: hybrid_force_motion, Q_s: .nan}", "skills[0].mps[1].strategy.Q_s",
+     "must be a finite number (got nan)"),
+    (HYBRID, "{preset: hybrid_force_motion, R_s: .inf}", "skills[0].mps[1].strategy.R_s",
+     "must be a finite number (got inf)"),
+    (HYBRID, "{preset: hybrid_force_motion, Q_p: [1, 1, 0, 1, -1e-3, 1]}",
+     "skills[0].mps[1].strategy.Q_p[4]",
+     "must be >= 0.0 (weights cannot be negative) (got -0.001)"),
+])
+def test_limits_beyond_the_panda_and_meaningless_weights_are_rejected(old, new, path, message):
+    err = _error(GOOD.replace(old, new, 1))
+    mp = "m0" if ".mps[0]." in path else "m1"
+    assert err.path == path and err.mp == mp
+    assert str(err).startswith(f"bad.yaml: {path} (MP '{mp}'): {message}")
+    assert "np.float64" not in str(err)
+
+
+def test_limits_within_the_panda_and_weights_up_to_the_bounds_pass():
+    within = _constraints("{q_min: [-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, "
+                          "-2.8973], q_max: [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, "
+                          "2.8973], qdot_d_max: [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]}")
+    task = loads_task(GOOD.replace(JOINT, within, 1), "good.yaml")
+    np.testing.assert_array_equal(to_mp_specs(task)[0].q_max, panda_params.Q_MAX)
+    # A thousand times the presets' weights is still a meaningful QP; scientific notation
+    # without a point (YAML 1.2, as yaml_load_typed reads it) is a number.
+    big = "{preset: hybrid_force_motion, Q_p: [1e8, 1e8, 0, 1e7, 1e7, 1e7], Q_F: [0, 0, 2e9, " \
+          "0, 0, 0], Q_sdot: 1E4, K_e: [1e4, 1e4, 1e9, 1e2, 1e2, 1e2]}"
+    spec = to_mp_specs(loads_task(GOOD.replace(HYBRID, big, 1), "good.yaml"))[1]
+    assert spec.Q_p[0] == 1e8 and spec.Q_F[2] == 2e9 and spec.Q_sdot == 1e4
+    assert weight_max("Q_p") == HESSIAN_WEIGHT_MAX == 1e8
+    assert weight_max("Q_F") == pytest.approx(1e8 * 1370.0**2)
+    assert weight_max("Q_q") == pytest.approx(1e8 * np.pi**2)
+    # A quoted number is still a string.
+    assert _error(GOOD.replace(HYBRID, '{preset: hybrid_force_motion, Q_s: "1e3"}', 1)).path \
+        == "skills[0].mps[1].strategy.Q_s"
+
+
+def test_errors_show_plain_numbers_and_tasks_built_in_code_are_bounded_too():
+    err = TaskFileError("t.yaml", "x", "bad", np.float64(4.0))
+    assert str(err) == "t.yaml: x: bad (got 4.0)" and type(err.value) is float
+    assert TaskFileError("t.yaml", "x", "bad", np.array([1.0, 2.0])).value == [1.0, 2.0]
+    task = skills.peg_in_hole_task()
+    task.mps()[1].constraints.qdot_d_max = [3.0] * 7
+    with pytest.raises(TaskFileError, match=r"skills\[1\]\.mps\[0\]\.constraints\.qdot_d_max"
+                                            r"\[0\] \(MP 'approach'\): is above the Panda's "
+                                            r"velocity limit of joint 1, 2.175 rad/s"):
+        validate_task(task, "peg.yaml")
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_shipped_tasks_and_showcase_tasks_are_within_every_bound(name):
+    """The shipped files and the showcases' tasks (the skill library's, with the showcases'
+    elbow bound) validate with the Panda's limits and the weight bounds."""
+    validate_task(load_task(skills.task_path(name)))
+    validate_task(SHIPPED[name])
+    if name == "peg_in_hole":
+        validate_task(skills.peg_in_hole_task(elbow_z_max=0.55))

@@ -19,21 +19,30 @@ A file passes three checks, each raising at its first error:
 3. the values (:func:`~mpic_drake.task.validation.validate_task`).
 """
 
+from __future__ import annotations
+
 import dataclasses
 import re
 import types
 import typing
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from mpic_drake.files import atomic_write
-from mpic_drake.task.schema import MP, Task
+from mpic_drake.task.schema import MP, SPAN_TOLERANCE, Task
 from mpic_drake.task.validation import TaskFileError, validate_task
 
-__all__ = ["TaskFileError", "dumps_task", "load_task", "loads_task", "save_task",
-           "validate_task"]
+if TYPE_CHECKING:
+    from mpic_drake.dmp.task_dmps import TaskDmps
+
+__all__ = ["TaskFileError", "check_trained_dmps", "dumps_task", "load_task", "loads_task",
+           "save_task", "validate_task"]
+
+# The DMP channel each objective flag needs (MpDmps fields).
+_CHANNELS = ("joint", "pose", "wrench")
 
 
 def load_task(path: str | Path) -> Task:
@@ -113,6 +122,49 @@ def _raw_yaml(text: str):
     if isinstance(raw, dict):
         raw = {k: v for k, v in raw.items() if not str(k).startswith("_")}
     return raw
+
+
+def check_trained_dmps(task: Task, dmps: TaskDmps, task_source: str | Path,
+                       dmp_source: str | Path) -> None:
+    """Checks that a trained task's DMPs fit the task (``mpic-drake run`` loads both).
+
+    The DMP file must hold one entry per MP, with the task's MP boundaries (eq. (12)) and, for
+    every MP trained on a segment, the DMP of each objective the MP tracks: ``joint``, ``pose``
+    and ``wrench`` of its :class:`~mpic_drake.task.schema.Objective` need those fields of its
+    :class:`~mpic_drake.dmp.task_dmps.MpDmps` (without one the reference would silently drop
+    that objective from the cost (11)). A generated MP (``segment: null``) carries a
+    placeholder that the run replaces; an entry's name, where it has one, must be the MP's.
+
+    Args:
+        task: the (validated) trained task.
+        dmps: the DMPs loaded from its ``dmp_file``.
+        task_source, dmp_source: the two files, for the messages.
+
+    Raises:
+        TaskFileError: naming the task file, the field, the MP and the DMP file.
+    """
+    src, dmp = str(task_source), str(dmp_source)
+    mps = task.mps()
+    if dmps.num_mps != len(mps):
+        raise TaskFileError(src, "dmp_file", f"{dmp} holds the DMPs of {dmps.num_mps} MP(s), "
+                            f"the task has {len(mps)}", dmp)
+    paths = [f"skills[{k}].mps[{j}]" for k, skill in enumerate(task.skills)
+             for j in range(len(skill.mps))]
+    for i, (mp, entry, path) in enumerate(zip(mps, dmps.mps, paths, strict=True)):
+        if entry.name and entry.name != mp.name:
+            raise TaskFileError(src, f"{path}.name", f"{dmp} holds MP {i + 1}'s DMPs under the "
+                                f"name '{entry.name}': not this task's DMPs", mp.name, mp=mp.name)
+        end = float(dmps.boundaries[i + 1])
+        if abs(mp.span[1] - end) > SPAN_TOLERANCE:
+            raise TaskFileError(src, f"{path}.span[1]", f"the MP ends at s = {end} in {dmp}",
+                                float(mp.span[1]), mp=mp.name)
+        if mp.objective.segment is None:
+            continue
+        for channel in _CHANNELS:
+            if getattr(mp.objective, channel) and getattr(entry, channel) is None:
+                raise TaskFileError(src, f"{path}.objective.{channel}", f"the MP tracks its "
+                                    f"{channel} but {dmp} has no {channel} DMP for it (retrain "
+                                    f"the task: mpic-drake train)", True, mp=mp.name)
 
 
 def _unwrap_optional(tp):

@@ -131,11 +131,11 @@ class _Checker:
             return
         if not isinstance(values, list | tuple | np.ndarray):
             if values > high:
-                self.fail(path, f"must be <= {high:g} ({what})", values)
+                self.fail(path, f"must be <= {high:.3g} ({what})", values)
             return
         for i, v in enumerate(values):
             if v > high:
-                self.fail(f"{path}[{i}]", f"must be <= {high:g} ({what})", v)
+                self.fail(f"{path}[{i}]", f"must be <= {high:.3g} ({what})", v)
 
     def choice(self, path, value, allowed):
         """``value`` is one of the words ``allowed``."""
