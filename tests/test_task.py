@@ -1,6 +1,7 @@
 """Tests of the Task-Skill-MP data model: YAML files, validation, conversion to MpSpec, the
 shipped task files and ``mpic-drake validate``."""
 
+import copy
 import re
 import subprocess
 import sys
@@ -13,7 +14,14 @@ from pydrake.common.yaml import yaml_load_typed
 from mpic_drake.cli import main as cli
 from mpic_drake.robot import panda_params
 from mpic_drake.task import skills
-from mpic_drake.task.load import TaskFileError, load_task, loads_task, save_task, validate_task
+from mpic_drake.task.load import (
+    TaskFileError,
+    check_trained_dmps,
+    load_task,
+    loads_task,
+    save_task,
+    validate_task,
+)
 from mpic_drake.task.schema import MP, CartesianBox, ControlStrategy, Objective, Skill, Task
 from mpic_drake.task.summary import summarize
 from mpic_drake.task.to_spec import AxisMap, to_mp_specs, to_window
@@ -452,3 +460,95 @@ def test_shipped_tasks_and_showcase_tasks_are_within_every_bound(name):
     validate_task(SHIPPED[name])
     if name == "peg_in_hole":
         validate_task(skills.peg_in_hole_task(elbow_z_max=0.55))
+
+
+# -- a trained task's DMP file against the task ---------------------------------------------
+
+
+def _demonstration():
+    """A 2 s demonstration on the snap task's two segments: a min-jerk descent, then pressing
+    with a ramped force."""
+    from mpic_drake.teaching.recording import Demonstration
+
+    t = np.arange(0.0, 2.0, 0.01)
+    tau = np.clip(t, 0.0, 1.0)
+    blend = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+    p = np.column_stack([0.6 + 0.01 * blend, 0.05 * blend, 0.1 - 0.06 * blend])
+    wrench = np.zeros((len(t), 6))
+    wrench[:, 2] = -8.0 * np.clip(t - 1.0, 0.0, None)
+    q = np.outer(blend, np.linspace(0.1, 0.4, 7)) + np.array(panda_params.Q0_ABOVE_BOARD)
+    meta = {"robot": "panda", "tool": "rj45", "segments": [
+        {"name": "approach", "t_start": 0.0, "t_end": 1.0},
+        {"name": "insert", "t_start": 1.0, "t_end": float(t[-1])}]}
+    return Demonstration(t=t, q=q, v=np.gradient(q, t, axis=0),
+                         tcp_pose=np.column_stack([p, np.tile([0.0, 1.0, 0.0, 0.0], (len(t), 1))]),
+                         wrench=wrench, metadata=meta)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """The shipped snap task trained by ``mpic-drake train``: (task file, task, DMPs)."""
+    from mpic_drake.dmp import TaskDmps
+    from mpic_drake.teaching.recording import save_npz
+
+    out = tmp_path_factory.mktemp("trained")
+    demo = save_npz(_demonstration(), out / "demo.npz")
+    assert cli.main(["train", str(demo), "--task", str(skills.task_path("snap_ethernet")),
+                     "--out", str(out), "--n-basis", "10"]) == 0
+    path = out / "snap_ethernet.yaml"
+    task = load_task(path)
+    return path, task, TaskDmps.load(path.parent / task.dmp_file)
+
+
+def test_a_good_trained_task_passes(trained):
+    from mpic_drake.execution.run import load_trained_task
+
+    path, task, dmps = trained
+    check_trained_dmps(task, dmps, path, path.parent / task.dmp_file)
+    loaded, loaded_dmps, _ = load_trained_task(path)
+    check_trained_dmps(loaded, loaded_dmps, path, "dmps.json")
+
+
+def _without(dmps, i, channel):
+    from mpic_drake.dmp import MpDmps, TaskDmps
+
+    entries = list(dmps.mps)
+    kept = {c: getattr(entries[i], c) for c in ("joint", "pose", "wrench") if c != channel}
+    entries[i] = MpDmps(name=entries[i].name, **kept)
+    return TaskDmps(dmps.boundaries, entries)
+
+
+def test_a_dmp_file_missing_a_channel_the_task_uses_is_rejected(trained):
+    path, task, dmps = trained
+    with pytest.raises(TaskFileError) as info:
+        check_trained_dmps(task, _without(dmps, 2, "wrench"), path, "snap_dmps.json")
+    assert str(info.value) == (
+        f"{path}: skills[2].mps[0].objective.wrench (MP 'insert'): the MP tracks its wrench but "
+        "snap_dmps.json has no wrench DMP for it (retrain the task: mpic-drake train) (got True)")
+    # The approach MP trained on its pose only, the task (edited after training) tracks joints.
+    edited = copy.deepcopy(task)
+    edited.mps()[1].objective.joint = True
+    with pytest.raises(TaskFileError, match=r"skills\[1\]\.mps\[0\]\.objective\.joint \(MP "
+                                            r"'approach'\): the MP tracks its joint but d.json"):
+        check_trained_dmps(edited, dmps, path, "d.json")
+    # A generated MP (segment: null) carries a placeholder the run replaces: not checked.
+    assert task.mps()[0].objective.segment is None
+
+
+def test_a_dmp_file_of_another_task_is_rejected(trained):
+    from mpic_drake.dmp import MpDmps, TaskDmps
+
+    path, task, dmps = trained
+    fewer = TaskDmps([0.0, 0.5, 1.0], list(dmps.mps[1:]))
+    with pytest.raises(TaskFileError, match=r": dmp_file: d.json holds the DMPs of 2 MP\(s\), "
+                                            r"the task has 3 \(got 'd.json'\)$"):
+        check_trained_dmps(task, fewer, path, "d.json")
+    moved = TaskDmps([0.0, 0.25, 0.5, 1.0], list(dmps.mps))
+    with pytest.raises(TaskFileError, match=r"skills\[0\]\.mps\[0\]\.span\[1\] \(MP "
+                                            r"'move_to_start'\): the MP ends at s = 0.25 in "
+                                            r"d.json \(got 0.2\)"):
+        check_trained_dmps(task, moved, path, "d.json")
+    renamed = list(dmps.mps)
+    renamed[2] = MpDmps(name="press", pose=renamed[2].pose, wrench=renamed[2].wrench)
+    with pytest.raises(TaskFileError, match="d.json holds MP 3's DMPs under the name 'press'"):
+        check_trained_dmps(task, TaskDmps(dmps.boundaries, renamed), path, "d.json")
