@@ -1,6 +1,8 @@
 """Tests of the Task-Skill-MP data model: YAML files, validation, conversion to MpSpec, the
 shipped task files and ``mpic-drake validate``."""
 
+import copy
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -10,11 +12,20 @@ import pytest
 from pydrake.common.yaml import yaml_load_typed
 
 from mpic_drake.cli import main as cli
+from mpic_drake.robot import panda_params
 from mpic_drake.task import skills
-from mpic_drake.task.load import TaskFileError, load_task, loads_task, save_task, validate_task
+from mpic_drake.task.load import (
+    TaskFileError,
+    check_trained_dmps,
+    load_task,
+    loads_task,
+    save_task,
+    validate_task,
+)
 from mpic_drake.task.schema import MP, CartesianBox, ControlStrategy, Objective, Skill, Task
 from mpic_drake.task.summary import summarize
 from mpic_drake.task.to_spec import AxisMap, to_mp_specs, to_window
+from mpic_drake.task.validation import HESSIAN_WEIGHT_MAX, weight_max
 
 SHIPPED = {
     "snap_ethernet": skills.snap_assembly_task("ethernet"),
@@ -237,7 +248,15 @@ def test_malformed_files_name_the_field_and_the_value(old, new, path, value):
     if value is not None:
         assert err.value == value
         assert repr(value) in str(err)
-    assert str(err).startswith(f"bad.yaml: {path}: ")
+    # A field of an MP names the MP too (GOOD's MPs are m0 and m1; a renamed one its new name).
+    mp = re.search(r"mps\[(\d)\]", path)
+    where = path
+    if mp is not None:
+        if not path.endswith(".name"):
+            assert err.mp == f"m{mp.group(1)}"
+        if err.mp is not None:
+            where += f" (MP '{err.mp}')"
+    assert str(err).startswith(f"bad.yaml: {where}: ")
 
 
 @pytest.mark.parametrize("text, path, problem", [
@@ -350,3 +369,186 @@ def test_installed_script_validates(tmp_path):
     assert result.returncode == 2
     assert "skills[0].mps[0].strategy.Q_q" in result.stderr and str(bad) in result.stderr
     assert result.stdout == ""
+
+
+# -- limits beyond the Panda's own, weights that make the QP meaningless ----------------------
+
+JOINT = "{preset: joint_motion}"
+HYBRID = "{preset: hybrid_force_motion}"
+
+
+def _constraints(text: str) -> str:
+    return f"{JOINT}\n    constraints: {text}"
+
+
+@pytest.mark.parametrize("old, new, path, message", [
+    (JOINT, _constraints("{q_min: [-2.9, -1.7, -2.8, -3.0, -2.8, 0.0, -2.8]}"),
+     "skills[0].mps[0].constraints.q_min[0]",
+     "is below the Panda's limit of joint 1, -2.8973 rad (got -2.9)"),
+    (JOINT, _constraints("{q_max: [2.8, 1.7, 2.8, 0.0, 2.8, 3.7, 2.8]}"),
+     "skills[0].mps[0].constraints.q_max[3]",
+     "is above the Panda's limit of joint 4, -0.0698 rad (got 0.0)"),
+    (JOINT, _constraints("{qdot_d_max: [0.5, 0.5, 0.5, 0.5, 3.0, 0.5, 0.5]}"),
+     "skills[0].mps[0].constraints.qdot_d_max[4]",
+     "is above the Panda's velocity limit of joint 5, 2.61 rad/s (got 3.0)"),
+    (HYBRID, "{preset: hybrid_force_motion, Q_p: [1e5, 1e5, 0, 1e300, 1e4, 1e4]}",
+     "skills[0].mps[1].strategy.Q_p[3]", "must be <= 1e+08 (larger weights make the QP "
+     "ill-conditioned, see mpic_drake.task.validation) (got 1e+300)"),
+    (HYBRID, "{preset: hybrid_force_motion, Q_sdot: 1e9}", "skills[0].mps[1].strategy.Q_sdot",
+     "must be <= 1e+08"),
+    (HYBRID, "{preset: hybrid_force_motion, frame: tool, Q_F: [0, 0, 1e15, 0, 0, 0]}",
+     "skills[0].mps[1].strategy.Q_F[2]", "must be <= 1.88e+14"),
+    (JOINT, "{preset: joint_motion, Q_q: [1e9, 1, 1, 1, 1, 1, 1]}",
+     "skills[0].mps[0].strategy.Q_q[0]", "must be <= 9.87e+08"),
+    (JOINT, "{preset: joint_motion, R: [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 2e8]}",
+     "skills[0].mps[0].strategy.R[6]", "must be <= 1e+08"),
+    (HYBRID, "{preset: hybrid_force_motion, K_e: [1e4, 1e4, 1e12, 1e2, 1e2, 1e2]}",
+     "skills[0].mps[1].strategy.K_e[2]", "must be <= 1e+09 (stiffer than any contact"),
+    (HYBRID, "{preset: hybrid_force_motion, Q_s: .nan}", "skills[0].mps[1].strategy.Q_s",
+     "must be a finite number (got nan)"),
+    (HYBRID, "{preset: hybrid_force_motion, R_s: .inf}", "skills[0].mps[1].strategy.R_s",
+     "must be a finite number (got inf)"),
+    (HYBRID, "{preset: hybrid_force_motion, Q_p: [1, 1, 0, 1, -1e-3, 1]}",
+     "skills[0].mps[1].strategy.Q_p[4]",
+     "must be >= 0.0 (weights cannot be negative) (got -0.001)"),
+])
+def test_limits_beyond_the_panda_and_meaningless_weights_are_rejected(old, new, path, message):
+    err = _error(GOOD.replace(old, new, 1))
+    mp = "m0" if ".mps[0]." in path else "m1"
+    assert err.path == path and err.mp == mp
+    assert str(err).startswith(f"bad.yaml: {path} (MP '{mp}'): {message}")
+    assert "np.float64" not in str(err)
+
+
+def test_limits_within_the_panda_and_weights_up_to_the_bounds_pass():
+    within = _constraints("{q_min: [-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, "
+                          "-2.8973], q_max: [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, "
+                          "2.8973], qdot_d_max: [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]}")
+    task = loads_task(GOOD.replace(JOINT, within, 1), "good.yaml")
+    np.testing.assert_array_equal(to_mp_specs(task)[0].q_max, panda_params.Q_MAX)
+    # A thousand times the presets' weights is still a meaningful QP; scientific notation
+    # without a point (YAML 1.2, as yaml_load_typed reads it) is a number.
+    big = "{preset: hybrid_force_motion, Q_p: [1e8, 1e8, 0, 1e7, 1e7, 1e7], Q_F: [0, 0, 2e9, " \
+          "0, 0, 0], Q_sdot: 1E4, K_e: [1e4, 1e4, 1e9, 1e2, 1e2, 1e2]}"
+    spec = to_mp_specs(loads_task(GOOD.replace(HYBRID, big, 1), "good.yaml"))[1]
+    assert spec.Q_p[0] == 1e8 and spec.Q_F[2] == 2e9 and spec.Q_sdot == 1e4
+    assert weight_max("Q_p") == HESSIAN_WEIGHT_MAX == 1e8
+    assert weight_max("Q_F") == pytest.approx(1e8 * 1370.0**2)
+    assert weight_max("Q_q") == pytest.approx(1e8 * np.pi**2)
+    # A quoted number is still a string.
+    assert _error(GOOD.replace(HYBRID, '{preset: hybrid_force_motion, Q_s: "1e3"}', 1)).path \
+        == "skills[0].mps[1].strategy.Q_s"
+
+
+def test_errors_show_plain_numbers_and_tasks_built_in_code_are_bounded_too():
+    err = TaskFileError("t.yaml", "x", "bad", np.float64(4.0))
+    assert str(err) == "t.yaml: x: bad (got 4.0)" and type(err.value) is float
+    assert TaskFileError("t.yaml", "x", "bad", np.array([1.0, 2.0])).value == [1.0, 2.0]
+    task = skills.peg_in_hole_task()
+    task.mps()[1].constraints.qdot_d_max = [3.0] * 7
+    with pytest.raises(TaskFileError, match=r"skills\[1\]\.mps\[0\]\.constraints\.qdot_d_max"
+                                            r"\[0\] \(MP 'approach'\): is above the Panda's "
+                                            r"velocity limit of joint 1, 2.175 rad/s"):
+        validate_task(task, "peg.yaml")
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_shipped_tasks_and_showcase_tasks_are_within_every_bound(name):
+    """The shipped files and the showcases' tasks (the skill library's, with the showcases'
+    elbow bound) validate with the Panda's limits and the weight bounds."""
+    validate_task(load_task(skills.task_path(name)))
+    validate_task(SHIPPED[name])
+    if name == "peg_in_hole":
+        validate_task(skills.peg_in_hole_task(elbow_z_max=0.55))
+
+
+# -- a trained task's DMP file against the task ---------------------------------------------
+
+
+def _demonstration():
+    """A 2 s demonstration on the snap task's two segments: a min-jerk descent, then pressing
+    with a ramped force."""
+    from mpic_drake.teaching.recording import Demonstration
+
+    t = np.arange(0.0, 2.0, 0.01)
+    tau = np.clip(t, 0.0, 1.0)
+    blend = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+    p = np.column_stack([0.6 + 0.01 * blend, 0.05 * blend, 0.1 - 0.06 * blend])
+    wrench = np.zeros((len(t), 6))
+    wrench[:, 2] = -8.0 * np.clip(t - 1.0, 0.0, None)
+    q = np.outer(blend, np.linspace(0.1, 0.4, 7)) + np.array(panda_params.Q0_ABOVE_BOARD)
+    meta = {"robot": "panda", "tool": "rj45", "segments": [
+        {"name": "approach", "t_start": 0.0, "t_end": 1.0},
+        {"name": "insert", "t_start": 1.0, "t_end": float(t[-1])}]}
+    return Demonstration(t=t, q=q, v=np.gradient(q, t, axis=0),
+                         tcp_pose=np.column_stack([p, np.tile([0.0, 1.0, 0.0, 0.0], (len(t), 1))]),
+                         wrench=wrench, metadata=meta)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """The shipped snap task trained by ``mpic-drake train``: (task file, task, DMPs)."""
+    from mpic_drake.dmp import TaskDmps
+    from mpic_drake.teaching.recording import save_npz
+
+    out = tmp_path_factory.mktemp("trained")
+    demo = save_npz(_demonstration(), out / "demo.npz")
+    assert cli.main(["train", str(demo), "--task", str(skills.task_path("snap_ethernet")),
+                     "--out", str(out), "--n-basis", "10"]) == 0
+    path = out / "snap_ethernet.yaml"
+    task = load_task(path)
+    return path, task, TaskDmps.load(path.parent / task.dmp_file)
+
+
+def test_a_good_trained_task_passes(trained):
+    from mpic_drake.execution.run import load_trained_task
+
+    path, task, dmps = trained
+    check_trained_dmps(task, dmps, path, path.parent / task.dmp_file)
+    loaded, loaded_dmps, _ = load_trained_task(path)
+    check_trained_dmps(loaded, loaded_dmps, path, "dmps.json")
+
+
+def _without(dmps, i, channel):
+    from mpic_drake.dmp import MpDmps, TaskDmps
+
+    entries = list(dmps.mps)
+    kept = {c: getattr(entries[i], c) for c in ("joint", "pose", "wrench") if c != channel}
+    entries[i] = MpDmps(name=entries[i].name, **kept)
+    return TaskDmps(dmps.boundaries, entries)
+
+
+def test_a_dmp_file_missing_a_channel_the_task_uses_is_rejected(trained):
+    path, task, dmps = trained
+    with pytest.raises(TaskFileError) as info:
+        check_trained_dmps(task, _without(dmps, 2, "wrench"), path, "snap_dmps.json")
+    assert str(info.value) == (
+        f"{path}: skills[2].mps[0].objective.wrench (MP 'insert'): the MP tracks its wrench but "
+        "snap_dmps.json has no wrench DMP for it (retrain the task: mpic-drake train) (got True)")
+    # The approach MP trained on its pose only, the task (edited after training) tracks joints.
+    edited = copy.deepcopy(task)
+    edited.mps()[1].objective.joint = True
+    with pytest.raises(TaskFileError, match=r"skills\[1\]\.mps\[0\]\.objective\.joint \(MP "
+                                            r"'approach'\): the MP tracks its joint but d.json"):
+        check_trained_dmps(edited, dmps, path, "d.json")
+    # A generated MP (segment: null) carries a placeholder the run replaces: not checked.
+    assert task.mps()[0].objective.segment is None
+
+
+def test_a_dmp_file_of_another_task_is_rejected(trained):
+    from mpic_drake.dmp import MpDmps, TaskDmps
+
+    path, task, dmps = trained
+    fewer = TaskDmps([0.0, 0.5, 1.0], list(dmps.mps[1:]))
+    with pytest.raises(TaskFileError, match=r": dmp_file: d.json holds the DMPs of 2 MP\(s\), "
+                                            r"the task has 3 \(got 'd.json'\)$"):
+        check_trained_dmps(task, fewer, path, "d.json")
+    moved = TaskDmps([0.0, 0.25, 0.5, 1.0], list(dmps.mps))
+    with pytest.raises(TaskFileError, match=r"skills\[0\]\.mps\[0\]\.span\[1\] \(MP "
+                                            r"'move_to_start'\): the MP ends at s = 0.25 in "
+                                            r"d.json \(got 0.2\)"):
+        check_trained_dmps(task, moved, path, "d.json")
+    renamed = list(dmps.mps)
+    renamed[2] = MpDmps(name="press", pose=renamed[2].pose, wrench=renamed[2].wrench)
+    with pytest.raises(TaskFileError, match="d.json holds MP 3's DMPs under the name 'press'"):
+        check_trained_dmps(task, TaskDmps(dmps.boundaries, renamed), path, "d.json")
