@@ -23,7 +23,7 @@ from mpic_drake.execution.report import make_report
 from mpic_drake.execution.run_log import RunLog
 from mpic_drake.files import atomic_write_bytes, check_writable
 from mpic_drake.station.build import StationConfig, load_station_config
-from mpic_drake.task.load import load_task
+from mpic_drake.task.load import check_trained_dmps, load_task
 from mpic_drake.task.schema import Task
 from mpic_drake.task.to_spec import to_window
 
@@ -145,7 +145,9 @@ def load_trained_task(path) -> tuple[Task, TaskDmps, Path]:
     dmp_path = base / task.dmp_file
     if not dmp_path.exists():
         raise ValueError(f"{path}: dmp_file: {dmp_path} does not exist")
-    return task, TaskDmps.load(dmp_path), base
+    dmps = TaskDmps.load(dmp_path)
+    check_trained_dmps(task, dmps, path, dmp_path)
+    return task, dmps, base
 
 
 def station_config_for_task(task: Task, base: Path,
