@@ -21,6 +21,7 @@ from mpic_drake.teaching.recording import (
     QUAT_NORM_TOL,
     Demonstration,
     DemonstrationError,
+    check_increasing,
     validate_arrays,
 )
 
@@ -198,9 +199,4 @@ def _check_csv_quaternions(path: Path, tcp_pose: np.ndarray, columns: dict[str, 
 
 
 def _check_csv_time(path: Path, t: np.ndarray, name: str) -> None:
-    dt = np.diff(t)
-    if np.any(dt <= 0):
-        i = int(np.argmax(dt <= 0))
-        raise DemonstrationError(
-            f"{path}: column '{name}' must increase strictly; row {i + 2} has {float(t[i + 1])!r}"
-            f" after {float(t[i])!r} in row {i + 1}")
+    check_increasing(t, f"{path}: column '{name}'")

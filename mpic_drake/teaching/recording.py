@@ -127,6 +127,17 @@ class Demonstration:
                              self.wrench[i0:i1], dict(self.metadata), ch)
 
 
+def check_increasing(t: np.ndarray, what: str) -> None:
+    """Raises a DemonstrationError naming ``what`` and the 1-based rows where the time ``t``
+    does not increase strictly."""
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        i = int(np.argmax(dt <= 0))
+        raise DemonstrationError(
+            f"{what} must increase strictly; row {i + 2} has {float(t[i + 1])!r} "
+            f"after {float(t[i])!r} in row {i + 1}")
+
+
 def validate_arrays(arrays: dict, channels: dict, source: str) -> tuple[dict, dict]:
     """Checks shapes, finiteness, monotonic time and unit quaternions; returns float copies.
 
@@ -163,12 +174,7 @@ def validate_arrays(arrays: dict, channels: dict, source: str) -> tuple[dict, di
             raise DemonstrationError(
                 f"{source}: field '{name}'{col} has a non-finite value ({float(a[bad][0])}) at "
                 f"row {row + 1}")
-    dt = np.diff(t)
-    if np.any(dt <= 0):
-        i = int(np.argmax(dt <= 0))
-        raise DemonstrationError(
-            f"{source}: field 't' must increase strictly; row {i + 2} has {float(t[i + 1])!r} "
-            f"after {float(t[i])!r} in row {i + 1}")
+    check_increasing(t, f"{source}: field 't'")
     norms = np.linalg.norm(out["tcp_pose"][:, 3:], axis=1)
     err = np.abs(norms - 1.0)
     if np.any(err > QUAT_NORM_TOL):
