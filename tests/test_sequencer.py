@@ -651,5 +651,6 @@ def test_a_negative_error_dwell_is_rejected_with_its_path():
                if e.kind == "force_exceeded")
     assert err.dwell_s == 0.02  # the default: a reaction on the third sample over the limit
     err.dwell_s = -1.0
-    with pytest.raises(ValueError, match=r"errors\[0\]\.dwell_s: must be >= 0.0 \(got -1.0\)"):
+    message = r"errors\[0\]\.dwell_s \(MP 'approach'\): must be >= 0.0 \(got -1.0\)"
+    with pytest.raises(ValueError, match=message):
         TaskSequencer(task)

@@ -468,20 +468,22 @@ def test_shipped_tasks_and_showcase_tasks_are_within_every_bound(name):
 def _demonstration():
     """A 2 s demonstration on the snap task's two segments: a min-jerk descent, then pressing
     with a ramped force."""
+    from mpic_drake.robot.kinematics import PandaKinematics
+    from mpic_drake.teaching.import_checks import pose_vectors, tool_in_flange
     from mpic_drake.teaching.recording import Demonstration
 
     t = np.arange(0.0, 2.0, 0.01)
     tau = np.clip(t, 0.0, 1.0)
     blend = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
-    p = np.column_stack([0.6 + 0.01 * blend, 0.05 * blend, 0.1 - 0.06 * blend])
     wrench = np.zeros((len(t), 6))
     wrench[:, 2] = -8.0 * np.clip(t - 1.0, 0.0, None)
     q = np.outer(blend, np.linspace(0.1, 0.4, 7)) + np.array(panda_params.Q0_ABOVE_BOARD)
     meta = {"robot": "panda", "tool": "rj45", "segments": [
         {"name": "approach", "t_start": 0.0, "t_end": 1.0},
         {"name": "insert", "t_start": 1.0, "t_end": float(t[-1])}]}
-    return Demonstration(t=t, q=q, v=np.gradient(q, t, axis=0),
-                         tcp_pose=np.column_stack([p, np.tile([0.0, 1.0, 0.0, 0.0], (len(t), 1))]),
+    # train checks the recorded pose against FK(q) of the tool: the TCP pose is FK(q) of the plug.
+    tcp_pose = pose_vectors(PandaKinematics(tool_in_flange("rj45")).tcp_pose(q))
+    return Demonstration(t=t, q=q, v=np.gradient(q, t, axis=0), tcp_pose=tcp_pose,
                          wrench=wrench, metadata=meta)
 
 
