@@ -159,3 +159,26 @@ def test_json_safe_turns_every_non_finite_figure_into_null():
     text = json.dumps(json_safe(report), allow_nan=False)
     assert json.loads(text, parse_constant=_no_constants) == {"a": None, "b": [None, None, 1.5],
                                                              "c": {"d": 3}}
+
+
+def test_the_summary_of_a_run_whose_force_figures_are_missing_prints(tmp_path, capsys):
+    """A measurement fault logs NaN; the report writes the missing figures as null and the
+    printed summary still comes out (it crashed on a None force RMSE)."""
+    from mpic_drake.execution.report import print_summary
+
+    report = json.loads(json.dumps(json_safe({
+        "scenario": "x", "success": False, "task_state": "failed", "task_reason": "fault",
+        "sim_time_s": 1.0, "wall_time_s": 1.0, "realtime_factor": 1.0, "interrupted": False,
+        "goal_offset_m": [0.0, 0.0, 0.0],
+        "mpc": {"solver": "rti", "steps": 1, "solve_ms": {"median": 1.0, "p95": 1.0, "p99": 1.0,
+                                                          "max": 1.0}, "failures": 0},
+        "mps": [{"name": "slide", "s_range": [0.5, 0.7], "pos_rmse_m": float("nan"),
+                 "force_rmse_N": float("nan"), "demo_peak_force_N": 19.8,
+                 "reference_peak_force_N": 11.3, "succeeded": False}],
+        "max_contact_force_N": float("nan"), "max_estimated_force_N": None,
+        "force_bound_excess_N": float("inf"), "insertion_depth_m": 0.0,
+        "insertion_target_m": None, "elbow_z_max_m": 0.6, "elbow_z_max_run_m": 0.6,
+        "elbow_z_limit_m": None}), allow_nan=False))
+    print_summary(report)
+    out = capsys.readouterr().out
+    assert "MP slide" in out and "force RMSE -" in out

@@ -29,9 +29,13 @@ def _peak_in_span(wrench: np.ndarray, axes: np.ndarray) -> float:
     return float(np.max(np.linalg.norm(wrench[:, axes], axis=1)))
 
 
-def _rmse(e: np.ndarray) -> float:
-    """Root mean square of the error vectors' norms (rows of ``e``)."""
-    return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+def _rmse(e: np.ndarray) -> float | None:
+    """Root mean square of the error vectors' norms (rows of ``e``), over the finite rows (a
+    measurement fault logs NaN: it is counted as a fault, not as an error of 0 or infinity);
+    None without any finite row."""
+    sq = np.sum(e**2, axis=1)
+    sq = sq[np.isfinite(sq)]
+    return float(np.sqrt(np.mean(sq))) if len(sq) else None
 
 
 def _mp_figures(i: int, mp, log: RunLog, ref, idx: np.ndarray, nominal: np.ndarray,
@@ -251,7 +255,7 @@ def _mp_line(mp: dict) -> str:
     peaks = [f"{100 * mp['force_rmse_N'] / mp[k]:.1f} % of the {what} peak {mp[k]:.1f} N"
              for k, what in (("demo_peak_force_N", "demonstrated"),
                              ("reference_peak_force_N", "DMP"))
-             if mp.get(k)]
+             if mp.get(k) and mp["force_rmse_N"] is not None]
     if peaks:
         frc += f" ({', '.join(peaks)})"
     return (f"  MP {mp['name']:<16} s {mp['s_range']}: pos RMSE {pos}, force RMSE {frc}, "
