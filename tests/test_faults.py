@@ -1,4 +1,4 @@
-"""Tests of the faults and perturbations as options (issue 12 item 7): parsing, the WrenchFaults
+"""Tests of the faults and perturbations as options: parsing, the WrenchFaults
 system's outputs through FixValue inputs, the solver wrapper's seeded rates, the board offset in
 the built station, and the CLI's errors."""
 

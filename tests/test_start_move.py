@@ -1,5 +1,5 @@
-"""The generated move to the demonstration's start from far starting configurations (issue 12 item
-4) and the elbow bound's check against the start pose (paper §III-B).
+"""The generated move to the demonstration's start from far starting configurations, and the
+elbow bound's check against the start pose (paper §III-B).
 
 Budget: about 25 s (20 planned paths of about 0.5 s each, one 2.5 s closed loop).
 """

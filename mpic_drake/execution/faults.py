@@ -1,4 +1,4 @@
-"""Faults and perturbations of a run, as options (issue 12 item 7): reproducible on purpose.
+"""Faults and perturbations of a run, as options: reproducible on purpose.
 
 A fault is written ``KIND:ARG[:ARG]`` (``mpic-drake demo|run --fault ...``, repeatable):
 
