@@ -98,6 +98,24 @@ class EstimatorConfig:
 
 
 @dataclass
+class WorldConfig:
+    """The simulated world away from its nominal values, unknown to the controller (for
+    randomised trials, ``mpic-drake sweep``); every scale is a factor on the nominal value.
+
+    Attributes:
+        friction_scale: on the Coulomb friction (static and dynamic) of every contact between
+            the tool and the board.
+        stiffness_scale: on the board's and the tool's point-contact stiffness.
+        latch_peak_scale: on the snap-fit latch's insertion force curve (its peak and the rise
+            to it; the drop after the snap stays at the nominal depths).
+    """
+
+    friction_scale: float = 1.0
+    stiffness_scale: float = 1.0
+    latch_peak_scale: float = 1.0
+
+
+@dataclass
 class StationConfig:
     """Everything that defines a station (docs/architecture.md §3).
 
@@ -110,6 +128,7 @@ class StationConfig:
         estimator: the wrench estimator.
         visualize: add Meshcat visualisation (a Meshcat is started if none is given).
         random_seed: seed of the sensor noise.
+        world: the simulated world's deviations from nominal (friction, stiffness, latch).
     """
 
     plant_config: MultibodyPlantConfig = field(default_factory=_default_plant_config)
@@ -120,6 +139,7 @@ class StationConfig:
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     visualize: bool = False
     random_seed: int = 0
+    world: WorldConfig = field(default_factory=WorldConfig)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -253,6 +273,11 @@ def validate_station_config(config: StationConfig) -> StationConfig:
     for name in ("noise_std_force", "noise_std_torque", "pinv_damping"):
         if getattr(e, name) < 0:
             raise ValueError(f"StationConfig: field 'estimator.{name}' must be >= 0")
+    for name in ("friction_scale", "stiffness_scale", "latch_peak_scale"):
+        value = getattr(config.world, name)
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"StationConfig: field 'world.{name}' must be a finite number > 0, "
+                             f"got {value}")
     if config.plant_config.time_step <= 0:
         raise ValueError("StationConfig: field 'plant_config.time_step' must be > 0 "
                          "(a discrete plant)")
