@@ -121,8 +121,18 @@ def test_ports_use_the_shared_names():
         PORT_MP_WINDOW, PORT_TASK_STATUS]
 
 
+def _plain_peg_task() -> Task:
+    """The peg-in-hole task without the slide's contact and drop checks, whose span ends on
+    progress like the others (the checks have tests of their own)."""
+    task = skills.peg_in_hole_task()
+    slide = task.mps()[2].conditions
+    slide.errors = [e for e in slide.errors if e.kind not in ("missed", "no_contact")]
+    slide.relocate = []
+    return validate_task(task)
+
+
 def test_transition_on_progress_at_below_and_above_every_boundary():
-    rig = Rig(skills.peg_in_hole_task())
+    rig = Rig(_plain_peg_task())
     first = rig.window
     assert first.active == 0 and first.epoch == 0 and first.s_reset is None
     b = rig.window.boundaries

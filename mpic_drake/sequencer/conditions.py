@@ -104,6 +104,8 @@ class MpConditions:
         min_progress: the smallest ``min_progress`` of its ``stuck`` conditions (None: none).
         duration_s: its ``duration_s`` (None: none).
         missed: its first ``missed`` condition (None: none).
+        contact: per error condition, its :class:`ContactCheck` (``no_contact``) or None.
+        relocate: (3,) 1.0 on the world axes that a threshold's end relocates (``relocate``).
     """
 
     name: str
@@ -112,6 +114,8 @@ class MpConditions:
     min_progress: float | None
     duration_s: float | None
     missed: ErrorCondition | None
+    contact: tuple[ContactCheck | None, ...] = ()
+    relocate: np.ndarray | None = None
 
     @classmethod
     def compile(cls, mp: MP, axes) -> MpConditions:
@@ -124,12 +128,26 @@ class MpConditions:
             min_progress=min((e.min_progress for e in errors if e.kind == "stuck"),
                              default=None),
             duration_s=mp.conditions.duration_s,
-            missed=next((e for e in errors if e.kind == "missed"), None))
+            missed=next((e for e in errors if e.kind == "missed"), None),
+            contact=tuple(ContactCheck.compile(e, axes) if e.kind == "no_contact" else None
+                          for e in errors),
+            relocate=(np.array([1.0 if a in mp.conditions.relocate else 0.0
+                                for a in POSITION_AXES]) if mp.conditions.relocate else None))
 
     @property
     def goal_relative(self) -> bool:
-        """Whether a threshold compares the TCP with the MP's goal."""
-        return any(c.relative for c in self.thresholds)
+        """Whether the MP needs its goal: a threshold compares the TCP with it, or a
+        threshold's end relocates the MPs after it."""
+        return any(c.relative for c in self.thresholds) or self.relocate is not None
+
+    @property
+    def expects_contact(self) -> bool:
+        """Whether the MP has a ``no_contact`` condition (it needs the path reference)."""
+        return any(c is not None for c in self.contact)
+
+    def in_contact(self, wrench: np.ndarray) -> bool:
+        """Whether any ``no_contact`` condition of the MP reads contact in ``wrench``."""
+        return any(c is not None and c.touching(wrench) for c in self.contact)
 
     def met_since(self, previous: tuple[float | None, ...], t: float, wrench: np.ndarray,
                   pose: np.ndarray | None, goal: np.ndarray | None
@@ -173,6 +191,50 @@ class MpConditions:
         previous = previous or (None,) * len(self.errors)
         return tuple((t if prev is None else prev) if force_violated(err, axes, wrench) else None
                      for err, prev in zip(self.errors, previous, strict=True))
+
+
+@dataclass(frozen=True)
+class ContactCheck:
+    """A ``no_contact`` condition as world-axis numbers (contact expected, docs/architecture.md
+    §4.2).
+
+    Attributes:
+        index: the world axis of the contact direction (0..2).
+        sign: the component along the condition's axis is ``sign`` times the world one.
+        distance: how far (m) the TCP may go beyond the reference along it without contact.
+        contact_force: ``|f|`` along the axis that counts as contact (N).
+    """
+
+    index: int
+    sign: float
+    distance: float
+    contact_force: float
+
+    @classmethod
+    def compile(cls, err: ErrorCondition, axes) -> ContactCheck:
+        index, sign = axes.axis_to_world(WRENCH_AXES.index(err.axis), err.frame)
+        return cls(index, float(sign), float(err.limit), float(err.contact_force))
+
+    def touching(self, wrench: np.ndarray) -> bool:
+        """Whether ``wrench`` (finite) reads contact along the axis."""
+        return abs(float(wrench[self.index])) >= self.contact_force
+
+    def beyond(self, position: np.ndarray, reference_position: np.ndarray) -> float:
+        """How far (m) the TCP is past the reference along the contact direction."""
+        return self.sign * float(position[self.index] - reference_position[self.index])
+
+    def fired(self, wrench: np.ndarray, position: np.ndarray,
+              reference_position: np.ndarray) -> str:
+        """A description if the TCP is more than ``distance`` past the reference without
+        contact, else ''."""
+        if self.touching(wrench):
+            return ""
+        beyond = self.beyond(position, reference_position)
+        if beyond <= self.distance:
+            return ""
+        return (f"no contact: {1e3 * beyond:.1f} mm past the reference (window "
+                f"{1e3 * self.distance:g} mm) with |f| = {abs(float(wrench[self.index])):.2f} "
+                f"< {self.contact_force:g} N")
 
 
 def force_value(err: ErrorCondition, axes, wrench: np.ndarray) -> float:

@@ -30,6 +30,8 @@ class ActiveReaction:
         start_time: when it started (s).
         s_error: the task's progress when the error fired.
         z_start: the TCP's world z when it started (spiral).
+        p_start: the TCP's world position when it started (spiral, retreat_up; None for
+            retreat_path).
     """
 
     reaction: Reaction
@@ -37,6 +39,7 @@ class ActiveReaction:
     start_time: float
     s_error: float
     z_start: float
+    p_start: tuple[float, float, float] | None = None
 
 
 def _pose_parts(pose) -> tuple[np.ndarray, np.ndarray]:
@@ -66,19 +69,19 @@ def lift_reference(pose, distance: float, grid: int = 21) -> TabulatedPathRefere
     return TabulatedPathReference([0.0, 1.0], [table])
 
 
-def spiral_reference(pose, reaction: Reaction, samples_per_turn: int = 48
-                     ) -> TabulatedPathReference:
-    """An Archimedean spiral search around the TCP position, pressing down.
+def spiral_reference(pose, reaction: Reaction) -> TabulatedPathReference:
+    """An Archimedean spiral search around the TCP position at constant speed, pressing down.
 
-    ``r = a theta`` with ``a = pitch / (2 pi)`` and ``theta = theta_max s_loc`` up to
-    ``r = spiral_radius`` in the world xy plane at the current height (world z is force
-    controlled); orientation held; wrench reference ``f_z = -spiral_force`` (docs/architecture.md
-    §3).
+    ``r = a theta`` with ``a = pitch / (2 pi)`` up to ``r = spiral_radius`` in the world xy
+    plane at the current height (world z is force controlled), parametrised by arc length so
+    that the TCP moves at one speed (its length over the reaction's duration) from the centre
+    out: the likeliest places, near the centre, are searched first and no faster than the
+    rest. Orientation held; wrench reference ``f_z = -spiral_force`` (docs/architecture.md §3).
+    Arc length: ``L(theta) = a/2 (theta sqrt(1 + theta^2) + asinh theta)``.
 
     Args:
         pose: (7,) TCP pose at the start.
         reaction: the ``spiral`` reaction (radius, pitch, force).
-        samples_per_turn: table resolution.
 
     Returns:
         A one-MP :class:`TabulatedPathReference` over ``s in [0, 1]`` (pose and wrench).
@@ -86,14 +89,18 @@ def spiral_reference(pose, reaction: Reaction, samples_per_turn: int = 48
     p0, quat = _pose_parts(pose)
     a = reaction.spiral_pitch / (2.0 * np.pi)
     theta_max = reaction.spiral_radius / a
-    turns = theta_max / (2.0 * np.pi)
-    grid = max(int(np.ceil(turns * samples_per_turn)) + 1, 21)
-    theta = np.linspace(0.0, theta_max, grid)
+    fine = np.linspace(0.0, theta_max, 64 * int(np.ceil(theta_max)) + 2)
+    arc = 0.5 * a * (fine * np.sqrt(1.0 + fine**2) + np.arcsinh(fine))
+    length = float(arc[-1])
+    # Samples a quarter pitch apart along the path (and at least 21).
+    grid = max(int(np.ceil(4.0 * length / reaction.spiral_pitch)) + 1, 21)
+    theta = np.interp(np.linspace(0.0, length, grid), arc, fine)
     c, sn = np.cos(theta), np.sin(theta)
     r = a * theta
     p = p0 + np.stack([r * c, r * sn, np.zeros(grid)], axis=1)
-    # dp/ds_loc = dp/dtheta * theta_max.
-    dp = theta_max * np.stack([a * c - r * sn, a * sn + r * c, np.zeros(grid)], axis=1)
+    # dp/ds_loc = dp/dtheta * dtheta/ds_loc, |dp/dtheta| = a sqrt(1 + theta^2): |dp/ds_loc| = L.
+    dtheta = length / (a * np.sqrt(1.0 + theta**2))
+    dp = dtheta[:, None] * np.stack([a * c - r * sn, a * sn + r * c, np.zeros(grid)], axis=1)
     wrench = np.zeros((grid, 6))
     wrench[:, 2] = -reaction.spiral_force
     table = MpTable(p=p, dp=dp, quat=np.tile(quat, (grid, 1)), omega=np.zeros((grid, 3)),
@@ -140,7 +147,8 @@ def spiral_spec(spec: MpSpec, r: Reaction) -> MpSpec:
 
 
 def reaction_window(r: Reaction, i: int, boundaries, specs: list[MpSpec], epoch: int,
-                    pose: np.ndarray | None, cartesian: dict) -> MpWindow:
+                    pose: np.ndarray | None, cartesian: dict,
+                    task_reference=None) -> MpWindow:
     """The window of the reaction motion ``r`` (one of :data:`MOTIONS`) for MP ``i``.
 
     Args:
@@ -151,6 +159,8 @@ def reaction_window(r: Reaction, i: int, boundaries, specs: list[MpSpec], epoch:
         epoch: the window's epoch.
         pose: (7,) the current TCP pose (``retreat_up``, ``spiral``).
         cartesian: the ``cartesian_motion`` weights in world axes (``retreat_up``).
+        task_reference: the task's reference as relocated by the sequencer (``retreat_path``
+            goes back along it), or None for the ``path_reference`` input.
 
     Returns:
         For ``retreat_path`` the task's window with every MP running backwards; else a one-MP
@@ -158,7 +168,7 @@ def reaction_window(r: Reaction, i: int, boundaries, specs: list[MpSpec], epoch:
     """
     if r.kind == "retreat_path":
         return MpWindow(boundaries, [retreat_spec(spec, r.speed) for spec in specs],
-                        active=i, epoch=epoch)
+                        active=i, epoch=epoch, reference=task_reference)
     if r.kind == "retreat_up":
         reference, spec = lift_reference(pose, r.distance), lift_spec(specs[i], r, cartesian)
     elif r.kind == "spiral":

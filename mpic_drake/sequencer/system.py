@@ -39,6 +39,7 @@ from mpic_drake.sequencer.conditions import (
     require_pose,
 )
 from mpic_drake.sequencer.reactions import ActiveReaction, reaction_window
+from mpic_drake.sequencer.relocation import RelocatedPathReference, axes_mask, rebased, relocate
 from mpic_drake.task.schema import (
     ControlStrategy,
     ErrorCondition,
@@ -76,9 +77,12 @@ class SequencerState:
             :meth:`~mpic_drake.sequencer.conditions.MpConditions.violated_since`).
         fault_since: since when the inputs have been unusable (a non-finite wrench or pose;
             None: they are fine).
-        goals: the last ``path_reference`` seen and the goal positions it gives the MPs with
+        goals: the last reference seen and the goal positions it gives the MPs with
             goal-relative thresholds (a memo: one evaluation per reference object; a moved goal
             is a new object, never a mutated one).
+        contact_seen: the active MP has read contact (its ``no_contact`` conditions).
+        relocated: the task's reference moved to where features were found (None: as the
+            ``path_reference`` input has it; :mod:`~mpic_drake.sequencer.relocation`).
     """
 
     mode: Mode
@@ -96,6 +100,8 @@ class SequencerState:
     goals: tuple[PathReference, dict[int, np.ndarray]] | None = None
     violated: tuple[float | None, ...] = ()
     fault_since: float | None = None
+    contact_seen: bool = False
+    relocated: RelocatedPathReference | None = None
 
     def __deepcopy__(self, memo):
         # Drake deep-copies abstract state values on every update. The state is immutable, so
@@ -278,8 +284,14 @@ class TaskSequencer(LeafSystem):
         if state.fault_since is not None:
             state = state.replace(fault_since=None,
                                   status=dataclasses.replace(state.status, fault=""))
+        if state.relocated is not None and reference is not None:
+            moved = rebased(state.relocated, reference)  # a new goal input: the same offsets
+            if moved is not state.relocated:
+                window = (state.window.with_changes(reference=moved)
+                          if state.window.reference is state.relocated else state.window)
+                state = state.replace(relocated=moved, window=window)
         if state.mode == Mode.REACTION:
-            return self._step_reaction(t, state, s, wrench, pose)
+            return self._step_reaction(t, state, s, wrench, pose, reference)
         return self._step_nominal(t, state, s, wrench, pose, reference)
 
     def _step_fault(self, t, state, fault: str) -> SequencerState:
@@ -300,19 +312,44 @@ class TaskSequencer(LeafSystem):
                            anchor_t=state.anchor_t, anchor_s=state.anchor_s,
                            violated_since=state.violated[k])
 
+    def _task_reference(self, state, reference, i: int) -> PathReference:
+        """The reference MP ``i``'s conditions read: the input, relocated if features were
+        found; an error if the input is not connected."""
+        if reference is None:
+            raise no_reference_error(self._names[i])
+        return state.relocated if state.relocated is not None else reference
+
+    def _task_window(self, state, **changes) -> MpWindow:
+        """The task's window with ``changes``, on the relocated reference if any."""
+        return self._base.with_changes(reference=state.relocated, **changes)
+
+    def _contact_fired(self, k: int, cond: MpConditions, state, s, wrench, pose,
+                       reference) -> str:
+        """``no_contact`` condition ``k``: the TCP past the reference without contact."""
+        sample = self._task_reference(state, reference, state.active).evaluate(np.array([s]))
+        if not sample.has_pose[0]:
+            return ""
+        position = require_pose(pose, f"the no_contact condition of MP '{cond.name}'")[:3]
+        return cond.contact[k].fired(wrench, position, sample.p[0])
+
     def _step_nominal(self, t, state, s, wrench, pose, reference):
         i = state.active
         cond = self._conditions[i]
         # Stuck bookkeeping: the last time s advanced by min_progress.
         if cond.min_progress is not None and s - state.anchor_s >= cond.min_progress:
             state = state.replace(anchor_s=s, anchor_t=t)
+        if cond.expects_contact and not state.contact_seen and cond.in_contact(wrench):
+            state = state.replace(contact_seen=True)
         for k, err in enumerate(cond.errors):
-            why = self._fired(k, err, t, state, wrench)
+            if cond.contact and cond.contact[k] is not None:
+                why = self._contact_fired(k, cond, state, s, wrench, pose, reference)
+            else:
+                why = self._fired(k, err, t, state, wrench)
             if why:
                 return self._react(t, state, s, err, f"MP '{cond.name}': {why}", pose)
         goal = None
         if i in self._goal_mps:
-            state = self._with_goals(state, reference, i)
+            state = self._with_goals(state, self._task_reference(state, reference, i), i)
             goal = state.goals[1][i]
         since = cond.met_since(state.met_since, t, wrench, pose, goal)
         if since != state.met_since:
@@ -325,13 +362,18 @@ class TaskSequencer(LeafSystem):
         # on progress: there is nothing to skip, so no jump (a jump from s >= end back to end
         # would never be seen as made, and would hold the conditions at the boundary).
         if not reached:
-            return self._early_end(t, state, s, met)
+            return self._early_end(t, state, s, met, pose, reference, goal)
         if cond.missed is not None and not met:
             return self._react(t, state, s, cond.missed,
                                f"MP '{cond.name}': span ended without a threshold met", pose)
+        if cond.expects_contact and not state.contact_seen:
+            k = next(k for k, c in enumerate(cond.contact) if c is not None)
+            return self._react(t, state, s, cond.errors[k], f"MP '{cond.name}': no contact: "
+                               f"the span ended without |f| >= {cond.contact[k].contact_force:g}"
+                               " N", pose)
         if i == self._last:
             return self._finish(t, state, f"MP '{cond.name}': progress reached s = {s:.4f}")
-        window = self._base.with_changes(active=i + 1, epoch=state.window.epoch)
+        window = self._task_window(state, active=i + 1, epoch=state.window.epoch)
         return self._enter(t, state, i + 1, f"MP '{cond.name}': progress reached s_{i + 1} = "
                            f"{end:g}", window)
 
@@ -339,14 +381,14 @@ class TaskSequencer(LeafSystem):
         """``state`` with the goals of ``reference`` (MP ``i`` needs one)."""
         if state.goals is not None and state.goals[0] is reference:
             return state
-        if reference is None:
-            raise no_reference_error(self._names[i])
         goals = mp_goals(reference, self._b, self._goal_mps, self._names)
         return state.replace(goals=(reference, goals))
 
-    def _early_end(self, t, state, s, met: list[str]) -> SequencerState:
+    def _early_end(self, t, state, s, met: list[str], pose, reference, goal
+                   ) -> SequencerState:
         """Before the MP's end: the next MP early (a threshold met, or the MP's duration over),
-        with a progress jump to its start (eq. (12)); else ``state``."""
+        with a progress jump to its start (eq. (12)); else ``state``. A threshold's end
+        relocates the MPs after it by the TCP's offset from the goal (``relocate``)."""
         i = state.active
         cond = self._conditions[i]
         duration = cond.duration_s
@@ -357,12 +399,16 @@ class TaskSequencer(LeafSystem):
             return self._finish(t, state, f"MP '{cond.name}': {why} at s = {s:.4f} (early)",
                                 s_reset=1.0)
         end = float(self._b[i + 1])
-        window = self._base.with_changes(active=i + 1, epoch=state.window.epoch + 1,
-                                         s_reset=end)
+        if met and cond.relocate is not None:
+            delta = cond.relocate * (require_pose(pose, "relocate")[:3] - goal)
+            state = state.replace(relocated=relocate(reference, state.relocated, i + 1, delta))
+            why += f", MPs from '{self._names[i + 1]}' on moved by {_mm(delta)}"
+        window = self._task_window(state, active=i + 1, epoch=state.window.epoch + 1,
+                                   s_reset=end)
         return self._enter(t, state, i + 1, f"MP '{cond.name}': {why} at s = {s:.4f}: early "
                            f"transition, s jumps to {end:g}", window, jump=(s, end))
 
-    def _step_reaction(self, t, state, s, wrench, pose):
+    def _step_reaction(self, t, state, s, wrench, pose, reference):
         r = state.reaction
         spec = r.reaction
         origin = self._conditions[r.origin]
@@ -375,7 +421,7 @@ class TaskSequencer(LeafSystem):
                     why = self._fired(k, err, t, state, wrench)
                     if why:
                         return self._fail(t, state, f"{label}: {why}")
-            return self._step_spiral(t, state, s, pose, label)
+            return self._step_spiral(t, state, s, pose, reference, label)
         if spec.kind == "retreat_path":
             start = float(self._b[r.origin])
             if s <= start + self._end_tol:
@@ -387,18 +433,33 @@ class TaskSequencer(LeafSystem):
             return self._fail(t, state, f"{label}: lifted by {spec.distance:g} m, holding")
         return state
 
-    def _step_spiral(self, t, state, s, pose, label: str) -> SequencerState:
-        """The spiral search: found when the TCP drops by ``spiral_depth`` (the MP resumes at
-        the ``s`` of the error), failed at the spiral's end."""
+    def _step_spiral(self, t, state, s, pose, reference, label: str) -> SequencerState:
+        """The spiral search: found when the TCP drops by ``spiral_depth``; the MP resumes at
+        the ``s`` of the error, or the next MP starts if that was the MP's end (a ``missed``
+        condition); with ``relocate`` the MPs from there on move by the search's offset.
+        Failed at the spiral's end."""
         r = state.reaction
         spec = r.reaction
-        z = require_pose(pose, "the spiral search")[2]
+        p = require_pose(pose, "the spiral search")[:3]
+        z = p[2]
         if z <= r.z_start - spec.spiral_depth:
-            window = self._base.with_changes(active=r.origin, epoch=state.window.epoch + 1,
-                                             s_reset=r.s_error)
-            return self._enter(t, state, r.origin, f"{label}: found (TCP dropped "
-                               f"{r.z_start - z:.4f} m), MP resumes at s = {r.s_error:.4f}",
-                               window, jump=(s, r.s_error))
+            end = float(self._b[r.origin + 1])
+            after = r.s_error >= end - self._boundary_tol  # the MP had ended: the next one
+            i, s_to = (r.origin + 1, end) if after else (r.origin, r.s_error)
+            found = f"{label}: found (TCP dropped {r.z_start - z:.4f} m)"
+            if after and r.origin == self._last:
+                return self._finish(t, state, f"{found}, task done", s_reset=1.0)
+            if spec.relocate:
+                if reference is None:
+                    raise no_reference_error(self._names[i])
+                delta = axes_mask(("x", "y")) * (p - np.asarray(r.p_start))
+                state = state.replace(relocated=relocate(reference, state.relocated, i, delta))
+                found += f", MPs from '{self._names[i]}' on moved by {_mm(delta)}"
+            window = self._task_window(state, active=i, epoch=state.window.epoch + 1,
+                                       s_reset=s_to)
+            goes_on = (f"MP '{self._names[i]}' starts" if after else
+                       f"MP resumes at s = {s_to:.4f}")
+            return self._enter(t, state, i, f"{found}, {goes_on}", window, jump=(s, s_to))
         if s >= 1.0 - self._end_tol:
             return self._fail(t, state, f"{label}: nothing found within "
                               f"{spec.spiral_radius:g} m")
@@ -416,7 +477,7 @@ class TaskSequencer(LeafSystem):
             anchor_s=max(s_anchor, float(self._b[i])), anchor_t=t,
             jump_from=None if jump is None else jump[0],
             jump_to=None if jump is None else jump[1],
-            reaction=reaction, met_since=(), violated=())
+            reaction=reaction, met_since=(), violated=(), contact_seen=False)
 
     def _finish(self, t, state, reason, s_reset=None) -> SequencerState:
         last = self._last
@@ -434,7 +495,8 @@ class TaskSequencer(LeafSystem):
 
     def _restart(self, t, state, i, reason, s) -> SequencerState:
         start = float(self._b[i])
-        window = self._base.with_changes(active=i, epoch=state.window.epoch + 1, s_reset=start)
+        window = self._task_window(state, active=i, epoch=state.window.epoch + 1,
+                                   s_reset=start)
         return self._enter(t, state, i, reason, window, jump=(s, start))
 
     def _react(self, t, state, s, err: ErrorCondition, why: str, pose) -> SequencerState:
@@ -454,15 +516,20 @@ class TaskSequencer(LeafSystem):
             return self._restart(t, state, i, reason, s)
         if r.kind == "restart_skill":
             return self._restart(t, state, self._skill_first[i], reason, s)
-        z, jump = 0.0, None  # retreat_path: back along the path, no jump
+        z, p, jump = 0.0, None, None  # retreat_path: back along the path, no jump
         if r.kind != "retreat_path":  # retreat_up, spiral: from the current pose, s = 0
             pose = require_pose(pose, f"the reaction '{r.kind}'")
-            z, jump = float(pose[2]), (s, 0.0)
+            z, p, jump = float(pose[2]), tuple(float(v) for v in pose[:3]), (s, 0.0)
         window = reaction_window(r, i, self._b, self._specs, state.window.epoch + 1, pose,
-                                 self._cartesian)
-        active = ActiveReaction(r, i, t, s, z)
+                                 self._cartesian, task_reference=state.relocated)
+        active = ActiveReaction(r, i, t, s, z, p)
         return self._enter(t, state, i, reason, window, jump=jump, mode=Mode.REACTION,
                            reaction=active, name=f"{self._names[i]}/{r.kind}")
+
+
+def _mm(delta) -> str:
+    """A translation as ``(x, y, z) mm``."""
+    return "(" + ", ".join(f"{1e3 * v:.1f}" for v in delta) + ") mm"
 
 
 __all__ = ["TaskSequencer", "SequencerState", "Mode"]

@@ -59,7 +59,7 @@ THRESHOLD_FRAMES = FRAMES + ("goal",)
 BOX_FRAMES = ("tcp", "elbow")
 GENERATED_PATHS = ("to_next_start", "lift")
 THRESHOLD_SIGNALS = ("wrench", "position")
-ERROR_KINDS = ("force_exceeded", "stuck", "timeout", "missed")
+ERROR_KINDS = ("force_exceeded", "stuck", "timeout", "missed", "no_contact")
 FORCE_LIMIT_AXES = ("force", "torque") + WRENCH_AXES
 REACTION_KINDS = ("hold", "retreat_path", "retreat_up", "restart_mp", "restart_skill", "spiral")
 
@@ -207,8 +207,9 @@ class Reaction:
             fails), ``restart_mp`` (progress jumps back to the MP's start), ``restart_skill``
             (back to the start of the skill's first MP), ``spiral`` (an Archimedean spiral
             search in the world xy plane around the current TCP position, pressing down with
-            ``spiral_force``; it succeeds when the TCP drops by ``spiral_depth`` and the MP
-            resumes where it stopped; otherwise the task fails).
+            ``spiral_force`` at a constant speed; it succeeds when the TCP drops by
+            ``spiral_depth`` and the MP resumes where it stopped -- after a ``missed``
+            condition, at its span's end, the next MP starts; otherwise the task fails).
         distance: lift of ``retreat_up`` (m).
         speed: progress speed of ``retreat_path`` (1/s, positive).
         duration_s: duration of the ``retreat_up`` and ``spiral`` motions (s).
@@ -219,6 +220,9 @@ class Reaction:
         spiral_pitch: radial growth per turn (m).
         spiral_force: pressing force of the spiral (N, world -z).
         spiral_depth: drop of the TCP that ends the search successfully (m).
+        relocate: ``spiral`` only: once found, the MPs from the one that goes on move in world
+            x and y by how far the search moved the TCP (the feature is where it was found,
+            not where it was demonstrated; docs/architecture.md §4.2).
     """
 
     kind: str = "hold"
@@ -231,6 +235,7 @@ class Reaction:
     spiral_pitch: float = 0.001
     spiral_force: float = 5.0
     spiral_depth: float = 0.002
+    relocate: bool = False
 
 
 @dataclass
@@ -240,12 +245,18 @@ class ErrorCondition:
     Attributes:
         kind: ``force_exceeded`` (``|value of axis| > limit``), ``stuck`` (progress advanced by
             less than ``min_progress`` during the last ``limit`` seconds), ``timeout`` (more than
-            ``limit`` seconds in the MP) or ``missed`` (the span ended and none of the MP's
-            thresholds was met, e.g. no contact where contact was expected).
-        limit: N or Nm for ``force_exceeded``, seconds for ``stuck`` and ``timeout``; unused
-            for ``missed``.
-        axis: ``force_exceeded`` only: ``force`` (norm of f), ``torque`` (norm of m) or one of
-            ``fx fy fz mx my mz`` in ``frame``.
+            ``limit`` seconds in the MP), ``missed`` (the span ended and none of the MP's
+            thresholds was met, e.g. no contact where contact was expected) or ``no_contact``
+            (contact expected, none found: ``|axis| < contact_force`` while the TCP is more
+            than ``limit`` beyond the MP's reference along ``axis``, the direction the tool
+            presses in; or the MP's span ended without ``|axis| >= contact_force`` once).
+        limit: N or Nm for ``force_exceeded``, seconds for ``stuck`` and ``timeout``, m for
+            ``no_contact``; unused for ``missed``.
+        axis: ``force_exceeded``: ``force`` (norm of f), ``torque`` (norm of m) or one of
+            ``fx fy fz mx my mz`` in ``frame``; ``no_contact``: one of ``fx fy fz`` in
+            ``frame``, the direction of the contact (e.g. ``fz`` in ``tool``, into the
+            workpiece).
+        contact_force: ``no_contact`` only: ``|axis|`` at least this counts as contact (N).
         frame: ``world`` or ``tool``.
         min_progress: ``stuck`` only: the advance of ``s`` that counts as progress.
         reaction: the reaction.
@@ -261,6 +272,7 @@ class ErrorCondition:
     min_progress: float = 1e-3
     reaction: Reaction = field(default_factory=Reaction)
     dwell_s: float = 0.02
+    contact_force: float = 1.0
 
 
 @dataclass
@@ -274,11 +286,15 @@ class Conditions:
         thresholds: any one met ends the MP early.
         duration_s: the MP ends after this time in it, if given.
         errors: error conditions with their reactions, checked in order.
+        relocate: world axes (``x y z``): when a threshold ends the MP, the MPs after it move
+            along these axes by the TCP's offset from the MP's goal (a located feature, e.g.
+            the peg dropped into the hole, is where it was found; docs/architecture.md §4.2).
     """
 
     thresholds: list[Threshold] = field(default_factory=list)
     duration_s: float | None = None
     errors: list[ErrorCondition] = field(default_factory=list)
+    relocate: list[str] = field(default_factory=list)
 
 
 @dataclass

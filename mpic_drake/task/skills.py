@@ -22,6 +22,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from mpic_drake.messages import INF
 from mpic_drake.task.schema import (
     MP,
@@ -60,6 +62,16 @@ def _tool_force_bound(limit: float) -> Constraints:
 def _retreat_up_above(limit: float) -> ErrorCondition:
     """|f| (norm of the force) above ``limit``: lift 3 cm straight up, then hold (task fails)."""
     return ErrorCondition(kind="force_exceeded", limit=limit, axis="force",
+                          reaction=Reaction(kind="retreat_up", distance=0.03))
+
+
+def _no_contact(window: float, contact_force: float = 1.0) -> ErrorCondition:
+    """Contact expected (docs/architecture.md §4.2): the tool more than ``window`` (m) past the
+    reference along tool z (into the workpiece) without ``contact_force`` (N) along it, or the
+    span over without contact: lift 3 cm, then hold (task fails). A force-controlled MP
+    otherwise drives the tool on through free air looking for its force."""
+    return ErrorCondition(kind="no_contact", limit=window, axis="fz", frame="tool",
+                          contact_force=contact_force,
                           reaction=Reaction(kind="retreat_up", distance=0.03))
 
 
@@ -131,11 +143,14 @@ def approach_until_contact(span, *, segment: int, name: str = "approach",
 
 
 def hybrid_slide(span, *, segment: int, name: str = "slide", force_limit: float = 25.0,
-                 stuck_s: float = 3.0, sdot_ref: float = 0.05) -> Skill:
+                 stuck_s: float = 3.0, sdot_ref: float = 0.05,
+                 contact_window: float = 0.005) -> Skill:
     """Hybrid force/motion: slide along a surface, pressing along the tool's z (§III-B).
 
     The demonstrated force is tracked along tool z; the motion in the other directions.
-    Too much force: retreat up; no progress for ``stuck_s``: hold.
+    Too much force: retreat up; no progress for ``stuck_s``: hold; no surface where the
+    demonstration had one (the tool ``contact_window`` past the reference without contact):
+    retreat up.
 
     Args:
         span: (start, end) of the global progress.
@@ -144,6 +159,7 @@ def hybrid_slide(span, *, segment: int, name: str = "slide", force_limit: float 
         force_limit: force bound (N); the error fires at 1.25 times it.
         stuck_s: stuck time (s).
         sdot_ref: nominal path speed (1/s).
+        contact_window: how far past the reference the tool may go without contact (m).
 
     Returns:
         A one-MP skill.
@@ -155,8 +171,25 @@ def hybrid_slide(span, *, segment: int, name: str = "slide", force_limit: float 
             conditions=Conditions(errors=[
                 _retreat_up_above(1.25 * force_limit),
                 ErrorCondition(kind="stuck", limit=stuck_s, reaction=Reaction(kind="hold")),
+                _no_contact(contact_window),
             ]))
     return Skill(name=name, mps=[mp])
+
+
+def hole_search(radius: float = 0.005, pitch: float = 0.0005, speed: float = 0.01,
+                force: float = 5.0, depth: float = 0.001) -> Reaction:
+    """A search for a hole that is not where it was demonstrated (docs/architecture.md §4.2).
+
+    An Archimedean spiral at ``speed`` (m/s) out to ``radius``, ``pitch`` apart (less than
+    twice the clearance of the fit, so that some pass lies within it), pressing with ``force``
+    (N); found when the TCP drops by ``depth`` (m). The MPs that follow move by the offset
+    found (``relocate``). Once.
+    """
+    length = np.pi * radius**2 / pitch  # the spiral's length, nearly (m)
+    duration = round(float(length / speed), 1)
+    return Reaction(kind="spiral", spiral_radius=radius, spiral_pitch=pitch, spiral_force=force,
+                    spiral_depth=depth, duration_s=duration, timeout_s=duration + 5.0,
+                    max_retries=1, relocate=True)
 
 
 def insert(span, *, segment: int, name: str = "insert", force_limit: float = 30.0,
@@ -377,7 +410,11 @@ def peg_in_hole_task(elbow_z_max: float | None = None) -> Task:
       :data:`PEG_SLIDE_GOAL_DEPTH` into the hole: TCP less than ``PEG_SLIDE_GOAL_DEPTH -
       PEG_DROP_DEPTH`` above it, so it moves with the workpiece;
     * the insertion tracks x, y softly (:data:`PEG_INSERT_LATERAL_WEIGHT`): the hole guides the
-      peg, and stiff tracking of a demonstrated path beside the centre presses it into the wall.
+      peg, and stiff tracking of a demonstrated path beside the centre presses it into the wall;
+    * the hole is where the peg dropped in, not where it was demonstrated: the slide's end on
+      the drop moves the insertion's reference by the TCP's x, y offset from the slide's goal
+      (``relocate``), and a slide that ends without the drop searches for the hole
+      (:func:`hole_search`, then the same relocation) instead of starting the insertion.
 
     Args:
         elbow_z_max: if given, the paper's elbow constraint ``z_elbow in [0.1, elbow_z_max]``
@@ -394,6 +431,8 @@ def peg_in_hole_task(elbow_z_max: float | None = None) -> Task:
     slide.mps[0].conditions.thresholds.append(Threshold(
         signal="position", axis="z", frame="goal",
         smaller=round(PEG_SLIDE_GOAL_DEPTH - PEG_DROP_DEPTH, 6), dwell_s=0.02))
+    slide.mps[0].conditions.relocate = ["x", "y"]
+    slide.mps[0].conditions.errors.append(ErrorCondition(kind="missed", reaction=hole_search()))
     peg_insert = insert((0.7, 1.0), segment=2, name="insert")
     lateral = PEG_INSERT_LATERAL_WEIGHT
     peg_insert.mps[0].strategy.Q_p = [lateral, lateral, 1e5, 1e4, 1e4, 1e4]

@@ -360,6 +360,14 @@ def _validate_conditions(ck: _Checker, cond: Conditions, o: Objective, path: str
     ck.number(f"{path}.duration_s", cond.duration_s, low=0.0, strict=True)
     for e, err in enumerate(cond.errors):
         _validate_error(ck, err, cond, f"{path}.errors[{e}]")
+    for a, axis in enumerate(cond.relocate):
+        ck.choice(f"{path}.relocate[{a}]", axis, POSITION_AXES)
+    if cond.relocate and not cond.thresholds:
+        ck.fail(f"{path}.relocate", "needs a threshold in conditions.thresholds (it acts when "
+                "a threshold ends the MP)", cond.relocate)
+    if cond.relocate and not o.pose:
+        ck.fail(f"{path}.relocate", "needs the MP's pose objective, whose end is the goal "
+                "(objective.pose is false)", cond.relocate)
 
 
 def _validate_threshold(ck: _Checker, th: Threshold, o: Objective, path: str) -> None:
@@ -392,6 +400,9 @@ def _validate_error(ck: _Checker, err: ErrorCondition, cond: Conditions, path: s
         ck.fail(f"{path}.kind", "'missed' needs at least one threshold in "
                 "conditions.thresholds", err.kind)
     ck.choice(f"{path}.axis", err.axis, FORCE_LIMIT_AXES)
+    if err.kind == "no_contact":
+        ck.choice(f"{path}.axis", err.axis, WRENCH_AXES[:3])
+        ck.number(f"{path}.contact_force", err.contact_force, low=0.0, strict=True)
     ck.choice(f"{path}.frame", err.frame, FRAMES)
     ck.number(f"{path}.min_progress", err.min_progress, low=0.0, strict=True)
     ck.number(f"{path}.dwell_s", err.dwell_s, low=0.0)
@@ -406,6 +417,8 @@ def _validate_reaction(ck: _Checker, r: Reaction, path: str) -> None:
         ck.number(f"{path}.{name}", getattr(r, name), low=0.0, strict=True)
     if r.max_retries < 0:
         ck.fail(f"{path}.max_retries", "must be >= 0", r.max_retries)
+    if r.relocate and r.kind != "spiral":
+        ck.fail(f"{path}.relocate", "is for a 'spiral' reaction only", r.kind)
     if r.kind == "spiral" and r.spiral_pitch > r.spiral_radius:
         ck.fail(f"{path}.spiral_pitch", f"must not exceed spiral_radius = {r.spiral_radius}",
                 r.spiral_pitch)

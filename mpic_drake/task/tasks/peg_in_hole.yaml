@@ -8,7 +8,11 @@
 #   [0.2, 0.5] approach and contact, Cartesian motion along segment 0; ends early on contact
 #              (tool-frame f_z > 3 N: the tool pushes into the board)
 #   [0.5, 0.7] hybrid slide towards the hole along segment 1, force along the tool's z axis;
-#              ends early when the peg has dropped into the hole
+#              ends early when the peg has dropped into the hole, and the insertion then
+#              follows the hole where the peg found it (relocate: x, y); a slide that ends
+#              without the drop searches for the hole (a spiral) before the insertion starts;
+#              no surface where the demonstration had one (5 mm past the reference without
+#              contact) lifts the peg and fails the task
 #   [0.7, 1]   insertion, Cartesian motion along segment 2; a jammed peg triggers a spiral search
 #
 # Tuned in closed loop on the station (see peg_in_hole_task; the measured reasons are in
@@ -74,6 +78,20 @@ skills:
         axis: force
         reaction: {kind: retreat_up, distance: 0.03}
       - {kind: stuck, limit: 3.0, reaction: {kind: hold}}
+      - kind: no_contact
+        limit: 0.005
+        axis: fz
+        frame: tool
+        contact_force: 1.0
+        reaction: {kind: retreat_up, distance: 0.03}
+      # The hole not where it was demonstrated: an Archimedean spiral out to 5 mm, 0.5 mm
+      # apart (under twice the 0.3 mm clearance), at 10 mm/s (15.7 s), pressing with 5 N; found
+      # when the TCP drops 1 mm, and the insertion starts there.
+      - kind: missed
+        reaction: {kind: spiral, spiral_radius: 0.005, spiral_pitch: 0.0005, spiral_force: 5.0,
+                   spiral_depth: 0.001, duration_s: 15.7, timeout_s: 20.7, max_retries: 1,
+                   relocate: true}
+      relocate: [x, y]
 - name: insert
   mps:
   - name: insert

@@ -1,0 +1,149 @@
+"""Tests of the sequencer off the demonstrated world: contact expected and verified
+(``no_contact``), relocation of the MPs to a feature where it was found (``relocate``), and the
+search for a missed feature (a ``missed`` condition whose spiral starts the next MP)."""
+
+import numpy as np
+import pytest
+
+from mpic_drake.messages import TaskState
+from mpic_drake.sequencer.relocation import RelocatedPathReference
+from mpic_drake.task.schema import ErrorCondition, Reaction, Threshold
+from tests.test_sequencer import (
+    POSE,
+    PRESS,
+    Rig,
+    _at_z,
+    _goal_reference,
+    _mp,
+    _task,
+    line_reference,
+)
+
+# Tool pointing down (POSE): tool z is world -z, so tool-frame fz is the press into the board.
+NO_CONTACT = ErrorCondition(kind="no_contact", limit=0.005, axis="fz", frame="tool",
+                            contact_force=1.0, reaction=Reaction(kind="retreat_up"))
+
+
+def _slide_task(errors=(NO_CONTACT,)):
+    """A hybrid MP 'slide' on [0, 0.5] whose reference stays at POSE, then a motion MP."""
+    return _task([_mp("slide", (0.0, 0.5), errors=list(errors), preset="hybrid_force_motion"),
+                  _mp("b", (0.5, 1.0))])
+
+
+def _flat_reference():
+    p = POSE[:3]
+    return line_reference([0.0, 0.5, 1.0], [p, p], [p, p])
+
+
+def _below(dz):
+    return np.concatenate([POSE[:2], [POSE[2] - dz], POSE[3:]])
+
+
+def test_no_contact_fires_past_the_window_without_force_only():
+    rig = Rig(_slide_task(), reference=_flat_reference())
+    rig.run(s=0.1, pose=_below(0.004), wrench=np.zeros(6))  # 4 mm past, inside the window
+    assert rig.status.state == TaskState.RUNNING and rig.status.reaction == ""
+    rig.run(s=0.1, pose=_below(0.008), wrench=PRESS)  # 8 mm past, but pressing: contact
+    assert rig.status.reaction == ""
+    rig.run(s=0.1, pose=_below(0.006), wrench=[0.0, 0.0, -0.5, 0, 0, 0])  # 0.5 N: no contact
+    assert rig.status.reaction == "retreat_up"
+    assert "no contact: 6.0 mm past the reference (window 5 mm)" in rig.status.reason
+
+
+def test_no_contact_above_the_reference_is_not_free_air_motion():
+    rig = Rig(_slide_task(), reference=_flat_reference())
+    rig.run(s=0.1, pose=_below(-0.02), wrench=np.zeros(6))  # 2 cm above: lifted, not through
+    assert rig.status.reaction == ""
+
+
+def test_a_span_without_contact_is_an_error_and_never_a_success():
+    rig = Rig(_slide_task(), reference=_flat_reference())
+    rig.run(s=0.5, pose=POSE, wrench=np.zeros(6))
+    assert rig.status.reaction == "retreat_up"
+    assert "the span ended without |f| >= 1 N" in rig.status.reason
+    # Once contact was read in the MP, its end on progress is a plain transition.
+    rig = Rig(_slide_task(), reference=_flat_reference())
+    rig.run(s=0.2, wrench=PRESS)
+    rig.run(s=0.5, wrench=np.zeros(6))
+    assert rig.window.active == 1 and rig.status.reaction == ""
+    assert "progress reached" in rig.status.reason
+
+
+def _relocating_task(errors=()):
+    """MP 'a' ends when the TCP is < 2 mm above its goal and relocates 'b' in x, y."""
+    task = _task([_mp("a", (0.0, 0.5), thresholds=[Threshold(
+        signal="position", axis="z", frame="goal", smaller=0.002)], errors=list(errors)),
+        _mp("b", (0.5, 1.0))])
+    task.mps()[0].conditions.relocate = ["x", "y"]
+    return task
+
+
+def test_a_threshold_end_relocates_the_next_mps_by_the_tcps_offset_from_the_goal():
+    base = _goal_reference()
+    rig = Rig(_relocating_task(), reference=base)
+    found = _at_z(0.101) + np.array([0.003, -0.002, 0, 0, 0, 0, 0])  # goal at z = 0.1
+    rig.run(s=0.2, pose=found)
+    w = rig.window
+    assert w.active == 1 and isinstance(w.reference, RelocatedPathReference)
+    np.testing.assert_allclose(w.reference.offsets, [[0, 0, 0], [0.003, -0.002, 0.0]],
+                               atol=1e-12)
+    s = np.array([0.25, 0.5, 0.75])
+    moved, plain = w.reference.evaluate(s), base.evaluate(s)
+    np.testing.assert_allclose(moved.p - plain.p, [[0, 0, 0], [0.003, -0.002, 0],
+                                                   [0.003, -0.002, 0]], atol=1e-12)
+    np.testing.assert_array_equal(moved.quat, plain.quat)
+    assert "moved by (3.0, -2.0, 0.0) mm" in rig.status.reason
+    # Later windows of the task keep the relocation (here: the task's end).
+    rig.run(s=1.0, pose=found)
+    assert rig.status.state == TaskState.SUCCEEDED
+
+
+def _search(**changes):
+    values = dict(kind="spiral", spiral_radius=0.005, spiral_pitch=0.0005, spiral_force=5.0,
+                  spiral_depth=0.001, duration_s=16.0, timeout_s=20.0, relocate=True)
+    values.update(changes)
+    return Reaction(**values)
+
+
+def test_a_missed_drop_searches_and_the_next_mp_starts_where_the_search_found_it():
+    base = _goal_reference()
+    missed = ErrorCondition(kind="missed", reaction=_search())
+    rig = Rig(_relocating_task([missed]), reference=base)
+    on_top = _at_z(0.105)  # 5 mm above the goal: the drop was not seen
+    rig.run(s=0.5, pose=on_top)
+    w = rig.window
+    assert rig.status.reaction == "spiral" and w.s_reset == 0.0 and w.active == 0
+    rig.run(s=0.0, pose=on_top)  # the MPC jumped to the spiral's start
+    assert rig.status.reaction == "spiral"
+    # The spiral moved the TCP by (-2, 1) mm and it dropped 1.5 mm: found.
+    dropped = on_top + np.array([-0.002, 0.001, -0.0015, 0, 0, 0, 0])
+    rig.run(s=0.3, pose=dropped)
+    w = rig.window
+    assert rig.status.reaction == "" and rig.status.state == TaskState.RUNNING
+    assert w.active == 1 and w.s_reset == pytest.approx(0.5) and "MP 'b' starts" in \
+        rig.status.reason
+    np.testing.assert_allclose(w.reference.offsets[1], [-0.002, 0.001, 0.0], atol=1e-12)
+    np.testing.assert_allclose(w.reference.offsets[0], 0.0)
+
+
+def test_a_search_that_finds_nothing_fails_the_task_holding():
+    missed = ErrorCondition(kind="missed", reaction=_search())
+    rig = Rig(_relocating_task([missed]), reference=_goal_reference())
+    rig.run(s=0.5, pose=_at_z(0.105))
+    rig.run(s=0.0)
+    rig.run(s=1.0)
+    assert rig.status.state == TaskState.FAILED and "nothing found within 0.005 m" in \
+        rig.status.reason
+    assert rig.window.hold
+
+
+def test_retreat_path_goes_back_along_the_relocated_path():
+    task = _relocating_task()
+    task.mps()[1].conditions.errors = [ErrorCondition(
+        kind="timeout", limit=0.05, reaction=Reaction(kind="retreat_path", speed=0.1))]
+    rig = Rig(task, reference=_goal_reference())
+    rig.run(s=0.2, pose=_at_z(0.101) + np.array([0.003, 0, 0, 0, 0, 0, 0]))
+    relocated = rig.window.reference
+    rig.run(0.1, s=0.6)
+    w = rig.window
+    assert rig.status.reaction == "retreat_path" and w.reference is relocated
