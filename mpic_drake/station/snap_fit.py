@@ -45,7 +45,7 @@ context's default (``FREE``), so runs from a new context are reproducible.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -111,6 +111,37 @@ class SnapFitProfile:
         if self.c_v < 0.0 or (self.seat_friction is not None and self.seat_friction < 0.0):
             raise ValueError(f"SnapFitProfile: c_v={self.c_v}, seat_friction="
                              f"{self.seat_friction} must be >= 0")
+
+    def scaled(self, peak_scale: float) -> SnapFitProfile:
+        """This profile with its insertion force curve scaled: a tighter or looser latch.
+
+        Every point of :attr:`force` (the guidance, the rise, the latch's peak and the level
+        after the drop) is multiplied by ``peak_scale``, so the shape of the curve, its depths
+        and hence the latch point, the re-arm depth and the hard stop stay nominal. The latched
+        plug's retention and its seating friction stay nominal too: a derived ``seat_friction``
+        (None) is pinned at the nominal profile's :attr:`friction`, so only the force needed to
+        push through the latch changes (``WorldConfig.latch_peak_scale``).
+
+        The one place where the scaled curve and the nominal friction meet is the latching
+        event: going in, the force steps from ``peak_scale`` times the level after the drop to
+        the nominal friction (no step at ``peak_scale`` = 1).
+
+        Args:
+            peak_scale: the factor on the force curve, > 0.
+
+        Returns:
+            The scaled profile; this profile itself for ``peak_scale`` = 1.
+
+        Raises:
+            ValueError: if ``peak_scale`` is not a finite number > 0.
+        """
+        if not (np.isfinite(peak_scale) and peak_scale > 0.0):
+            raise ValueError(f"SnapFitProfile.scaled: peak_scale={peak_scale} must be a finite "
+                             "number > 0")
+        if peak_scale == 1.0:
+            return self
+        return replace(self, force=tuple(float(peak_scale) * float(f) for f in self.force),
+                       seat_friction=self.friction)
 
     # The derived figures below are fixed by the (frozen) fields; they are computed once, as the
     # latch's update reads them every step.
