@@ -7,13 +7,36 @@
   on a table (top at z = 0), the tool stack welded to the flange ``panda_link8`` (handle ->
   F/T sensor -> tool, the sensor-tool weld being the measured joint), and the task board welded
   at ``board_pose``; the contact properties (stiffness, SAP relaxation time, friction) are the
-  models' own, written by ``models/sdf_writer.py`` (its comments give the reasons);
+  models' own, written by ``models/sdf_writer.py`` (its comments give the reasons), scaled at
+  build time by ``config.world`` (:class:`~mpic_drake.station.config.WorldConfig`, below);
 * :class:`~mpic_drake.station.pd_controller.PdGravityController` (1 kHz) on a separate
   controller plant;
 * :class:`~mpic_drake.station.estimator.ContactForceEstimator` (F/T sensor or momentum
   observer);
 * :class:`~mpic_drake.station.snap_fit.SnapFitSocket` for the connector that fits the tool;
 * :class:`~mpic_drake.station.sensors.StationSensors` and Meshcat visualisation when asked.
+
+The world's deviations from nominal (``config.world``, unknown to the controller, which keeps
+the nominal models) are applied here, without touching the model files:
+
+* ``friction_scale`` multiplies the Coulomb friction (static and dynamic) of every collision
+  geometry of the tool, the task board and the table. Drake combines the friction of two
+  geometries as ``mu = 2 mu_A mu_B / (mu_A + mu_B)`` (its documentation of
+  ``CalcContactFrictionFromSurfaceProperties``), so the combined friction of the tool on the
+  board or the table scales by the same factor (a pair with one unscaled side, e.g. an arm link
+  on the board, changes by less).
+* ``stiffness_scale`` multiplies the point-contact stiffness of every collision geometry of the
+  tool and the board. Drake combines two point-contact stiffnesses in series, ``k = k_A k_B /
+  (k_A + k_B)`` (its documentation of MultibodyPlant's compliant point contact), so the
+  combined stiffness of the tool on the board scales by the same factor; the SAP relaxation
+  time (and the Hunt-Crossley dissipation) stay nominal, so the contact's damping ``k tau_d``
+  scales with its stiffness.
+* ``latch_peak_scale`` multiplies the connector socket's insertion force curve
+  (:meth:`~mpic_drake.station.snap_fit.SnapFitProfile.scaled`); depths, hard stop, retention
+  and seating friction stay nominal.
+
+A scale of 1 leaves its properties untouched: the default station is the nominal one, bit for
+bit.
 
 Exported ports (names are the contract with the controller, teacher and task code):
 
@@ -45,10 +68,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from pydrake.geometry import SceneGraph
+from pydrake.geometry import ProximityProperties, RoleAssign, SceneGraph
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
+from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlant
 from pydrake.multibody.tree import WeldJoint
 from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
 from pydrake.systems.primitives import ConstantVectorSource
@@ -66,6 +89,7 @@ from mpic_drake.station.board import FEATURES, TOOL_FEATURE, BoardFeature, entra
 from mpic_drake.station.config import (
     TOOLS,
     StationConfig,
+    WorldConfig,
     load_station_config,
     validate_station_config,
 )
@@ -259,7 +283,8 @@ def make_station(config: StationConfig | str | None = None, meshcat=None) -> Sta
     X_WE = X_WB @ entrance_in_board(feature)
     X_BT = models.tcp_frame.GetFixedPoseInBodyFrame()
     snap_force, snap_latched, socket_forces = _add_applied_forces(
-        builder, plant, models, feature, X_WE, X_BT, config.plant_config.time_step)
+        builder, plant, models, feature, X_WE, X_BT, config.plant_config.time_step,
+        config.world.latch_peak_scale)
     sensors = builder.AddNamedSystem("station_sensors", StationSensors(
         models.tool_body, X_BT, plant.GetBodyByName(ELBOW_BODY, models.panda), X_WE,
         feature.opening))
@@ -308,9 +333,68 @@ def _add_plant(builder: DiagramBuilder, config: StationConfig):
     X_WB = config.board_pose.to_rigid_transform()
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("task_board", board), X_WB)
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("table", table))
+    apply_world_contact_scales(plant, scene_graph, config.world,
+                               friction_instances=(models.tool, board, table),
+                               stiffness_instances=(models.tool, board))
     plant.Finalize()
     plant.SetDefaultPositions(models.panda, np.asarray(config.q0, dtype=float))
     return plant, scene_graph, models, board, X_WB
+
+
+# Proximity properties that WorldConfig scales (Drake's names, group "material").
+_MATERIAL = "material"
+_FRICTION = "coulomb_friction"
+_STIFFNESS = "point_contact_stiffness"
+
+
+def apply_world_contact_scales(plant: MultibodyPlant, scene_graph: SceneGraph,
+                               world: WorldConfig, friction_instances,
+                               stiffness_instances) -> None:
+    """Scales the contact properties of some model instances' collision geometries in
+    ``scene_graph``'s model (the module docstring says what each scale means).
+
+    Each geometry's ProximityProperties are read from the scene graph's model inspector, copied
+    with the scaled values and put back with ``SceneGraph.AssignRole(..., RoleAssign.kReplace)``
+    before any context exists, so every context of the diagram sees them. A scale of 1 leaves
+    its property untouched; a geometry without the property is skipped.
+
+    Args:
+        plant: the simulation plant, registered with ``scene_graph``.
+        scene_graph: its SceneGraph.
+        world: the scales (``friction_scale``, ``stiffness_scale``).
+        friction_instances: model instances whose Coulomb friction (static and dynamic) is
+            multiplied by ``world.friction_scale``.
+        stiffness_instances: model instances whose point-contact stiffness is multiplied by
+            ``world.stiffness_scale``.
+    """
+    scales: dict = {}  # GeometryId -> {property name: factor}
+    for name, factor, instances in ((_FRICTION, world.friction_scale, friction_instances),
+                                    (_STIFFNESS, world.stiffness_scale, stiffness_instances)):
+        if factor == 1.0:
+            continue
+        for instance in instances:
+            for body_index in plant.GetBodyIndices(instance):
+                for geometry in plant.GetCollisionGeometriesForBody(plant.get_body(body_index)):
+                    scales.setdefault(geometry, {})[name] = float(factor)
+    inspector = scene_graph.model_inspector()
+    for geometry, factors in scales.items():
+        old = inspector.GetProximityProperties(geometry)
+        if old is None:
+            continue
+        props = ProximityProperties(old)
+        changed = False
+        if _FRICTION in factors and props.HasProperty(_MATERIAL, _FRICTION):
+            mu = props.GetProperty(_MATERIAL, _FRICTION)
+            k = factors[_FRICTION]
+            props.UpdateProperty(_MATERIAL, _FRICTION, CoulombFriction(
+                k * mu.static_friction(), k * mu.dynamic_friction()))
+            changed = True
+        if _STIFFNESS in factors and props.HasProperty(_MATERIAL, _STIFFNESS):
+            stiffness = props.GetProperty(_MATERIAL, _STIFFNESS)
+            props.UpdateProperty(_MATERIAL, _STIFFNESS, factors[_STIFFNESS] * stiffness)
+            changed = True
+        if changed:
+            scene_graph.AssignRole(plant.get_source_id(), geometry, props, RoleAssign.kReplace)
 
 
 def _add_controller(builder, plant, models: ArmModels, controller_plant,
@@ -345,9 +429,11 @@ def _add_estimator(builder, plant, models: ArmModels, pd, controller_plant,
 
 def _add_applied_forces(builder, plant, models: ArmModels, feature: BoardFeature,
                         X_WE: RigidTransform, X_BT: RigidTransform,
-                        time_step: float) -> tuple[OutputPort, OutputPort, OutputPort | None]:
+                        time_step: float, latch_peak_scale: float = 1.0,
+                        ) -> tuple[OutputPort, OutputPort, OutputPort | None]:
     """The plant's applied forces: the exported ``applied_spatial_force`` and, for a connector,
-    its snap-fit socket's force on the plug.
+    its snap-fit socket's force on the plug (its profile's force curve scaled by
+    ``latch_peak_scale``, :meth:`~mpic_drake.station.snap_fit.SnapFitProfile.scaled`).
 
     Returns:
         The ports to export as ``snap_force`` and ``snap_latched`` (zero sources for a hole),
@@ -362,8 +448,10 @@ def _add_applied_forces(builder, plant, models: ArmModels, feature: BoardFeature
         snap_latched = builder.AddNamedSystem(
             "snap_latched_none", ConstantVectorSource(np.zeros(1))).get_output_port()
         return snap_force, snap_latched, None
+    # The world's latch (WorldConfig.latch_peak_scale); the board's FEATURES keep the nominal.
+    profile = feature.profile.scaled(latch_peak_scale)
     snap = builder.AddNamedSystem(f"snap_fit_{feature.name}", SnapFitSocket(
-        models.tool_body, X_BT, X_WE, feature.opening, feature.profile, time_step=time_step))
+        models.tool_body, X_BT, X_WE, feature.opening, profile, time_step=time_step))
     builder.Connect(plant.get_body_poses_output_port(), snap.GetInputPort("body_poses"))
     builder.Connect(plant.get_body_spatial_velocities_output_port(),
                     snap.GetInputPort("body_spatial_velocities"))
