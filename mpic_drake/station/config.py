@@ -103,11 +103,16 @@ class WorldConfig:
     randomised trials, ``mpic-drake sweep``); every scale is a factor on the nominal value.
 
     Attributes:
-        friction_scale: on the Coulomb friction (static and dynamic) of every contact between
-            the tool and the board.
-        stiffness_scale: on the board's and the tool's point-contact stiffness.
-        latch_peak_scale: on the snap-fit latch's insertion force curve (its peak and the rise
-            to it; the drop after the snap stays at the nominal depths).
+        friction_scale: on the Coulomb friction (static and dynamic) of the tool's, the
+            board's and the table's geometries, hence of every contact of the tool with the
+            board or the table.
+        stiffness_scale: on the board's and the tool's point-contact stiffness (and so on
+            their combined stiffness in series); the dissipation stays nominal.
+        latch_peak_scale: on the snap-fit socket's insertion force curve (guidance, rise and
+            the latch's peak), at the nominal depths; the retention and the seating friction
+            stay nominal (:meth:`~mpic_drake.station.snap_fit.SnapFitProfile.scaled`).
+
+    ``mpic_drake.station.build`` applies them to the simulated station only.
     """
 
     friction_scale: float = 1.0

@@ -40,6 +40,10 @@ unlatching once the retention is back at zero. The one step left is the re-armin
 pulled-out plug on its way out (``F_s`` plus the speed term, which ``FREE`` clips at zero: a
 few N at hand speeds). The speed term ``c_v d_dot`` damps every state. The state is reset by the
 context's default (``FREE``), so runs from a new context are reproducible.
+
+A station's world may have a tighter or looser latch than the board's nominal profile
+(``WorldConfig.latch_peak_scale``): :meth:`SnapFitProfile.scaled` multiplies the insertion curve
+``f`` and keeps the depths, the hard stop, the retention and the seating friction nominal.
 """
 
 from __future__ import annotations
