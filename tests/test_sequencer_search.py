@@ -147,3 +147,18 @@ def test_retreat_path_goes_back_along_the_relocated_path():
     rig.run(0.1, s=0.6)
     w = rig.window
     assert rig.status.reaction == "retreat_path" and w.reference is relocated
+
+
+def test_the_mps_behind_a_missed_gate_carry_the_gates_weights_until_it_opens():
+    missed = ErrorCondition(kind="missed", reaction=_search())
+    task = _relocating_task([missed])
+    task.mps()[1].strategy.Q_p = [7.0] * 6  # MP b's own weights differ from a's
+    rig = Rig(task, reference=_goal_reference())
+    w = rig.window
+    a, b = w.mps
+    assert b.name == "b (gated)" and (b.s_start, b.s_end) == (0.5, 1.0)
+    np.testing.assert_array_equal(b.Q_p, a.Q_p)
+    assert not np.array_equal(b.Q_p, [7.0] * 6)
+    rig.run(s=0.2, pose=_at_z(0.101))  # the drop: the gate opens
+    assert rig.window.active == 1 and rig.window.mps[1].name == "b"
+    np.testing.assert_array_equal(rig.window.mps[1].Q_p, [7.0] * 6)

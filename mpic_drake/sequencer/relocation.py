@@ -84,7 +84,7 @@ def relocate(base: PathReference, current: PathReference | None, from_mp: int,
 
 
 def axes_mask(axes) -> np.ndarray:
-    """(3,) 1.0 on the world axes named in ``axes`` (``x y z``), else 0.0."""
+    """(3,) 1.0 on the world axes named in ``axes`` (``x``, ``y``, ``z``), else 0.0."""
     return np.array([1.0 if a in axes else 0.0 for a in POSITION_AXES])
 
 

@@ -170,6 +170,8 @@ class TaskSequencer(LeafSystem):
         self._conditions = [MpConditions.compile(mp, self._axes) for mp in mps]
         self._cartesian = resolve_strategy(ControlStrategy(preset="cartesian_motion"), self._axes)
         self._goal_mps = [i for i, c in enumerate(self._conditions) if c.goal_relative]
+        self._gated = {i: self._gated_window(i) for i, c in enumerate(self._conditions)
+                       if c.missed is not None and i < self._last}
         self._declare_ports(float(period))
 
     def _declare_ports(self, period: float) -> None:
@@ -221,7 +223,8 @@ class TaskSequencer(LeafSystem):
 
     def _initial(self, t: float) -> SequencerState:
         status = TaskStatus(TaskState.RUNNING, 0, self._names[0], "start", t)
-        return SequencerState(Mode.NOMINAL, 0, t, self._base, status, float(self._b[0]), t,
+        return SequencerState(Mode.NOMINAL, 0, t, self._gated.get(0, self._base), status,
+                              float(self._b[0]), t,
                               None, None, None, (0,) * len(self._names))
 
     def _initialize(self, context, state):
@@ -319,9 +322,23 @@ class TaskSequencer(LeafSystem):
             raise no_reference_error(self._names[i])
         return state.relocated if state.relocated is not None else reference
 
-    def _task_window(self, state, **changes) -> MpWindow:
-        """The task's window with ``changes``, on the relocated reference if any."""
-        return self._base.with_changes(reference=state.relocated, **changes)
+    def _task_window(self, state, active: int, **changes) -> MpWindow:
+        """The task's window for MP ``active`` with ``changes``, on the relocated reference if
+        any (gated, :meth:`_gated_window`, while MP ``active`` has a ``missed`` condition)."""
+        base = self._gated.get(active, self._base)
+        return base.with_changes(reference=state.relocated, active=active, **changes)
+
+    def _gated_window(self, i: int) -> MpWindow:
+        """The window while MP ``i``, whose ``missed`` condition guards its end, is active: the
+        MPs after it carry MP ``i``'s Q and B (over their own spans), so the MPC's prediction
+        does not act on them before the gate opens. Otherwise a horizon that reaches past the
+        end previews, e.g., an insertion's descent into a hole that is not there and presses
+        the tool into the surface before the search starts (docs/architecture.md §4.2)."""
+        specs = list(self._specs)
+        for j in range(i + 1, len(specs)):
+            specs[j] = specs[i].replace(name=f"{specs[j].name} (gated)",
+                                        s_start=specs[j].s_start, s_end=specs[j].s_end)
+        return MpWindow(self._b, specs)
 
     def _contact_fired(self, k: int, cond: MpConditions, state, s, wrench, pose,
                        reference) -> str:
@@ -362,7 +379,7 @@ class TaskSequencer(LeafSystem):
         # on progress: there is nothing to skip, so no jump (a jump from s >= end back to end
         # would never be seen as made, and would hold the conditions at the boundary).
         if not reached:
-            return self._early_end(t, state, s, met, pose, reference, goal)
+            return self._early_end(t, state, s, met, pose, reference)
         if cond.missed is not None and not met:
             return self._react(t, state, s, cond.missed,
                                f"MP '{cond.name}': span ended without a threshold met", pose)
@@ -377,6 +394,19 @@ class TaskSequencer(LeafSystem):
         return self._enter(t, state, i + 1, f"MP '{cond.name}': progress reached s_{i + 1} = "
                            f"{end:g}", window)
 
+    def _relocated(self, state, reference, i: int, s: float, mask: np.ndarray, pose
+                   ) -> tuple[SequencerState, str]:
+        """``state`` with the MPs from ``i`` on moved along the world axes of ``mask`` so that
+        the task's reference at ``s`` (MP ``i`` goes on there) lies at the TCP: the feature
+        is where the TCP found it (:mod:`~mpic_drake.sequencer.relocation`). Also the text
+        that says so."""
+        current = self._task_reference(state, reference, i)
+        sample = current.evaluate(np.array([s]))
+        delta = mask * (require_pose(pose, "relocate")[:3] - sample.p[0])
+        moved = relocate(reference, state.relocated, i, delta)
+        return state.replace(relocated=moved), (f", MPs from '{self._names[i]}' on moved by "
+                                                f"{_mm(delta)}")
+
     def _with_goals(self, state, reference, i: int) -> SequencerState:
         """``state`` with the goals of ``reference`` (MP ``i`` needs one)."""
         if state.goals is not None and state.goals[0] is reference:
@@ -384,7 +414,7 @@ class TaskSequencer(LeafSystem):
         goals = mp_goals(reference, self._b, self._goal_mps, self._names)
         return state.replace(goals=(reference, goals))
 
-    def _early_end(self, t, state, s, met: list[str], pose, reference, goal
+    def _early_end(self, t, state, s, met: list[str], pose, reference
                    ) -> SequencerState:
         """Before the MP's end: the next MP early (a threshold met, or the MP's duration over),
         with a progress jump to its start (eq. (12)); else ``state``. A threshold's end
@@ -400,9 +430,8 @@ class TaskSequencer(LeafSystem):
                                 s_reset=1.0)
         end = float(self._b[i + 1])
         if met and cond.relocate is not None:
-            delta = cond.relocate * (require_pose(pose, "relocate")[:3] - goal)
-            state = state.replace(relocated=relocate(reference, state.relocated, i + 1, delta))
-            why += f", MPs from '{self._names[i + 1]}' on moved by {_mm(delta)}"
+            state, moved = self._relocated(state, reference, i + 1, end, cond.relocate, pose)
+            why += moved
         window = self._task_window(state, active=i + 1, epoch=state.window.epoch + 1,
                                    s_reset=end)
         return self._enter(t, state, i + 1, f"MP '{cond.name}': {why} at s = {s:.4f}: early "
@@ -450,11 +479,9 @@ class TaskSequencer(LeafSystem):
             if after and r.origin == self._last:
                 return self._finish(t, state, f"{found}, task done", s_reset=1.0)
             if spec.relocate:
-                if reference is None:
-                    raise no_reference_error(self._names[i])
-                delta = axes_mask(("x", "y")) * (p - np.asarray(r.p_start))
-                state = state.replace(relocated=relocate(reference, state.relocated, i, delta))
-                found += f", MPs from '{self._names[i]}' on moved by {_mm(delta)}"
+                state, moved = self._relocated(state, reference, i, s_to, axes_mask("xy"),
+                                               pose)
+                found += moved
             window = self._task_window(state, active=i, epoch=state.window.epoch + 1,
                                        s_reset=s_to)
             goes_on = (f"MP '{self._names[i]}' starts" if after else

@@ -220,9 +220,12 @@ class Reaction:
         spiral_pitch: radial growth per turn (m).
         spiral_force: pressing force of the spiral (N, world -z).
         spiral_depth: drop of the TCP that ends the search successfully (m).
+        spiral_lateral_weight: ``Q_p`` of the spiral's path in world x and y (the
+            ``hybrid_force_motion`` preset's 1e5 by default); a search tracks it softer, so
+            that a tool that dips into the feature is not dragged across its wall.
         relocate: ``spiral`` only: once found, the MPs from the one that goes on move in world
-            x and y by how far the search moved the TCP (the feature is where it was found,
-            not where it was demonstrated; docs/architecture.md §4.2).
+            x and y so that its reference, where it goes on, lies at the TCP (the feature is
+            where it was found, not where it was demonstrated; docs/architecture.md §4.2).
     """
 
     kind: str = "hold"
@@ -235,6 +238,7 @@ class Reaction:
     spiral_pitch: float = 0.001
     spiral_force: float = 5.0
     spiral_depth: float = 0.002
+    spiral_lateral_weight: float = 1e5
     relocate: bool = False
 
 
@@ -287,8 +291,9 @@ class Conditions:
         duration_s: the MP ends after this time in it, if given.
         errors: error conditions with their reactions, checked in order.
         relocate: world axes (``x y z``): when a threshold ends the MP, the MPs after it move
-            along these axes by the TCP's offset from the MP's goal (a located feature, e.g.
-            the peg dropped into the hole, is where it was found; docs/architecture.md §4.2).
+            along these axes so that the next MP's reference starts at the TCP (a located
+            feature, e.g. the peg dropped into the hole, is where it was found;
+            docs/architecture.md §4.2).
     """
 
     thresholds: list[Threshold] = field(default_factory=list)

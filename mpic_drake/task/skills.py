@@ -177,19 +177,22 @@ def hybrid_slide(span, *, segment: int, name: str = "slide", force_limit: float 
 
 
 def hole_search(radius: float = 0.005, pitch: float = 0.0005, speed: float = 0.01,
-                force: float = 5.0, depth: float = 0.001) -> Reaction:
+                force: float = 5.0, depth: float = 0.001, lateral_weight: float = 1e4
+                ) -> Reaction:
     """A search for a hole that is not where it was demonstrated (docs/architecture.md §4.2).
 
     An Archimedean spiral at ``speed`` (m/s) out to ``radius``, ``pitch`` apart (less than
     twice the clearance of the fit, so that some pass lies within it), pressing with ``force``
-    (N); found when the TCP drops by ``depth`` (m). The MPs that follow move by the offset
-    found (``relocate``). Once.
+    (N); found when the TCP drops by ``depth`` (m). The path is tracked with the soft
+    ``lateral_weight`` (``Q_p`` x, y; the hybrid preset's is 1e5): a tool that dips into the
+    hole is not dragged across its wall (measured: docs/architecture.md §8.4). The MPs that
+    follow move to where it was found (``relocate``). Once.
     """
     length = np.pi * radius**2 / pitch  # the spiral's length, nearly (m)
     duration = round(float(length / speed), 1)
     return Reaction(kind="spiral", spiral_radius=radius, spiral_pitch=pitch, spiral_force=force,
                     spiral_depth=depth, duration_s=duration, timeout_s=duration + 5.0,
-                    max_retries=1, relocate=True)
+                    max_retries=1, spiral_lateral_weight=lateral_weight, relocate=True)
 
 
 def insert(span, *, segment: int, name: str = "insert", force_limit: float = 30.0,
@@ -387,7 +390,7 @@ PEG_SLIDE_GOAL_DEPTH = 0.0034  # the slide's goal below the hole's entrance (m),
 PEG_DROP_DEPTH = 0.0005
 PEG_BOARD_STIFFNESS = 5e4  # N/m, the board's point contact stiffness (models/sdf_writer.py)
 PEG_PROGRESS_WEIGHT = 1e3  # Q_sdot of the approach and the slide
-PEG_INSERT_LATERAL_WEIGHT = 1e4  # Q_p on x, y while the hole guides the peg
+PEG_INSERT_LATERAL_WEIGHT = 1e3  # Q_p on x, y while the hole guides the peg
 
 
 def peg_in_hole_task(elbow_z_max: float | None = None) -> Task:

@@ -413,7 +413,7 @@ def _validate_reaction(ck: _Checker, r: Reaction, path: str) -> None:
     """One reaction: a known kind, positive sizes, a spiral that grows within its radius."""
     ck.choice(f"{path}.kind", r.kind, REACTION_KINDS)
     for name in ("distance", "speed", "duration_s", "timeout_s", "spiral_radius",
-                 "spiral_pitch", "spiral_force", "spiral_depth"):
+                 "spiral_pitch", "spiral_force", "spiral_depth", "spiral_lateral_weight"):
         ck.number(f"{path}.{name}", getattr(r, name), low=0.0, strict=True)
     if r.max_retries < 0:
         ck.fail(f"{path}.max_retries", "must be >= 0", r.max_retries)

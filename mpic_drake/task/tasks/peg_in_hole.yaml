@@ -24,7 +24,7 @@
 # - the slide ends when the TCP is 0.5 mm below the entrance for 20 ms, stated relative to the
 #   slide's goal (frame: goal), the demonstrated peg dropped 3.4 mm into the hole:
 #   z - goal z < 2.9 mm; it moves with the workpiece;
-# - insertion Q_p x, y = 1e4 (preset 1e5): the hole guides the peg (0.3 mm clearance), and
+# - insertion Q_p x, y = 1e3 (preset 1e5): the hole guides the peg (0.3 mm clearance), and
 #   stiff tracking of a demonstrated path beside the centre presses the peg into the wall.
 name: peg_in_hole
 description: Square peg into a square hole after sliding on the board (paper §III-B).
@@ -85,12 +85,13 @@ skills:
         contact_force: 1.0
         reaction: {kind: retreat_up, distance: 0.03}
       # The hole not where it was demonstrated: an Archimedean spiral out to 5 mm, 0.5 mm
-      # apart (under twice the 0.3 mm clearance), at 10 mm/s (15.7 s), pressing with 5 N; found
-      # when the TCP drops 1 mm, and the insertion starts there.
+      # apart (under twice the 0.3 mm clearance), at 10 mm/s (15.7 s), pressing with 5 N and
+      # tracked softly in x, y (Q_p 1e4); found when the TCP drops 1 mm, and the insertion
+      # starts there.
       - kind: missed
         reaction: {kind: spiral, spiral_radius: 0.005, spiral_pitch: 0.0005, spiral_force: 5.0,
                    spiral_depth: 0.001, duration_s: 15.7, timeout_s: 20.7, max_retries: 1,
-                   relocate: true}
+                   spiral_lateral_weight: 10000.0, relocate: true}
       relocate: [x, y]
 - name: insert
   mps:
@@ -100,7 +101,7 @@ skills:
     strategy:
       preset: cartesian_motion
       sdot_ref: 0.05
-      Q_p: [10000.0, 10000.0, 100000.0, 10000.0, 10000.0, 10000.0]
+      Q_p: [1000.0, 1000.0, 100000.0, 10000.0, 10000.0, 10000.0]
     constraints:
       F_max: [30.0, 30.0, 30.0, 5.0, 5.0, 5.0]
       force_frame: tool
