@@ -179,12 +179,14 @@ def _connect(builder: DiagramBuilder, st, goal_source, reference, sequencer, con
 
 def _add_logger(builder: DiagramBuilder, st, sequencer, controller, wrench) -> RunLogger:
     """The run's recorders, sampling at the MPC's period; the wrench logged is ``wrench``,
-    what the controller saw (with the faults, if any)."""
+    what the controller saw (with the faults, if any); the command logged is the controller's
+    ``desired_state``."""
     vectors = {name: st.GetOutputPort(name) for name in (
         PORT_ROBOT_STATE, PORT_TCP_POSE, PORT_ELBOW_POSITION, "insertion_depth",
         "true_contact_wrench")}
     vectors[PORT_WRENCH_ESTIMATE] = wrench
     vectors[PORT_PROGRESS] = controller.GetOutputPort(PORT_PROGRESS)
+    vectors[PORT_DESIRED_STATE] = controller.GetOutputPort(PORT_DESIRED_STATE)
     return RunLogger(builder, controller.period, vectors,
                      solver_stats=controller.GetOutputPort(PORT_SOLVER_STATS),
                      task_status=sequencer.GetOutputPort(PORT_TASK_STATUS))

@@ -4,7 +4,8 @@ The report's keys: ``scenario``, ``success``, ``task_state``, ``task_reason``, `
 ``wall_time_s``, ``realtime_factor``, ``interrupted``, ``goal_offset_m``, ``mpc``
 (``solver``, ``steps``, ``solve_ms`` as median/p95/p99/max, ``failures``), ``mps`` (per-MP
 tracking, see :func:`mp_tracking`), ``max_contact_force_N``, ``max_estimated_force_N``,
-``contact_force_source``, ``force_bound_excess_N``, ``insertion_depth_m``,
+``contact_force_source``, ``force_bound_excess_N``, ``force_bound_ratio_max``,
+``joint_limit_margin_rad``, ``commanded_finite``, ``insertion_depth_m``,
 ``insertion_target_m``, ``elbow_z_max_m``, ``elbow_z_max_run_m``, ``elbow_z_limit_m``.
 
 The contact force is judged on the truth where there is one: in simulation the plant's contact
@@ -21,6 +22,7 @@ import numpy as np
 from mpic_drake.execution.faults import perturbations_report
 from mpic_drake.execution.run_log import RunLog, percentile_summary
 from mpic_drake.messages import MpWindow, PathReference, SolverStatus, TaskState
+from mpic_drake.robot import panda_params as pp
 from mpic_drake.task.to_spec import to_window
 
 
@@ -105,6 +107,13 @@ def _finite_max(x) -> float | None:
     return float(np.max(x)) if x.size else None
 
 
+def _finite_min(x) -> float | None:
+    """The smallest finite value of ``x``, or None if it has none."""
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    return float(np.min(x)) if x.size else None
+
+
 def contact_force(log: RunLog) -> tuple[np.ndarray, str]:
     """The contact force the bounds are judged on: ((T, 3) per-axis force, its source).
 
@@ -114,6 +123,22 @@ def contact_force(log: RunLog) -> tuple[np.ndarray, str]:
     if log.has_true_force():
         return log.true_wrench[:, :3], "plant"
     return log.wrench[:, :3], "estimate"
+
+
+def _force_against_bound(log: RunLog, window: MpWindow) -> tuple[np.ndarray, np.ndarray] | None:
+    """(|F_i|, F_max_i) per running sample and bounded world axis (flat arrays), the samples of
+    :func:`force_bound_excess`; None when the task never ran or no running MP bounds an axis."""
+    running = np.array([st == "running" for st in log.task_state], dtype=bool)
+    if not np.any(running):
+        return None
+    force, _ = contact_force(log)
+    previous = np.concatenate([log.active_mp[:1], log.active_mp[:-1]])
+    bound = np.maximum(window.stacked("F_max", log.active_mp[running])[:, :3],
+                       window.stacked("F_max", previous[running])[:, :3])
+    bounded = np.isfinite(bound)
+    if not np.any(bounded):
+        return None
+    return np.abs(force[running])[bounded], bound[bounded]
 
 
 def force_bound_excess(log: RunLog, window: MpWindow) -> float | None:
@@ -129,17 +154,39 @@ def force_bound_excess(log: RunLog, window: MpWindow) -> float | None:
     sequencer's reaction MPs), and a press-through spiral is where a connector's release is
     most likely to hit its stop.
     """
-    running = np.array([st == "running" for st in log.task_state], dtype=bool)
-    if not np.any(running):
+    pairs = _force_against_bound(log, window)
+    return None if pairs is None else _finite_max(pairs[0] - pairs[1])
+
+
+def force_bound_ratio_max(log: RunLog, window: MpWindow) -> float | None:
+    """Largest ratio ``|F_i| / F_max_i`` of the contact force to the bound of the MP running at
+    that moment, over the samples and axes of :func:`force_bound_excess` whose bound is > 0;
+    <= 1 when every bound held, None when nothing is bounded. A randomised trial is safe only
+    if it stays at or under 1.1 (``mpic-drake sweep``)."""
+    pairs = _force_against_bound(log, window)
+    if pairs is None:
         return None
-    force, _ = contact_force(log)
-    previous = np.concatenate([log.active_mp[:1], log.active_mp[:-1]])
-    bound = np.maximum(window.stacked("F_max", log.active_mp[running])[:, :3],
-                       window.stacked("F_max", previous[running])[:, :3])
-    bounded = np.isfinite(bound)
-    if not np.any(bounded):
+    force, bound = pairs
+    positive = bound > 0
+    return _finite_max(force[positive] / bound[positive]) if np.any(positive) else None
+
+
+def joint_limit_margin(log: RunLog) -> float | None:
+    """The smallest distance (rad) of a logged joint position to its limit (the Panda's
+    ``Q_MIN``/``Q_MAX``, :mod:`mpic_drake.robot.panda_params`) over the whole run; negative when
+    a limit was breached, None without a finite sample."""
+    if len(log.q) == 0:
         return None
-    return _finite_max((np.abs(force[running]) - bound)[bounded])
+    q = np.asarray(log.q, dtype=float)
+    return _finite_min(np.minimum(q - pp.Q_MIN, pp.Q_MAX - q))
+
+
+def commanded_finite(log: RunLog) -> bool | None:
+    """Whether every logged command of the controller (``desired_state``) was finite; None
+    when the log has no commands."""
+    if len(log.desired_state) != len(log.t) or len(log.t) == 0:
+        return None
+    return bool(np.all(np.isfinite(log.desired_state)))
 
 
 def elbow_z_max(log: RunLog, window: MpWindow) -> float | None:
@@ -224,6 +271,9 @@ def make_report(loop, log: RunLog, timing: dict, options, run_name: str,
         "max_estimated_force_N": estimated,
         "contact_force_source": source,
         "force_bound_excess_N": excess,
+        "force_bound_ratio_max": force_bound_ratio_max(log, window),
+        "joint_limit_margin_rad": joint_limit_margin(log),
+        "commanded_finite": commanded_finite(log),
         "insertion_depth_m": depth,
         "insertion_target_m": insertion_target_m,
         "elbow_z_max_m": elbow_z_max(log, window) if options.elbow_z_max is not None

@@ -2,12 +2,12 @@
 
 The recorders sample the signals that the paper plots (Figs. 3-8) and that the run report needs
 at the MPC rate: robot state, TCP pose, elbow position, wrench estimate, progress
-``(s, sdot, sddot)`` (Drake's VectorLogSink), the solver statistics and the task status
-(:class:`StatusLogger`). The true contact wrench changes within a period (an impact lasts a
-few plant steps), so it is not sampled but held: :class:`PeakHold` keeps its peak over every
-simulator step of each period, and that peak is what is logged. Every sample lives in the
-Context, so one Diagram runs any number of Contexts, one after the other or interleaved, each
-with its own log.
+``(s, sdot, sddot)``, the controller's desired state (Drake's VectorLogSink), the solver
+statistics and the task status (:class:`StatusLogger`). The true contact wrench changes within
+a period (an impact lasts a few plant steps), so it is not sampled but held: :class:`PeakHold`
+keeps its peak over every simulator step of each period, and that peak is what is logged. Every
+sample lives in the Context, so one Diagram runs any number of Contexts, one after the other or
+interleaved, each with its own log.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from pydrake.systems.primitives import VectorLogSink
 from mpic_drake.files import atomic_write
 from mpic_drake.messages import (
     NQ,
+    PORT_DESIRED_STATE,
     PORT_ELBOW_POSITION,
     PORT_PROGRESS,
     PORT_ROBOT_STATE,
@@ -56,6 +57,8 @@ class RunLog:
             per component the value of largest magnitude over the simulator steps since the
             previous sample (:class:`PeakHold`); empty or NaN where not recorded.
         true_force_peak: (T,) the largest norm of its force over the same steps (N).
+        desired_state: (T, 14) the controller's command ``[q_d, qdot_d]`` to the station;
+            empty or NaN where not recorded.
     """
 
     t: np.ndarray
@@ -77,6 +80,7 @@ class RunLog:
     reaction: list[str] = field(default_factory=list)
     true_wrench: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
     true_force_peak: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    desired_state: np.ndarray = field(default_factory=lambda: np.zeros((0, 2 * NQ)))
 
     def has_true_force(self) -> bool:
         """Whether the true contact force was recorded (finite in every sample)."""
@@ -233,9 +237,10 @@ class RunLogger:
     """The recorders of one run in a Diagram, sampling every ``period`` s into the Context.
 
     A :class:`~pydrake.systems.primitives.VectorLogSink` per vector signal (robot state, TCP
-    pose, elbow position, wrench estimate, progress, insertion depth; the true contact wrench
-    through a :class:`PeakHold`) and a :class:`StatusLogger` for the solver statistics and the
-    task status. Signals not given are recorded as NaN (vectors) or default values.
+    pose, elbow position, wrench estimate, progress, insertion depth, desired state; the true
+    contact wrench through a :class:`PeakHold`) and a :class:`StatusLogger` for the solver
+    statistics and the task status. Signals not given are recorded as NaN (vectors) or default
+    values.
 
     Args:
         builder: the DiagramBuilder of the Diagram to record.
@@ -248,7 +253,7 @@ class RunLogger:
 
     VECTOR_SIGNALS = {PORT_ROBOT_STATE: 2 * NQ, PORT_TCP_POSE: 7, PORT_ELBOW_POSITION: 3,
                       PORT_WRENCH_ESTIMATE: 6, PORT_PROGRESS: 3, "insertion_depth": 1,
-                      PORT_TRUE_CONTACT_WRENCH: 6}
+                      PORT_TRUE_CONTACT_WRENCH: 6, PORT_DESIRED_STATE: 2 * NQ}
 
     def __init__(self, builder, period: float, vector_sources: dict, solver_stats=None,
                  task_status=None):
@@ -329,6 +334,7 @@ class RunLogger:
             task_reason=[x.reason for x in status],
             reaction=[x.reaction for x in status],
             true_wrench=true[:, :6], true_force_peak=true[:, 6],
+            desired_state=arr(PORT_DESIRED_STATE),
         )
 
 
