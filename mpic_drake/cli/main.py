@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "teach": ("mpic_drake.cli.teach", "record a simulated kinesthetic demonstration"),
     "train": ("mpic_drake.cli.train", "train a task's DMPs on a demonstration"),
     "run": ("mpic_drake.cli.run", "execute a trained task file"),
+    "sweep": ("mpic_drake.cli.sweep", "randomised closed-loop trials of a showcase"),
     "validate": ("mpic_drake.cli.validate", "check a task YAML file and summarise it"),
     "bench": ("mpic_drake.cli.bench", "benchmarks: bench dmp, bench mpc"),
 }
