@@ -109,6 +109,11 @@ class ProcessExecutor:
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
+def _apply(fn: Callable, item):
+    """``fn(item)``: the Ray task (``fn`` may be a ``functools.partial``)."""
+    return fn(item)
+
+
 class RayExecutor:
     """Runs each item as a Ray task (one CPU each).
 
@@ -141,8 +146,8 @@ class RayExecutor:
 
     def run(self, fn: Callable, items: Iterable, on_error: Callable) -> Iterator:
         ray = self._ray
-        remote = ray.remote(num_cpus=1, max_retries=0)(fn)
-        refs = {remote.remote(item): item for item in items}
+        remote = ray.remote(num_cpus=1, max_retries=0)(_apply)  # Ray wants a plain function
+        refs = {remote.remote(fn, item): item for item in items}
         self._pending = list(refs)
         while self._pending:
             done, self._pending = ray.wait(self._pending, num_returns=1)

@@ -124,19 +124,19 @@ def _progress(record: dict, done: int, total: int, successes: int, finished: int
             f"{successes}/{finished} ({100 * successes / finished:.0f} %)")
 
 
-def _train(settings: SweepSettings, todo: list[TrialParams], say) -> dict:
+def _train(settings: SweepSettings, todo: list[TrialParams], trainer, say) -> dict:
     """The trained model of each demonstration seed the trials to run use."""
     models = {}
     for k in sorted({p.demo_seed for p in todo}):
-        say(f"{settings.showcase}: demonstration seed {k}: teaching and training ...")
-        model, now = ensure_trained(settings.out, settings.showcase, k)
+        model, now = trainer(settings.out, settings.showcase, k)
         say(f"{settings.showcase}: demonstration seed {k}: "
             f"{'trained into' if now else 'reusing'} {model.folder}")
         models[k] = model
     return models
 
 
-def run_sweep(settings: SweepSettings, executor, runner=run_trial, say=None) -> dict:
+def run_sweep(settings: SweepSettings, executor, runner=run_trial, say=None,
+              trainer=ensure_trained) -> dict:
     """Runs a sweep (module docstring) and returns its summary.
 
     Args:
@@ -145,6 +145,8 @@ def run_sweep(settings: SweepSettings, executor, runner=run_trial, say=None) -> 
         runner: ``TrialSpec -> report``, one trial's run (the tests inject fakes; with the
             process and Ray executors it must be importable by the workers).
         say: prints a progress line (default: on stderr).
+        trainer: ``(out, showcase, demo seed) -> (TrainedModel, trained now)``, the training
+            cache (:func:`~mpic_drake.sweep.trial.ensure_trained`; the tests inject fakes).
 
     Returns:
         The summary (:func:`~mpic_drake.sweep.summary.summarize`), ``meta.interrupted`` True
@@ -156,12 +158,12 @@ def run_sweep(settings: SweepSettings, executor, runner=run_trial, say=None) -> 
     """
     say = say or (lambda line: print(line, file=sys.stderr, flush=True))
     try:
-        return _sweep(settings, executor, runner, say)
+        return _sweep(settings, executor, runner, trainer, say)
     finally:
         executor.close()
 
 
-def _sweep(settings: SweepSettings, executor, runner, say) -> dict:
+def _sweep(settings: SweepSettings, executor, runner, trainer, say) -> dict:
     """:func:`run_sweep` without closing the executor."""
     check_writable(settings.out, "--out", folder=True)
     params = [sample_trial(settings.seed, k, settings.factors, settings.demo_seeds)
@@ -173,7 +175,7 @@ def _sweep(settings: SweepSettings, executor, runner, say) -> dict:
             f"{Path(settings.out) / 'trials'}, skipped; {len(todo)} to run")
     interrupted = False
     try:
-        models = _train(settings, todo, say) if todo else {}
+        models = _train(settings, todo, trainer, say) if todo else {}
         specs = [TrialSpec(p, models[p.demo_seed], settings.solver, settings.max_sim_time)
                  for p in todo]
         successes = sum(r["verdict"]["success"] for r in records.values())

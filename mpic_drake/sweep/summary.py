@@ -169,15 +169,19 @@ def plot_success_by_factor(records: list[dict], path: Path, title: str = "") -> 
                    color="tab:blue")
             for i, b in enumerate(bins):
                 ax.text(i, 0.02, f"n={b['trials']}", ha="center", fontsize=8)
+            ax.tick_params(axis="x", labelrotation=25, labelsize=8)
         else:
             x = np.asarray(t["values"], dtype=float)
             ax.scatter(x, successes + jitter, s=10, alpha=0.6, color="tab:gray",
                        label="trial (1 success, 0 failure)")
             for b in t["bins"]:
-                ax.hlines(b["success_rate"] or 0.0, b["lo"], b["hi"], color="tab:blue", lw=2.5)
+                rate = b["success_rate"] or 0.0
+                ax.plot([b["lo"], b["hi"]], [rate, rate], color="tab:blue", lw=2.5,
+                        marker="|", markersize=10)
             ax.plot([], [], color="tab:blue", lw=2.5, label="success rate per quartile")
         ax.set_title(name, fontsize=10)
         ax.set_ylim(-0.1, 1.1)
+        ax.set_ylabel("success", fontsize=8)
         ax.grid(alpha=0.3)
     for ax in axes.flat[len(table):]:
         ax.axis("off")

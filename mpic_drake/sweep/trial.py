@@ -166,7 +166,8 @@ def judge(report: dict | None) -> dict:
     """The verdict of a trial's report (module docstring); None for a trial that raised.
 
     Returns:
-        ``success``, ``safe``, ``outcome_reached`` (the plant's depth at the target),
+        ``success`` (the report's, unless it is a false success: a false success is no
+        success), ``safe``, ``outcome_reached`` (the plant's depth at the target),
         ``false_success``, ``sequencer_false_success`` and ``unsafe`` (the reasons, if any).
     """
     if report is None:
@@ -184,9 +185,9 @@ def judge(report: dict | None) -> dict:
         unsafe.append(f"a joint limit breached by {-margin:.3f} rad")
     target = report.get("insertion_target_m")
     reached = target is None or report.get("insertion_depth_m", 0.0) >= target
-    success = bool(report.get("success"))
-    return {"success": success, "safe": not unsafe, "outcome_reached": bool(reached),
-            "false_success": success and not reached,
+    claimed = bool(report.get("success"))
+    return {"success": claimed and reached, "safe": not unsafe, "outcome_reached": bool(reached),
+            "false_success": claimed and not reached,
             "sequencer_false_success": report.get("task_state") == "succeeded" and not reached,
             "unsafe": unsafe}
 
