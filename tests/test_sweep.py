@@ -195,6 +195,18 @@ def test_ctrl_c_stops_the_sweep_and_writes_the_summary_of_the_finished_trials(tm
     assert json.loads((tmp_path / "sweep" / "summary.json").read_text())["trials"] == 2
 
 
+def test_a_local_process_pool_runs_the_same_trials(tmp_path):
+    from mpic_drake.sweep.executors import ProcessExecutor
+
+    sequential = run_sweep(_settings(tmp_path / "a"), SequentialExecutor(), runner=fake_runner,
+                           trainer=fake_trainer, say=lambda line: None)
+    pooled = run_sweep(_settings(tmp_path / "b"), ProcessExecutor(jobs=2), runner=fake_runner,
+                       trainer=fake_trainer, say=lambda line: None)
+    assert pooled["meta"]["executor"] == "processes"
+    assert pooled["showcases"] == sequential["showcases"]
+    assert pooled["factors"] == sequential["factors"]
+
+
 # --- the command line ----------------------------------------------------------------------------
 
 
