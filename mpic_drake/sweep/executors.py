@@ -97,12 +97,15 @@ class ProcessExecutor:
 
     def cancel(self) -> None:
         """Drops the pending items and ends the workers (those running a trial too)."""
-        self._pool.shutdown(wait=False, cancel_futures=True)
         terminate = getattr(self._pool, "terminate_workers", None)  # Python >= 3.14
         if terminate is not None:
             terminate()
             return
-        for process in list(getattr(self._pool, "_processes", {}).values()):
+        # Before 3.14 the pool has no public way to end a busy worker: its processes are
+        # taken before shutdown() forgets them.
+        processes = list((getattr(self._pool, "_processes", None) or {}).values())
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
             process.terminate()
 
     def close(self) -> None:

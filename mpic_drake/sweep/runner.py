@@ -203,7 +203,8 @@ def _sweep(settings: SweepSettings, executor, runner, trainer, say) -> dict:
         plot_success_by_factor(list(records.values()),
                                Path(settings.out) / "success_by_factor.png",
                                title=f"{settings.showcase}: success against each factor "
-                                     f"({len(records)} trials, seed {settings.seed})")
+                                     f"({len(records)} trial{'s' * (len(records) != 1)}, "
+                                     f"seed {settings.seed})")
     return summary
 
 
