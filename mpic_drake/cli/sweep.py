@@ -20,6 +20,7 @@ written).
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from mpic_drake.cli.arguments import LazyChoices, fail
@@ -38,6 +39,16 @@ def _positive_int(text: str) -> int:
     if n < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
     return n
+
+
+def _positive_float(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: '{text}'") from None
+    if not (math.isfinite(x) and x > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got '{text}'")
+    return x
 
 
 def _factors(text: str) -> tuple[str, ...]:
@@ -75,7 +86,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "solver-error, solver-delay)")
     parser.add_argument("--solver", choices=SOLVERS, default="rti", metavar="SOLVER",
                         help="MPC backend: %(choices)s (default %(default)s)")
-    parser.add_argument("--max-time", type=float, default=None, metavar="T",
+    parser.add_argument("--max-time", type=_positive_float, default=None, metavar="T",
                         help="each trial's simulated time limit (s)")
 
 
@@ -95,7 +106,7 @@ def run(args) -> int:
     """Runs the sweep and prints its summary."""
     from mpic_drake.files import OutputPathError, check_writable
     from mpic_drake.sweep.executors import RayMissing, make_executor
-    from mpic_drake.sweep.runner import SweepError, SweepSettings, print_summary, run_sweep
+    from mpic_drake.sweep.runner import SweepSettings, print_summary, run_sweep
 
     if args.address and args.executor not in (None, "ray"):
         return fail("sweep", "--address is for --executor ray")
@@ -110,7 +121,7 @@ def run(args) -> int:
                              max_sim_time=args.max_time)
     try:
         summary = run_sweep(settings, executor)
-    except (SweepError, OutputPathError) as e:
+    except (ValueError, FileNotFoundError) as e:  # SweepError, OutputPathError, a bad demo
         return fail("sweep", str(e))
     print_summary(summary, args.out)
     return 130 if summary["meta"].get("interrupted") else 0
