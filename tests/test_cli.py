@@ -9,7 +9,7 @@ from mpic_drake.cli.main import build_parser, main
 from mpic_drake.mpc.backends import BACKENDS
 from mpic_drake.task import skills
 
-COMMANDS = ("demo", "teach", "train", "run", "validate", "bench")
+COMMANDS = ("demo", "teach", "train", "run", "sweep", "validate", "bench")
 
 
 def test_help_lists_every_command_without_importing_drake():

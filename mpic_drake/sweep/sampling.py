@@ -6,7 +6,7 @@ of its own (``numpy.random.default_rng([SALT, seed, index, factor])``): trial ``
 are switched off (switching one off sets it to nominal and leaves every other value as it was,
 so a factor can be isolated).
 
-The factors (issue 12's ranges):
+The factors and their ranges:
 
 =============  ============================================================================
 ``goal``       the workpiece moved, the task's goal told: x and y uniform in +-10 cm
