@@ -162,3 +162,24 @@ def test_the_mps_behind_a_missed_gate_carry_the_gates_weights_until_it_opens():
     rig.run(s=0.2, pose=_at_z(0.101))  # the drop: the gate opens
     assert rig.window.active == 1 and rig.window.mps[1].name == "b"
     np.testing.assert_array_equal(rig.window.mps[1].Q_p, [7.0] * 6)
+
+
+def test_in_an_mp_that_expects_contact_a_threshold_counts_only_once_touched():
+    task = _relocating_task([NO_CONTACT])
+    rig = Rig(task, reference=_goal_reference())
+    # Near MP a's end (its reference at z = 0.1008): "dropped", but never touched.
+    rig.run(s=0.498, pose=_at_z(0.101), wrench=np.zeros(6))
+    assert rig.window.active == 0 and rig.status.reaction == ""
+    rig.run(s=0.498, pose=_at_z(0.103), wrench=PRESS)  # on the surface: contact
+    rig.run(s=0.499, pose=_at_z(0.101), wrench=np.zeros(6))  # then the drop
+    assert rig.window.active == 1 and "threshold position z - goal z" in rig.status.reason
+
+
+def test_a_relocation_beyond_relocate_max_is_not_the_feature_and_fails_holding():
+    task = _relocating_task()
+    task.mps()[0].conditions.relocate_max = 0.005
+    rig = Rig(task, reference=_goal_reference())
+    rig.run(s=0.2, pose=_at_z(0.101) + np.array([0.006, 0, 0, 0, 0, 0, 0]))
+    assert rig.status.state == TaskState.FAILED and rig.window.hold
+    assert "not relocated: the TCP is 6.0 mm from where MP 'b' goes on (relocate_max 5 mm)" \
+        in rig.status.reason

@@ -4,8 +4,9 @@ The report's keys: ``scenario``, ``success``, ``task_state``, ``task_reason``, `
 ``wall_time_s``, ``realtime_factor``, ``interrupted``, ``goal_offset_m``, ``mpc``
 (``solver``, ``steps``, ``solve_ms`` as median/p95/p99/max, ``failures``), ``mps`` (per-MP
 tracking, see :func:`mp_tracking`), ``max_contact_force_N``, ``max_estimated_force_N``,
-``contact_force_source``, ``force_bound_excess_N``, ``force_bound_ratio_max``,
-``joint_limit_margin_rad``, ``commanded_finite``, ``insertion_depth_m``,
+``contact_force_source``, ``force_bound_excess_N``, ``force_bound_ratio_max``, ``safe``,
+``events`` (:func:`task_events`), ``joint_limit_margin_rad``, ``commanded_finite``,
+``insertion_depth_m``,
 ``insertion_target_m``, ``elbow_z_max_m``, ``elbow_z_max_run_m``, ``elbow_z_limit_m``.
 
 The contact force is judged on the truth where there is one: in simulation the plant's contact
@@ -141,6 +142,13 @@ def _force_against_bound(log: RunLog, window: MpWindow) -> tuple[np.ndarray, np.
     return np.abs(force[running])[bounded], bound[bounded]
 
 
+#: The true contact force may exceed the running MP's bound by this fraction in a run that
+#: succeeds, and no more: a safe run (issue-12 acceptance, docs/architecture.md §4.2). The bound
+#: is a constraint on the MPC's predicted force; the plant's 10 ms peaks also carry impacts
+#: (a peg dropping into its hole, a latch's release) that no 10 ms controller can brake.
+FORCE_BOUND_TOLERANCE = 0.1
+
+
 def force_bound_excess(log: RunLog, window: MpWindow) -> float | None:
     """Largest excess (N) of the contact force over the force bound ``F_max`` of the MP running
     at that moment; <= 0 when every bound held, None when no running MP bounds any axis.
@@ -161,8 +169,8 @@ def force_bound_excess(log: RunLog, window: MpWindow) -> float | None:
 def force_bound_ratio_max(log: RunLog, window: MpWindow) -> float | None:
     """Largest ratio ``|F_i| / F_max_i`` of the contact force to the bound of the MP running at
     that moment, over the samples and axes of :func:`force_bound_excess` whose bound is > 0;
-    <= 1 when every bound held, None when nothing is bounded. A randomised trial is safe only
-    if it stays at or under 1.1 (``mpic-drake sweep``)."""
+    <= 1 when every bound held, None when nothing is bounded. A run is safe only if it stays
+    at or under ``1 +`` :data:`FORCE_BOUND_TOLERANCE`."""
     pairs = _force_against_bound(log, window)
     if pairs is None:
         return None
@@ -240,9 +248,11 @@ def make_report(loop, log: RunLog, timing: dict, options, run_name: str,
         interrupted: the simulation was interrupted (Ctrl-C): the log ends early.
 
     Returns:
-        The report. ``success`` is the sequencer's verdict, no force bound exceeded (by the
-        true force in simulation, :func:`force_bound_excess`), the insertion target (if any)
-        reached, and the run not interrupted.
+        The report. ``success`` is the sequencer's verdict, the run safe (the true force in
+        simulation at most ``1 +`` :data:`FORCE_BOUND_TOLERANCE` times the bound,
+        :func:`force_bound_ratio_max`; every command finite; no joint limit breached), the
+        insertion target (if any) reached, and the run not interrupted.
+        ``force_bound_excess_N`` reports any excess over the bound itself.
     """
     window = to_window(loop.task)
     reference = loop.reference.reference_for(loop.goal)
@@ -253,7 +263,11 @@ def make_report(loop, log: RunLog, timing: dict, options, run_name: str,
     true_peak = _finite_max(log.true_force_peak) if source == "plant" else None
     excess = force_bound_excess(log, window)
     run_elbow_max = _finite_max(log.elbow[:, 2]) if len(log.t) else None
-    success = (task_ok and not interrupted and (excess is None or excess <= 0.0)
+    ratio = force_bound_ratio_max(log, window)
+    margin = joint_limit_margin(log)
+    safe = ((ratio is None or ratio <= 1.0 + FORCE_BOUND_TOLERANCE)
+            and commanded_finite(log) is not False and (margin is None or margin >= 0.0))
+    success = (task_ok and not interrupted and safe
                and (insertion_target_m is None or depth >= insertion_target_m))
     return json_safe({
         "scenario": run_name,
@@ -271,8 +285,10 @@ def make_report(loop, log: RunLog, timing: dict, options, run_name: str,
         "max_estimated_force_N": estimated,
         "contact_force_source": source,
         "force_bound_excess_N": excess,
-        "force_bound_ratio_max": force_bound_ratio_max(log, window),
-        "joint_limit_margin_rad": joint_limit_margin(log),
+        "force_bound_ratio_max": ratio,
+        "safe": bool(safe),
+        "events": task_events(log),
+        "joint_limit_margin_rad": margin,
         "commanded_finite": commanded_finite(log),
         "insertion_depth_m": depth,
         "insertion_target_m": insertion_target_m,
@@ -282,6 +298,18 @@ def make_report(loop, log: RunLog, timing: dict, options, run_name: str,
         "elbow_z_limit_m": None if options.elbow_z_max is None else float(options.elbow_z_max),
         **perturbations_report(options, getattr(loop.controller, "solver", None)),
     })
+
+
+def task_events(log: RunLog) -> list[dict]:
+    """What the sequencer did, in order: ``t`` (s), ``s`` and the status ``reason`` at each
+    change of it (MP transitions, reactions, a search found, faults)."""
+    events, last = [], None
+    for k, reason in enumerate(log.task_reason):
+        if reason != last:
+            events.append({"t": float(log.t[k]), "s": float(log.progress[k, 0]),
+                           "reason": reason})
+            last = reason
+    return events
 
 
 def json_safe(value):

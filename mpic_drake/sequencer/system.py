@@ -369,6 +369,8 @@ class TaskSequencer(LeafSystem):
             state = self._with_goals(state, self._task_reference(state, reference, i), i)
             goal = state.goals[1][i]
         since = cond.met_since(state.met_since, t, wrench, pose, goal)
+        if cond.expects_contact and not state.contact_seen:
+            since = (None,) * len(since)  # contact expected: a threshold counts once touched
         if since != state.met_since:
             state = state.replace(met_since=since)
         met = cond.met(since, t)
@@ -394,15 +396,21 @@ class TaskSequencer(LeafSystem):
         return self._enter(t, state, i + 1, f"MP '{cond.name}': progress reached s_{i + 1} = "
                            f"{end:g}", window)
 
-    def _relocated(self, state, reference, i: int, s: float, mask: np.ndarray, pose
-                   ) -> tuple[SequencerState, str]:
+    def _relocated(self, state, reference, origin: int, i: int, s: float, mask: np.ndarray,
+                   pose) -> tuple[SequencerState | None, str]:
         """``state`` with the MPs from ``i`` on moved along the world axes of ``mask`` so that
         the task's reference at ``s`` (MP ``i`` goes on there) lies at the TCP: the feature
         is where the TCP found it (:mod:`~mpic_drake.sequencer.relocation`). Also the text
-        that says so."""
+        that says so. None (and why) for an offset beyond MP ``origin``'s ``relocate_max``:
+        what was found is not the feature."""
         current = self._task_reference(state, reference, i)
         sample = current.evaluate(np.array([s]))
         delta = mask * (require_pose(pose, "relocate")[:3] - sample.p[0])
+        limit = self._task.mps()[origin].conditions.relocate_max
+        if np.linalg.norm(delta) > limit:
+            return None, (f"not relocated: the TCP is {1e3 * np.linalg.norm(delta):.1f} mm from "
+                          f"where MP '{self._names[i]}' goes on (relocate_max "
+                          f"{1e3 * limit:g} mm) -> hold")
         moved = relocate(reference, state.relocated, i, delta)
         return state.replace(relocated=moved), (f", MPs from '{self._names[i]}' on moved by "
                                                 f"{_mm(delta)}")
@@ -430,8 +438,10 @@ class TaskSequencer(LeafSystem):
                                 s_reset=1.0)
         end = float(self._b[i + 1])
         if met and cond.relocate is not None:
-            state, moved = self._relocated(state, reference, i + 1, end, cond.relocate, pose)
-            why += moved
+            moved, text = self._relocated(state, reference, i, i + 1, end, cond.relocate, pose)
+            if moved is None:
+                return self._fail(t, state, f"MP '{cond.name}': {why} at s = {s:.4f}, {text}")
+            state, why = moved, why + text
         window = self._task_window(state, active=i + 1, epoch=state.window.epoch + 1,
                                    s_reset=end)
         return self._enter(t, state, i + 1, f"MP '{cond.name}': {why} at s = {s:.4f}: early "
@@ -479,9 +489,11 @@ class TaskSequencer(LeafSystem):
             if after and r.origin == self._last:
                 return self._finish(t, state, f"{found}, task done", s_reset=1.0)
             if spec.relocate:
-                state, moved = self._relocated(state, reference, i, s_to, axes_mask("xy"),
-                                               pose)
-                found += moved
+                moved, text = self._relocated(state, reference, r.origin, i, s_to,
+                                              axes_mask("xy"), pose)
+                if moved is None:
+                    return self._fail(t, state, f"{found}, {text}")
+                state, found = moved, found + text
             window = self._task_window(state, active=i, epoch=state.window.epoch + 1,
                                        s_reset=s_to)
             goes_on = (f"MP '{self._names[i]}' starts" if after else

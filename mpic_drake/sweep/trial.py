@@ -28,13 +28,14 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
+from mpic_drake.execution.report import FORCE_BOUND_TOLERANCE
 from mpic_drake.sweep.sampling import (
     NOMINAL_NOISE_FORCE_N,
     NOMINAL_NOISE_TORQUE_NM,
     TrialParams,
 )
 
-SAFE_FORCE_RATIO = 1.1
+SAFE_FORCE_RATIO = 1.0 + FORCE_BOUND_TOLERANCE
 
 
 @dataclass

@@ -253,7 +253,9 @@ class ErrorCondition:
             thresholds was met, e.g. no contact where contact was expected) or ``no_contact``
             (contact expected, none found: ``|axis| < contact_force`` while the TCP is more
             than ``limit`` beyond the MP's reference along ``axis``, the direction the tool
-            presses in; or the MP's span ended without ``|axis| >= contact_force`` once).
+            presses in; or the MP's span ended without ``|axis| >= contact_force`` once). In
+            an MP with a ``no_contact`` condition a threshold counts only once it has read
+            contact (a peg drops into a hole from a surface, not through free air).
         limit: N or Nm for ``force_exceeded``, seconds for ``stuck`` and ``timeout``, m for
             ``no_contact``; unused for ``missed``.
         axis: ``force_exceeded``: ``force`` (norm of f), ``torque`` (norm of m) or one of
@@ -294,12 +296,15 @@ class Conditions:
             along these axes so that the next MP's reference starts at the TCP (a located
             feature, e.g. the peg dropped into the hole, is where it was found;
             docs/architecture.md §4.2).
+        relocate_max: the largest relocation (m) this MP's threshold or its search reaction
+            may make; a larger offset is not the feature: the task fails, holding.
     """
 
     thresholds: list[Threshold] = field(default_factory=list)
     duration_s: float | None = None
     errors: list[ErrorCondition] = field(default_factory=list)
     relocate: list[str] = field(default_factory=list)
+    relocate_max: float = 0.01
 
 
 @dataclass

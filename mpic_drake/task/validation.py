@@ -362,6 +362,7 @@ def _validate_conditions(ck: _Checker, cond: Conditions, o: Objective, path: str
         _validate_error(ck, err, cond, f"{path}.errors[{e}]")
     for a, axis in enumerate(cond.relocate):
         ck.choice(f"{path}.relocate[{a}]", axis, POSITION_AXES)
+    ck.number(f"{path}.relocate_max", cond.relocate_max, low=0.0, strict=True)
     if cond.relocate and not cond.thresholds:
         ck.fail(f"{path}.relocate", "needs a threshold in conditions.thresholds (it acts when "
                 "a threshold ends the MP)", cond.relocate)
