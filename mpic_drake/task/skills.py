@@ -387,7 +387,7 @@ def snap_assembly_task(connector: str = "ethernet") -> Task:
 PEG_SLIDE_GOAL_DEPTH = 0.0034  # the slide's goal below the hole's entrance (m), demonstrated
 # The TCP this far below the entrance: the peg has dropped in (m); from there the insertion
 # takes over and the hole's walls guide the peg (soft lateral weights).
-PEG_DROP_DEPTH = 0.0005
+PEG_DROP_DEPTH = 0.001
 PEG_BOARD_STIFFNESS = 5e4  # N/m, the board's point contact stiffness (models/sdf_writer.py)
 PEG_PROGRESS_WEIGHT = 1e3  # Q_sdot of the approach and the slide
 PEG_INSERT_LATERAL_WEIGHT = 1e3  # Q_p on x, y while the hole guides the peg

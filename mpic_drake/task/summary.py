@@ -61,7 +61,10 @@ def _describe_mp(index: int, mp: MP, axes: AxisMap) -> list[str]:
         ends.append(f"{cond.duration_s:g} s elapsed")
     lines.append(f"      ends when: {' | '.join(ends)}")
     for err in cond.errors:
-        lines.append(f"      on {_describe_error(err)} -> {err.reaction.kind}")
+        lines.append(f"      on {_describe_error(err)} -> {_describe_reaction(err.reaction)}")
+    if cond.relocate:
+        lines.append(f"      a threshold's end moves the MPs after it to the TCP along "
+                     f"{', '.join(cond.relocate)} (at most {1e3 * cond.relocate_max:g} mm)")
     return lines
 
 
@@ -90,5 +93,18 @@ def _describe_error(err: ErrorCondition) -> str:
         return f"stuck (s advances < {err.min_progress:g} in {err.limit:g} s)"
     if err.kind == "timeout":
         return f"timeout after {err.limit:g} s"
+    if err.kind == "no_contact":
+        return (f"no contact (|{err.axis}| ({err.frame}) < {err.contact_force:g} N while "
+                f"{1e3 * err.limit:g} mm past the reference, or never in the span)")
     return "span ended without a threshold met"
+
+
+def _describe_reaction(r) -> str:
+    """A reaction in words: its kind, and a spiral's size (e.g. ``spiral (5 mm, 0.5 mm apart,
+    15.7 s, relocates)``)."""
+    if r.kind != "spiral":
+        return r.kind
+    moves = ", relocates" if r.relocate else ""
+    return (f"spiral ({1e3 * r.spiral_radius:g} mm, {1e3 * r.spiral_pitch:g} mm apart, "
+            f"{r.duration_s:g} s, {r.spiral_force:g} N{moves})")
 

@@ -21,9 +21,10 @@
 #   horizon reaches into the force-controlled slide, nor over the slide's last 1 %, where the
 #   demonstrated force falls to 0 (the demonstrator's peg tipped in);
 # - slide K_e z = 5e4 N/m, the board's contact stiffness (the preset's 1e4 overshoots);
-# - the slide ends when the TCP is 0.5 mm below the entrance for 20 ms, stated relative to the
+# - the slide ends when the TCP is 1 mm below the entrance for 20 ms, stated relative to the
 #   slide's goal (frame: goal), the demonstrated peg dropped 3.4 mm into the hole:
-#   z - goal z < 2.9 mm; it moves with the workpiece;
+#   z - goal z < 2.4 mm; it moves with the workpiece (and sits deeper than a soft board's
+#   penetration under the slide's force);
 # - insertion Q_p x, y = 1e3 (preset 1e5): the hole guides the peg (0.3 mm clearance), and
 #   stiff tracking of a demonstrated path beside the centre presses the peg into the wall.
 name: peg_in_hole
@@ -71,7 +72,7 @@ skills:
       force_frame: tool
     conditions:
       thresholds:
-      - {signal: position, axis: z, frame: goal, smaller: 0.0029, dwell_s: 0.02}
+      - {signal: position, axis: z, frame: goal, smaller: 0.0024, dwell_s: 0.02}
       errors:
       - kind: force_exceeded
         limit: 31.25
