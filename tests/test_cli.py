@@ -64,3 +64,17 @@ def test_commands_with_their_own_parser_get_their_arguments(capsys):
     assert "usage: mpic-drake bench mpc" in capsys.readouterr().out
     assert main(["bench", "mpc", "--steps", "0"]) == 2
     assert "--steps must be >= 1" in capsys.readouterr().err
+
+
+def test_ctrl_c_outside_a_run_ends_with_one_line_and_status_130(monkeypatch, capsys, tmp_path):
+    import mpic_drake.teaching.session as session
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(session, "teach", interrupted)
+    out = tmp_path / "demo.npz"
+    assert main(["teach", "peg-in-hole", "--out", str(out)]) == 130
+    err = capsys.readouterr().err
+    assert err.strip() == "mpic-drake teach: interrupted (Ctrl-C)" and "Traceback" not in err
+    assert not out.exists()

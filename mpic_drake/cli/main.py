@@ -5,7 +5,8 @@ Drake only inside ``run``, so building the parser (``mpic-drake --help``) stays 
 with a parser of its own (``bench mpc``, whose module imports Drake at the top) is handed its
 arguments unparsed.
 
-Exit status: that of the command (0 success, 1 a run that did not succeed), 2 on bad input.
+Exit status: that of the command (0 success, 1 a run that did not succeed), 2 on bad input,
+130 when interrupted (Ctrl-C).
 """
 
 from __future__ import annotations
@@ -15,6 +16,9 @@ import importlib
 import sys
 
 from mpic_drake.cli.arguments import run_forwarded
+
+#: The exit status after Ctrl-C (128 + SIGINT, the shell's convention).
+INTERRUPTED = 130
 
 # command -> (module, one-line help); the module provides add_arguments(parser) and run(args).
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -67,6 +71,12 @@ def main(argv: list[str] | None = None) -> int:
         if e.code is None or isinstance(e.code, int):
             return int(e.code or 0)
         raise
+    except KeyboardInterrupt:
+        # A run keeps what it recorded (execution/run.py); anywhere else (teaching, training,
+        # a benchmark) Ctrl-C ends the command with one line. Files are written atomically, so
+        # none is left half-written.
+        print(f"\nmpic-drake {argv[0] if argv else ''}: interrupted (Ctrl-C)", file=sys.stderr)
+        return INTERRUPTED
 
 
 if __name__ == "__main__":
