@@ -113,11 +113,11 @@ def test_a_missed_drop_searches_and_the_next_mp_starts_where_the_search_found_it
     rig.run(s=0.5, pose=on_top)
     w = rig.window
     assert rig.status.reaction == "spiral" and w.s_reset == 0.0 and w.active == 0
-    rig.run(s=0.0, pose=on_top)  # the MPC jumped to the spiral's start
+    rig.run(0.12, s=0.0, pose=on_top)  # the MPC jumped to the spiral's start; settled
     assert rig.status.reaction == "spiral"
-    # The spiral moved the TCP by (-2, 1) mm and it dropped 1.5 mm: found.
+    # The spiral moved the TCP by (-2, 1) mm and it dropped 1.5 mm for 0.04 s: found.
     dropped = on_top + np.array([-0.002, 0.001, -0.0015, 0, 0, 0, 0])
-    rig.run(s=0.3, pose=dropped)
+    rig.run(0.04, s=0.3, pose=dropped)
     w = rig.window
     assert rig.status.reaction == "" and rig.status.state == TaskState.RUNNING
     assert w.active == 1 and w.s_reset == pytest.approx(0.5) and "MP 'b' starts" in \
@@ -130,7 +130,7 @@ def test_a_search_that_finds_nothing_fails_the_task_holding():
     missed = ErrorCondition(kind="missed", reaction=_search())
     rig = Rig(_relocating_task([missed]), reference=_goal_reference())
     rig.run(s=0.5, pose=_at_z(0.105))
-    rig.run(s=0.0)
+    rig.run(0.12, s=0.0)
     rig.run(s=1.0)
     assert rig.status.state == TaskState.FAILED and "nothing found within 0.005 m" in \
         rig.status.reason
@@ -183,3 +183,21 @@ def test_a_relocation_beyond_relocate_max_is_not_the_feature_and_fails_holding()
     assert rig.status.state == TaskState.FAILED and rig.window.hold
     assert "not relocated: the TCP is 6.0 mm from where MP 'b' goes on (relocate_max 5 mm)" \
         in rig.status.reason
+
+
+def test_a_search_measures_its_drop_from_where_the_tool_settled():
+    missed = ErrorCondition(kind="missed", reaction=_search())
+    rig = Rig(_relocating_task([missed]), reference=_goal_reference())
+    hopping = _at_z(0.107)  # 2 mm up when the search starts (a hop, or a harder press)
+    rig.run(s=0.5, pose=hopping)
+    assert rig.status.reaction == "spiral"
+    rig.run(0.12, s=0.0, pose=_at_z(0.105))  # settles on the surface
+    rig.run(0.1, s=0.1, pose=_at_z(0.105))
+    assert rig.status.reaction == "spiral"  # 2 mm below the hop, but not below the surface
+    rig.run(0.02, s=0.2, pose=_at_z(0.1035))  # 1.5 mm down: dropped, for less than 0.03 s
+    assert rig.status.reaction == "spiral"
+    rig.run(0.02, s=0.2, pose=_at_z(0.105))  # back up: the dwell restarts
+    rig.run(0.02, s=0.2, pose=_at_z(0.1035))
+    assert rig.status.reaction == "spiral"
+    rig.run(0.04, s=0.2, pose=_at_z(0.1035))
+    assert rig.status.reaction == "" and "found (TCP dropped 0.0015 m)" in rig.status.reason

@@ -18,6 +18,10 @@ from mpic_drake.task.schema import Reaction
 
 #: The reactions that move (the others restart an MP or hold).
 MOTIONS = ("retreat_path", "retreat_up", "spiral")
+#: A spiral measures its drop from the TCP's height after this long (s).
+SPIRAL_SETTLE_S = 0.1
+#: A spiral's drop must last this long (s) to count as found.
+SPIRAL_FOUND_DWELL_S = 0.03
 
 
 @dataclass(frozen=True)
@@ -29,7 +33,12 @@ class ActiveReaction:
         origin: the MP whose error condition fired.
         start_time: when it started (s).
         s_error: the task's progress when the error fired.
-        z_start: the TCP's world z when it started (spiral).
+        z_start: the TCP's world z the spiral's drop is measured from: its z at the end of
+            the first :data:`SPIRAL_SETTLE_S` (the tool settled on the surface under the
+            spiral's own force; a tool that was hopping or pressing harder when the reaction
+            started is not "dropped" when it comes to rest).
+        dropped_since: since when the TCP has been ``spiral_depth`` below ``z_start`` without
+            a break (None: not now); found after :data:`SPIRAL_FOUND_DWELL_S`.
         p_start: the TCP's world position when it started (spiral, retreat_up; None for
             retreat_path).
     """
@@ -40,6 +49,7 @@ class ActiveReaction:
     s_error: float
     z_start: float
     p_start: tuple[float, float, float] | None = None
+    dropped_since: float | None = None
 
 
 def _pose_parts(pose) -> tuple[np.ndarray, np.ndarray]:

@@ -38,7 +38,12 @@ from mpic_drake.sequencer.conditions import (
     no_reference_error,
     require_pose,
 )
-from mpic_drake.sequencer.reactions import ActiveReaction, reaction_window
+from mpic_drake.sequencer.reactions import (
+    SPIRAL_FOUND_DWELL_S,
+    SPIRAL_SETTLE_S,
+    ActiveReaction,
+    reaction_window,
+)
 from mpic_drake.sequencer.relocation import RelocatedPathReference, axes_mask, rebased, relocate
 from mpic_drake.task.schema import (
     ControlStrategy,
@@ -481,7 +486,13 @@ class TaskSequencer(LeafSystem):
         spec = r.reaction
         p = require_pose(pose, "the spiral search")[:3]
         z = p[2]
-        if z <= r.z_start - spec.spiral_depth:
+        if t - r.start_time < SPIRAL_SETTLE_S - DWELL_SLACK:  # settling: the drop's origin
+            return state.replace(reaction=dataclasses.replace(r, z_start=float(z)))
+        dropped = z <= r.z_start - spec.spiral_depth
+        since = (t if r.dropped_since is None else r.dropped_since) if dropped else None
+        if since != r.dropped_since:
+            state = state.replace(reaction=dataclasses.replace(r, dropped_since=since))
+        if dropped and t - since >= SPIRAL_FOUND_DWELL_S - DWELL_SLACK:
             end = float(self._b[r.origin + 1])
             after = r.s_error >= end - self._boundary_tol  # the MP had ended: the next one
             i, s_to = (r.origin + 1, end) if after else (r.origin, r.s_error)
