@@ -189,3 +189,16 @@ def reaction_window(r: Reaction, i: int, boundaries, specs: list[MpSpec], epoch:
     else:
         raise ValueError(f"'{r.kind}' is not a reaction motion; those are {', '.join(MOTIONS)}")
     return MpWindow([0.0, 1.0], [spec], epoch=epoch, s_reset=0.0, reference=reference)
+
+
+def gated_window(boundaries, specs: list[MpSpec], i: int) -> MpWindow:
+    """The window while MP ``i``, whose ``missed`` condition guards its end, is active: the MPs
+    after it carry MP ``i``'s Q and B (over their own spans), so the MPC's prediction does not
+    act on them before the gate opens. Otherwise a horizon that reaches past the end previews,
+    e.g., an insertion's descent into a hole that is not there and presses the tool into the
+    surface before the search starts (docs/architecture.md §4.2)."""
+    specs = list(specs)
+    for j in range(i + 1, len(specs)):
+        specs[j] = specs[i].replace(name=f"{specs[j].name} (gated)", s_start=specs[j].s_start,
+                                    s_end=specs[j].s_end)
+    return MpWindow(boundaries, specs)

@@ -94,3 +94,8 @@ def rebased(reference: PathReference | None, base: PathReference) -> PathReferen
     if not isinstance(reference, RelocatedPathReference) or reference.base is base:
         return reference
     return RelocatedPathReference(base, reference.offsets)
+
+
+def format_mm(delta) -> str:
+    """A translation as ``(x, y, z) mm``."""
+    return "(" + ", ".join(f"{1e3 * v:.1f}" for v in delta) + ") mm"

@@ -3,15 +3,11 @@
 Inputs ``progress``, ``wrench_estimate``, ``tcp_pose`` and ``path_reference``, outputs
 ``mp_window`` and ``task_status`` (names from :mod:`mpic_drake.messages`). How the MPC reads the
 window, the transitions (on progress, early, success) and the reactions: docs/architecture.md
-§4.2 and §4.4. All per-run state is one immutable :class:`SequencerState` in the Context.
+§4.2 and §4.4. All per-run state is one immutable :class:`SequencerState` in the Context; the
+step from one state to the next is :class:`~mpic_drake.sequencer.logic.SequencerLogic`.
 """
 
 from __future__ import annotations
-
-import copy
-import dataclasses
-import enum
-from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -24,97 +20,12 @@ from mpic_drake.messages import (
     PORT_TASK_STATUS,
     PORT_TCP_POSE,
     PORT_WRENCH_ESTIMATE,
-    MpWindow,
     PathReference,
-    TaskState,
     TaskStatus,
 )
-from mpic_drake.sequencer.conditions import (
-    DWELL_SLACK,
-    MpConditions,
-    error_fired,
-    input_fault,
-    mp_goals,
-    no_reference_error,
-    require_pose,
-)
-from mpic_drake.sequencer.reactions import (
-    SPIRAL_FOUND_DWELL_S,
-    SPIRAL_SETTLE_S,
-    ActiveReaction,
-    reaction_window,
-)
-from mpic_drake.sequencer.relocation import RelocatedPathReference, axes_mask, rebased, relocate
-from mpic_drake.task.schema import (
-    ControlStrategy,
-    ErrorCondition,
-    Task,
-)
-from mpic_drake.task.to_spec import resolve_strategy, to_mp_specs, tool_map
-from mpic_drake.task.validation import validate_task
-
-
-class Mode(str, enum.Enum):
-    """What the sequencer is doing."""
-
-    NOMINAL = "nominal"  # an MP of the task is active
-    REACTION = "reaction"  # a reaction motion (retreat_path, retreat_up, spiral) runs
-    DONE = "done"  # succeeded or failed; nothing changes any more
-
-
-@dataclass(frozen=True)
-class SequencerState:
-    """The sequencer's abstract state (immutable; a new one at every change).
-
-    Attributes:
-        mode: see :class:`Mode`.
-        active: the active MP (during a reaction: the MP it serves).
-        entry_time: when the active MP was entered (s).
-        window: the published :class:`MpWindow`.
-        status: the published :class:`TaskStatus`.
-        anchor_s, anchor_t: the last time ``s`` advanced by ``min_progress`` (stuck detection).
-        jump_from, jump_to: a pending progress jump (``s_reset``) not yet made by the MPC.
-        reaction: the reaction motion in progress, if any.
-        retries: (M,) retries used per MP.
-        met_since: per threshold of the active MP, since when it has been met (None: not met).
-        violated: per error condition of the active MP, since when its force limit has been
-            violated without a break (None: not violated; see
-            :meth:`~mpic_drake.sequencer.conditions.MpConditions.violated_since`).
-        fault_since: since when the inputs have been unusable (a non-finite wrench or pose;
-            None: they are fine).
-        goals: the last reference seen and the goal positions it gives the MPs with
-            goal-relative thresholds (a memo: one evaluation per reference object; a moved goal
-            is a new object, never a mutated one).
-        contact_seen: the active MP has read contact (its ``no_contact`` conditions).
-        relocated: the task's reference moved to where features were found (None: as the
-            ``path_reference`` input has it; :mod:`~mpic_drake.sequencer.relocation`).
-    """
-
-    mode: Mode
-    active: int
-    entry_time: float
-    window: MpWindow
-    status: TaskStatus
-    anchor_s: float
-    anchor_t: float
-    jump_from: float | None
-    jump_to: float | None
-    reaction: ActiveReaction | None
-    retries: tuple[int, ...]
-    met_since: tuple[float | None, ...] = ()
-    goals: tuple[PathReference, dict[int, np.ndarray]] | None = None
-    violated: tuple[float | None, ...] = ()
-    fault_since: float | None = None
-    contact_seen: bool = False
-    relocated: RelocatedPathReference | None = None
-
-    def __deepcopy__(self, memo):
-        # Drake deep-copies abstract state values on every update. The state is immutable, so
-        # sharing it is a valid copy (the window and the references share themselves too).
-        return self
-
-    def replace(self, **changes) -> SequencerState:
-        return dataclasses.replace(self, **changes)
+from mpic_drake.sequencer.logic import SequencerLogic
+from mpic_drake.sequencer.state import Mode, SequencerState
+from mpic_drake.task.schema import Task
 
 
 class TaskSequencer(LeafSystem):
@@ -156,27 +67,7 @@ class TaskSequencer(LeafSystem):
     def __init__(self, task: Task, period: float = 0.01, end_tolerance: float = 1e-3,
                  boundary_tolerance: float = 1e-9, fault_timeout_s: float = 0.5):
         super().__init__()
-        if not fault_timeout_s > 0:
-            raise ValueError(f"TaskSequencer: fault_timeout_s must be > 0, got "
-                             f"{float(fault_timeout_s)}")
-        self._fault_timeout = float(fault_timeout_s)
-        task = validate_task(copy.deepcopy(task))  # later edits of the caller's task do not leak in
-        self._task = task
-        self._end_tol = float(end_tolerance)
-        self._boundary_tol = float(boundary_tolerance)
-        self._axes = tool_map(task)
-        mps = task.mps()
-        self._names = [mp.name for mp in mps]
-        self._last = len(mps) - 1
-        self._specs = to_mp_specs(task)
-        self._b = task.boundaries()
-        self._base = MpWindow(self._b, self._specs)
-        self._skill_first = [task.skill_first_mp(i) for i in range(len(mps))]
-        self._conditions = [MpConditions.compile(mp, self._axes) for mp in mps]
-        self._cartesian = resolve_strategy(ControlStrategy(preset="cartesian_motion"), self._axes)
-        self._goal_mps = [i for i, c in enumerate(self._conditions) if c.goal_relative]
-        self._gated = {i: self._gated_window(i) for i, c in enumerate(self._conditions)
-                       if c.missed is not None and i < self._last}
+        self._logic = SequencerLogic(task, end_tolerance, boundary_tolerance, fault_timeout_s)
         self._declare_ports(float(period))
 
     def _declare_ports(self, period: float) -> None:
@@ -188,7 +79,7 @@ class TaskSequencer(LeafSystem):
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(self._initial(0.0)))
         ticket = {self.abstract_state_ticket(self._state_index)}
         self._window_port = self.DeclareAbstractOutputPort(
-            PORT_MP_WINDOW, lambda: AbstractValue.Make(self._base), self._calc_window,
+            PORT_MP_WINDOW, lambda: AbstractValue.Make(self._logic.base_window), self._calc_window,
             prerequisites_of_calc=ticket)
         self._status_port = self.DeclareAbstractOutputPort(
             PORT_TASK_STATUS, lambda: AbstractValue.Make(TaskStatus()), self._calc_status,
@@ -218,7 +109,7 @@ class TaskSequencer(LeafSystem):
 
     @property
     def task(self) -> Task:
-        return self._task
+        return self._logic.task
 
     def get_state(self, context) -> SequencerState:
         """The sequencer's state in ``context`` (for logs and tests)."""
@@ -227,10 +118,7 @@ class TaskSequencer(LeafSystem):
     # -- framework callbacks --------------------------------------------------------------
 
     def _initial(self, t: float) -> SequencerState:
-        status = TaskStatus(TaskState.RUNNING, 0, self._names[0], "start", t)
-        return SequencerState(Mode.NOMINAL, 0, t, self._gated.get(0, self._base), status,
-                              float(self._b[0]), t,
-                              None, None, None, (0,) * len(self._names))
+        return self._logic.initial(t)
 
     def _initialize(self, context, state):
         state.get_mutable_abstract_state(self._state_index).set_value(
@@ -252,334 +140,16 @@ class TaskSequencer(LeafSystem):
                 if self._pose_port.HasValue(context) else None)
         reference = (self._reference_port.Eval(context)
                      if self._reference_port.HasValue(context) else None)
-        new = self.step(context.get_time(), old, s, wrench, pose, reference)
+        new = self._logic.step(context.get_time(), old, s, wrench, pose, reference)
         if new is not old:
             state.get_mutable_abstract_state(self._state_index).set_value(new)
-
-    # -- the logic (pure: state in, state out) ----------------------------------------------
 
     def step(self, t: float, old: SequencerState, s: float, wrench: np.ndarray,
              pose: np.ndarray | None, reference: PathReference | None = None
              ) -> SequencerState:
-        """One update: the new state from the old one and the inputs.
+        """One update, pure (:meth:`SequencerLogic.step`): the new state from the old one."""
+        return self._logic.step(t, old, s, wrench, pose, reference)
 
-        Args:
-            t: time (s).
-            old: the state before the update.
-            s: the MPC's progress.
-            wrench: (6,) wrench estimate, docs/architecture.md §3.
-            pose: (7,) TCP pose, or None if the port is not connected.
-            reference: the task's path reference, or None if the port is not connected.
-
-        Returns:
-            ``old`` itself if nothing changed, else a new state.
-        """
-        if old.mode == Mode.DONE:
-            return old
-        state = old
-        if old.jump_to is not None:  # a pending jump: made once s is closer to its target
-            if abs(s - old.jump_to) < abs(s - old.jump_from) or old.jump_from == old.jump_to:
-                state = old.replace(jump_from=None, jump_to=None)
-            else:
-                s = old.jump_to
-        violated = self._conditions[state.active].violated_since(state.violated, t, wrench,
-                                                                 self._axes)
-        if violated != state.violated:
-            state = state.replace(violated=violated)
-        fault = input_fault(wrench, pose)
-        if fault:
-            return self._step_fault(t, state, fault)
-        if state.fault_since is not None:
-            state = state.replace(fault_since=None,
-                                  status=dataclasses.replace(state.status, fault=""))
-        if state.relocated is not None and reference is not None:
-            moved = rebased(state.relocated, reference)  # a new goal input: the same offsets
-            if moved is not state.relocated:
-                window = (state.window.with_changes(reference=moved)
-                          if state.window.reference is state.relocated else state.window)
-                state = state.replace(relocated=moved, window=window)
-        if state.mode == Mode.REACTION:
-            return self._step_reaction(t, state, s, wrench, pose, reference)
-        return self._step_nominal(t, state, s, wrench, pose, reference)
-
-    def _step_fault(self, t, state, fault: str) -> SequencerState:
-        """Unusable inputs: nothing moves the task on (a threshold's dwell restarts); after
-        ``fault_timeout_s`` the task fails, holding."""
-        since = t if state.fault_since is None else state.fault_since
-        if t - since >= self._fault_timeout - DWELL_SLACK:
-            return self._fail(t, state, f"MP '{state.status.active_mp_name}': {fault} for "
-                              f"{t - since:.2f} s (fault timeout {self._fault_timeout:g} s) "
-                              "-> hold")
-        if state.fault_since is None:
-            return state.replace(fault_since=t, met_since=(),
-                                 status=dataclasses.replace(state.status, fault=fault))
-        return state
-
-    def _fired(self, k: int, err: ErrorCondition, t, state, wrench) -> str:
-        return error_fired(err, self._axes, t, wrench, entry_time=state.entry_time,
-                           anchor_t=state.anchor_t, anchor_s=state.anchor_s,
-                           violated_since=state.violated[k])
-
-    def _task_reference(self, state, reference, i: int) -> PathReference:
-        """The reference MP ``i``'s conditions read: the input, relocated if features were
-        found; an error if the input is not connected."""
-        if reference is None:
-            raise no_reference_error(self._names[i])
-        return state.relocated if state.relocated is not None else reference
-
-    def _task_window(self, state, active: int, **changes) -> MpWindow:
-        """The task's window for MP ``active`` with ``changes``, on the relocated reference if
-        any (gated, :meth:`_gated_window`, while MP ``active`` has a ``missed`` condition)."""
-        base = self._gated.get(active, self._base)
-        return base.with_changes(reference=state.relocated, active=active, **changes)
-
-    def _gated_window(self, i: int) -> MpWindow:
-        """The window while MP ``i``, whose ``missed`` condition guards its end, is active: the
-        MPs after it carry MP ``i``'s Q and B (over their own spans), so the MPC's prediction
-        does not act on them before the gate opens. Otherwise a horizon that reaches past the
-        end previews, e.g., an insertion's descent into a hole that is not there and presses
-        the tool into the surface before the search starts (docs/architecture.md §4.2)."""
-        specs = list(self._specs)
-        for j in range(i + 1, len(specs)):
-            specs[j] = specs[i].replace(name=f"{specs[j].name} (gated)",
-                                        s_start=specs[j].s_start, s_end=specs[j].s_end)
-        return MpWindow(self._b, specs)
-
-    def _contact_fired(self, k: int, cond: MpConditions, state, s, wrench, pose,
-                       reference) -> str:
-        """``no_contact`` condition ``k``: the TCP past the reference without contact."""
-        sample = self._task_reference(state, reference, state.active).evaluate(np.array([s]))
-        if not sample.has_pose[0]:
-            return ""
-        position = require_pose(pose, f"the no_contact condition of MP '{cond.name}'")[:3]
-        return cond.contact[k].fired(wrench, position, sample.p[0])
-
-    def _step_nominal(self, t, state, s, wrench, pose, reference):
-        i = state.active
-        cond = self._conditions[i]
-        # Stuck bookkeeping: the last time s advanced by min_progress.
-        if cond.min_progress is not None and s - state.anchor_s >= cond.min_progress:
-            state = state.replace(anchor_s=s, anchor_t=t)
-        if cond.expects_contact and not state.contact_seen and cond.in_contact(wrench):
-            state = state.replace(contact_seen=True)
-        for k, err in enumerate(cond.errors):
-            if cond.contact and cond.contact[k] is not None:
-                why = self._contact_fired(k, cond, state, s, wrench, pose, reference)
-            else:
-                why = self._fired(k, err, t, state, wrench)
-            if why:
-                return self._react(t, state, s, err, f"MP '{cond.name}': {why}", pose)
-        goal = None
-        if i in self._goal_mps:
-            state = self._with_goals(state, self._task_reference(state, reference, i), i)
-            goal = state.goals[1][i]
-        since = cond.met_since(state.met_since, t, wrench, pose, goal)
-        if cond.expects_contact and not state.contact_seen:
-            since = (None,) * len(since)  # contact expected: a threshold counts once touched
-        if since != state.met_since:
-            state = state.replace(met_since=since)
-        met = cond.met(since, t)
-        end = float(self._b[i + 1])
-        reached = (s >= 1.0 - self._end_tol) if i == self._last else (
-            s >= end - self._boundary_tol)
-        # A threshold met in the step where s also reaches the boundary is an ordinary transition
-        # on progress: there is nothing to skip, so no jump (a jump from s >= end back to end
-        # would never be seen as made, and would hold the conditions at the boundary).
-        if not reached:
-            return self._early_end(t, state, s, met, pose, reference)
-        if cond.missed is not None and not met:
-            return self._react(t, state, s, cond.missed,
-                               f"MP '{cond.name}': span ended without a threshold met", pose)
-        if cond.expects_contact and not state.contact_seen:
-            k = next(k for k, c in enumerate(cond.contact) if c is not None)
-            return self._react(t, state, s, cond.errors[k], f"MP '{cond.name}': no contact: "
-                               f"the span ended without |f| >= {cond.contact[k].contact_force:g}"
-                               " N", pose)
-        if i == self._last:
-            return self._finish(t, state, f"MP '{cond.name}': progress reached s = {s:.4f}")
-        window = self._task_window(state, active=i + 1, epoch=state.window.epoch)
-        return self._enter(t, state, i + 1, f"MP '{cond.name}': progress reached s_{i + 1} = "
-                           f"{end:g}", window)
-
-    def _relocated(self, state, reference, origin: int, i: int, s: float, mask: np.ndarray,
-                   pose) -> tuple[SequencerState | None, str]:
-        """``state`` with the MPs from ``i`` on moved along the world axes of ``mask`` so that
-        the task's reference at ``s`` (MP ``i`` goes on there) lies at the TCP: the feature
-        is where the TCP found it (:mod:`~mpic_drake.sequencer.relocation`). Also the text
-        that says so. None (and why) for an offset beyond MP ``origin``'s ``relocate_max``:
-        what was found is not the feature."""
-        current = self._task_reference(state, reference, i)
-        sample = current.evaluate(np.array([s]))
-        delta = mask * (require_pose(pose, "relocate")[:3] - sample.p[0])
-        limit = self._task.mps()[origin].conditions.relocate_max
-        if np.linalg.norm(delta) > limit:
-            return None, (f"not relocated: the TCP is {1e3 * np.linalg.norm(delta):.1f} mm from "
-                          f"where MP '{self._names[i]}' goes on (relocate_max "
-                          f"{1e3 * limit:g} mm) -> hold")
-        moved = relocate(reference, state.relocated, i, delta)
-        return state.replace(relocated=moved), (f", MPs from '{self._names[i]}' on moved by "
-                                                f"{_mm(delta)}")
-
-    def _with_goals(self, state, reference, i: int) -> SequencerState:
-        """``state`` with the goals of ``reference`` (MP ``i`` needs one)."""
-        if state.goals is not None and state.goals[0] is reference:
-            return state
-        goals = mp_goals(reference, self._b, self._goal_mps, self._names)
-        return state.replace(goals=(reference, goals))
-
-    def _early_end(self, t, state, s, met: list[str], pose, reference
-                   ) -> SequencerState:
-        """Before the MP's end: the next MP early (a threshold met, or the MP's duration over),
-        with a progress jump to its start (eq. (12)); else ``state``. A threshold's end
-        relocates the MPs after it by the TCP's offset from the goal (``relocate``)."""
-        i = state.active
-        cond = self._conditions[i]
-        duration = cond.duration_s
-        if not (met or (duration is not None and t - state.entry_time >= duration)):
-            return state
-        why = f"threshold {met[0]} met" if met else f"duration {duration:g} s over"
-        if i == self._last:
-            return self._finish(t, state, f"MP '{cond.name}': {why} at s = {s:.4f} (early)",
-                                s_reset=1.0)
-        end = float(self._b[i + 1])
-        if met and cond.relocate is not None:
-            moved, text = self._relocated(state, reference, i, i + 1, end, cond.relocate, pose)
-            if moved is None:
-                return self._fail(t, state, f"MP '{cond.name}': {why} at s = {s:.4f}, {text}")
-            state, why = moved, why + text
-        window = self._task_window(state, active=i + 1, epoch=state.window.epoch + 1,
-                                   s_reset=end)
-        return self._enter(t, state, i + 1, f"MP '{cond.name}': {why} at s = {s:.4f}: early "
-                           f"transition, s jumps to {end:g}", window, jump=(s, end))
-
-    def _step_reaction(self, t, state, s, wrench, pose, reference):
-        r = state.reaction
-        spec = r.reaction
-        origin = self._conditions[r.origin]
-        label = f"{spec.kind} after MP '{origin.name}'"
-        if t - r.start_time > spec.timeout_s:
-            return self._fail(t, state, f"{label}: not finished after {spec.timeout_s:g} s")
-        if spec.kind == "spiral":  # it presses into the workpiece: the MP's force limits hold
-            for k, err in enumerate(origin.errors):
-                if err.kind == "force_exceeded":
-                    why = self._fired(k, err, t, state, wrench)
-                    if why:
-                        return self._fail(t, state, f"{label}: {why}")
-            return self._step_spiral(t, state, s, pose, reference, label)
-        if spec.kind == "retreat_path":
-            start = float(self._b[r.origin])
-            if s <= start + self._end_tol:
-                return self._restart(t, state, r.origin, f"{label}: back at s = {start:g}, "
-                                     "MP restarts", s)
-            return state
-        # retreat_up
-        if s >= 1.0 - self._end_tol:
-            return self._fail(t, state, f"{label}: lifted by {spec.distance:g} m, holding")
-        return state
-
-    def _step_spiral(self, t, state, s, pose, reference, label: str) -> SequencerState:
-        """The spiral search: found when the TCP drops by ``spiral_depth``; the MP resumes at
-        the ``s`` of the error, or the next MP starts if that was the MP's end (a ``missed``
-        condition); with ``relocate`` the MPs from there on move by the search's offset.
-        Failed at the spiral's end."""
-        r = state.reaction
-        spec = r.reaction
-        p = require_pose(pose, "the spiral search")[:3]
-        z = p[2]
-        if t - r.start_time < SPIRAL_SETTLE_S - DWELL_SLACK:  # settling: the drop's origin
-            return state.replace(reaction=dataclasses.replace(r, z_start=float(z)))
-        dropped = z <= r.z_start - spec.spiral_depth
-        since = (t if r.dropped_since is None else r.dropped_since) if dropped else None
-        if since != r.dropped_since:
-            state = state.replace(reaction=dataclasses.replace(r, dropped_since=since))
-        if dropped and t - since >= SPIRAL_FOUND_DWELL_S - DWELL_SLACK:
-            end = float(self._b[r.origin + 1])
-            after = r.s_error >= end - self._boundary_tol  # the MP had ended: the next one
-            i, s_to = (r.origin + 1, end) if after else (r.origin, r.s_error)
-            found = f"{label}: found (TCP dropped {r.z_start - z:.4f} m)"
-            if after and r.origin == self._last:
-                return self._finish(t, state, f"{found}, task done", s_reset=1.0)
-            if spec.relocate:
-                moved, text = self._relocated(state, reference, r.origin, i, s_to,
-                                              axes_mask("xy"), pose)
-                if moved is None:
-                    return self._fail(t, state, f"{found}, {text}")
-                state, found = moved, found + text
-            window = self._task_window(state, active=i, epoch=state.window.epoch + 1,
-                                       s_reset=s_to)
-            goes_on = (f"MP '{self._names[i]}' starts" if after else
-                       f"MP resumes at s = {s_to:.4f}")
-            return self._enter(t, state, i, f"{found}, {goes_on}", window, jump=(s, s_to))
-        if s >= 1.0 - self._end_tol:
-            return self._fail(t, state, f"{label}: nothing found within "
-                              f"{spec.spiral_radius:g} m")
-        return state
-
-    # -- transitions -----------------------------------------------------------------------
-
-    def _enter(self, t, state, i, reason, window, jump=None, mode=Mode.NOMINAL,
-               reaction=None, name=None) -> SequencerState:
-        s_anchor = jump[1] if jump is not None else float(self._b[i])
-        status = TaskStatus(TaskState.RUNNING, i, name or self._names[i], reason, t,
-                            reaction="" if reaction is None else reaction.reaction.kind)
-        return state.replace(
-            mode=mode, active=i, entry_time=t, window=window, status=status,
-            anchor_s=max(s_anchor, float(self._b[i])), anchor_t=t,
-            jump_from=None if jump is None else jump[0],
-            jump_to=None if jump is None else jump[1],
-            reaction=reaction, met_since=(), violated=(), contact_seen=False)
-
-    def _finish(self, t, state, reason, s_reset=None) -> SequencerState:
-        last = self._last
-        window = state.window.with_changes(active=last, epoch=state.window.epoch + 1,
-                                           s_reset=s_reset, hold=True)
-        status = TaskStatus(TaskState.SUCCEEDED, last, self._names[last], reason, t)
-        return state.replace(mode=Mode.DONE, window=window, status=status, reaction=None)
-
-    def _fail(self, t, state, reason) -> SequencerState:
-        window = state.window.with_changes(epoch=state.window.epoch + 1, s_reset=None,
-                                           hold=True)
-        status = TaskStatus(TaskState.FAILED, state.active, state.status.active_mp_name,
-                            reason, t, reaction=state.status.reaction)
-        return state.replace(mode=Mode.DONE, window=window, status=status)
-
-    def _restart(self, t, state, i, reason, s) -> SequencerState:
-        start = float(self._b[i])
-        window = self._task_window(state, active=i, epoch=state.window.epoch + 1,
-                                   s_reset=start)
-        return self._enter(t, state, i, reason, window, jump=(s, start))
-
-    def _react(self, t, state, s, err: ErrorCondition, why: str, pose) -> SequencerState:
-        """Error condition ``err`` fired in the active MP: its reaction starts (or the task
-        fails: ``hold``, or no retries left)."""
-        r = err.reaction
-        i = state.active
-        reason = f"{why} -> {r.kind}"
-        if r.kind == "hold":
-            return self._fail(t, state, reason)
-        if state.retries[i] >= r.max_retries:
-            return self._fail(t, state, f"{why} -> {r.kind} not retried: {r.max_retries} "
-                              f"retries used, holding")
-        retries = tuple(n + (k == i) for k, n in enumerate(state.retries))
-        state = state.replace(retries=retries)
-        if r.kind == "restart_mp":
-            return self._restart(t, state, i, reason, s)
-        if r.kind == "restart_skill":
-            return self._restart(t, state, self._skill_first[i], reason, s)
-        z, p, jump = 0.0, None, None  # retreat_path: back along the path, no jump
-        if r.kind != "retreat_path":  # retreat_up, spiral: from the current pose, s = 0
-            pose = require_pose(pose, f"the reaction '{r.kind}'")
-            z, p, jump = float(pose[2]), tuple(float(v) for v in pose[:3]), (s, 0.0)
-        window = reaction_window(r, i, self._b, self._specs, state.window.epoch + 1, pose,
-                                 self._cartesian, task_reference=state.relocated)
-        active = ActiveReaction(r, i, t, s, z, p)
-        return self._enter(t, state, i, reason, window, jump=jump, mode=Mode.REACTION,
-                           reaction=active, name=f"{self._names[i]}/{r.kind}")
-
-
-def _mm(delta) -> str:
-    """A translation as ``(x, y, z) mm``."""
-    return "(" + ", ".join(f"{1e3 * v:.1f}" for v in delta) + ") mm"
 
 
 __all__ = ["TaskSequencer", "SequencerState", "Mode"]

@@ -1,0 +1,401 @@
+"""The sequencer's logic, pure: a :class:`SequencerState` and the inputs in, a new state out.
+
+:class:`SequencerLogic` is what :class:`~mpic_drake.sequencer.system.TaskSequencer` runs at every
+update: the transitions (on progress, early, success), the error conditions and their reactions,
+faults, the contact checks, the searches and the relocation (docs/architecture.md §4.2). It
+holds only what the task defines; everything that changes during a run is the immutable
+:class:`SequencerState`, which the LeafSystem keeps in its Context.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+
+from mpic_drake.messages import MpWindow, PathReference, TaskState, TaskStatus
+from mpic_drake.sequencer.conditions import (
+    DWELL_SLACK,
+    MpConditions,
+    error_fired,
+    input_fault,
+    mp_goals,
+    no_reference_error,
+    require_pose,
+)
+from mpic_drake.sequencer.reactions import (
+    SPIRAL_FOUND_DWELL_S,
+    SPIRAL_SETTLE_S,
+    ActiveReaction,
+    gated_window,
+    reaction_window,
+)
+from mpic_drake.sequencer.relocation import axes_mask, format_mm, rebased, relocate
+from mpic_drake.sequencer.state import Mode, SequencerState
+from mpic_drake.task.schema import ControlStrategy, ErrorCondition, Task
+from mpic_drake.task.to_spec import resolve_strategy, to_mp_specs, tool_map
+from mpic_drake.task.validation import validate_task
+
+
+class SequencerLogic:
+    """The step function of the sequencer (docs/architecture.md §4.2); the arguments as
+    :class:`~mpic_drake.sequencer.system.TaskSequencer`'s.
+
+    Args:
+        task: the task (validated here, and copied: later edits of the caller's do not leak in).
+        end_tolerance: ``s`` within this of the end of the task (or of a reaction's path, or of
+            the MP start a ``retreat_path`` goes back to) counts as reached.
+        boundary_tolerance: ``s >= s_{i+1} - boundary_tolerance`` ends MP ``i`` on progress.
+        fault_timeout_s: how long unusable inputs may last before the task fails, holding.
+    """
+
+    def __init__(self, task: Task, end_tolerance: float = 1e-3,
+                 boundary_tolerance: float = 1e-9, fault_timeout_s: float = 0.5):
+        if not fault_timeout_s > 0:
+            raise ValueError(f"TaskSequencer: fault_timeout_s must be > 0, got "
+                             f"{float(fault_timeout_s)}")
+        self._fault_timeout = float(fault_timeout_s)
+        task = validate_task(copy.deepcopy(task))
+        self._task = task
+        self._end_tol = float(end_tolerance)
+        self._boundary_tol = float(boundary_tolerance)
+        self._axes = tool_map(task)
+        mps = task.mps()
+        self._names = [mp.name for mp in mps]
+        self._last = len(mps) - 1
+        self._specs = to_mp_specs(task)
+        self._b = task.boundaries()
+        self._base = MpWindow(self._b, self._specs)
+        self._skill_first = [task.skill_first_mp(i) for i in range(len(mps))]
+        self._conditions = [MpConditions.compile(mp, self._axes) for mp in mps]
+        self._cartesian = resolve_strategy(ControlStrategy(preset="cartesian_motion"), self._axes)
+        self._goal_mps = [i for i, c in enumerate(self._conditions) if c.goal_relative]
+        self._gated = {i: gated_window(self._b, self._specs, i)
+                       for i, c in enumerate(self._conditions)
+                       if c.missed is not None and i < self._last}
+
+    @property
+    def task(self) -> Task:
+        return self._task
+
+    @property
+    def base_window(self) -> MpWindow:
+        """The task's window as published before the first update."""
+        return self._base
+
+    def initial(self, t: float) -> SequencerState:
+        """The state at the start of a run at time ``t``."""
+        status = TaskStatus(TaskState.RUNNING, 0, self._names[0], "start", t)
+        return SequencerState(Mode.NOMINAL, 0, t, self._gated.get(0, self._base), status,
+                              float(self._b[0]), t, None, None, None, (0,) * len(self._names))
+
+
+    def step(self, t: float, old: SequencerState, s: float, wrench: np.ndarray,
+             pose: np.ndarray | None, reference: PathReference | None = None
+             ) -> SequencerState:
+        """One update: the new state from the old one and the inputs.
+
+        Args:
+            t: time (s).
+            old: the state before the update.
+            s: the MPC's progress.
+            wrench: (6,) wrench estimate, docs/architecture.md §3.
+            pose: (7,) TCP pose, or None if the port is not connected.
+            reference: the task's path reference, or None if the port is not connected.
+
+        Returns:
+            ``old`` itself if nothing changed, else a new state.
+        """
+        if old.mode == Mode.DONE:
+            return old
+        state = old
+        if old.jump_to is not None:  # a pending jump: made once s is closer to its target
+            if abs(s - old.jump_to) < abs(s - old.jump_from) or old.jump_from == old.jump_to:
+                state = old.replace(jump_from=None, jump_to=None)
+            else:
+                s = old.jump_to
+        violated = self._conditions[state.active].violated_since(state.violated, t, wrench,
+                                                                 self._axes)
+        if violated != state.violated:
+            state = state.replace(violated=violated)
+        fault = input_fault(wrench, pose)
+        if fault:
+            return self._step_fault(t, state, fault)
+        if state.fault_since is not None:
+            state = state.replace(fault_since=None,
+                                  status=dataclasses.replace(state.status, fault=""))
+        if state.relocated is not None and reference is not None:
+            moved = rebased(state.relocated, reference)  # a new goal input: the same offsets
+            if moved is not state.relocated:
+                window = (state.window.with_changes(reference=moved)
+                          if state.window.reference is state.relocated else state.window)
+                state = state.replace(relocated=moved, window=window)
+        if state.mode == Mode.REACTION:
+            return self._step_reaction(t, state, s, wrench, pose, reference)
+        return self._step_nominal(t, state, s, wrench, pose, reference)
+
+    def _step_fault(self, t, state, fault: str) -> SequencerState:
+        """Unusable inputs: nothing moves the task on (a threshold's dwell restarts); after
+        ``fault_timeout_s`` the task fails, holding."""
+        since = t if state.fault_since is None else state.fault_since
+        if t - since >= self._fault_timeout - DWELL_SLACK:
+            return self._fail(t, state, f"MP '{state.status.active_mp_name}': {fault} for "
+                              f"{t - since:.2f} s (fault timeout {self._fault_timeout:g} s) "
+                              "-> hold")
+        if state.fault_since is None:
+            return state.replace(fault_since=t, met_since=(),
+                                 status=dataclasses.replace(state.status, fault=fault))
+        return state
+
+    def _fired(self, k: int, err: ErrorCondition, t, state, wrench) -> str:
+        return error_fired(err, self._axes, t, wrench, entry_time=state.entry_time,
+                           anchor_t=state.anchor_t, anchor_s=state.anchor_s,
+                           violated_since=state.violated[k])
+
+    def _task_reference(self, state, reference, i: int) -> PathReference:
+        """The reference MP ``i``'s conditions read: the input, relocated if features were
+        found; an error if the input is not connected."""
+        if reference is None:
+            raise no_reference_error(self._names[i])
+        return state.relocated if state.relocated is not None else reference
+
+    def _task_window(self, state, active: int, **changes) -> MpWindow:
+        """The task's window for MP ``active`` with ``changes``, on the relocated reference if
+        any (gated, :meth:`_gated_window`, while MP ``active`` has a ``missed`` condition)."""
+        base = self._gated.get(active, self._base)
+        return base.with_changes(reference=state.relocated, active=active, **changes)
+
+    def _contact_fired(self, k: int, cond: MpConditions, state, s, wrench, pose,
+                       reference) -> str:
+        """``no_contact`` condition ``k``: the TCP past the reference without contact."""
+        sample = self._task_reference(state, reference, state.active).evaluate(np.array([s]))
+        if not sample.has_pose[0]:
+            return ""
+        position = require_pose(pose, f"the no_contact condition of MP '{cond.name}'")[:3]
+        return cond.contact[k].fired(wrench, position, sample.p[0])
+
+    def _step_nominal(self, t, state, s, wrench, pose, reference):
+        i = state.active
+        cond = self._conditions[i]
+        # Stuck bookkeeping: the last time s advanced by min_progress.
+        if cond.min_progress is not None and s - state.anchor_s >= cond.min_progress:
+            state = state.replace(anchor_s=s, anchor_t=t)
+        if cond.expects_contact and not state.contact_seen and cond.in_contact(wrench):
+            state = state.replace(contact_seen=True)
+        for k, err in enumerate(cond.errors):
+            if cond.contact and cond.contact[k] is not None:
+                why = self._contact_fired(k, cond, state, s, wrench, pose, reference)
+            else:
+                why = self._fired(k, err, t, state, wrench)
+            if why:
+                return self._react(t, state, s, err, f"MP '{cond.name}': {why}", pose)
+        goal = None
+        if i in self._goal_mps:
+            state = self._with_goals(state, self._task_reference(state, reference, i), i)
+            goal = state.goals[1][i]
+        since = cond.met_since(state.met_since, t, wrench, pose, goal)
+        if cond.expects_contact and not state.contact_seen:
+            since = (None,) * len(since)  # contact expected: a threshold counts once touched
+        if since != state.met_since:
+            state = state.replace(met_since=since)
+        met = cond.met(since, t)
+        end = float(self._b[i + 1])
+        reached = (s >= 1.0 - self._end_tol) if i == self._last else (
+            s >= end - self._boundary_tol)
+        # A threshold met in the step where s also reaches the boundary is an ordinary transition
+        # on progress: there is nothing to skip, so no jump (a jump from s >= end back to end
+        # would never be seen as made, and would hold the conditions at the boundary).
+        if not reached:
+            return self._early_end(t, state, s, met, pose, reference)
+        if cond.missed is not None and not met:
+            return self._react(t, state, s, cond.missed,
+                               f"MP '{cond.name}': span ended without a threshold met", pose)
+        if cond.expects_contact and not state.contact_seen:
+            k = next(k for k, c in enumerate(cond.contact) if c is not None)
+            return self._react(t, state, s, cond.errors[k], f"MP '{cond.name}': no contact: "
+                               f"the span ended without |f| >= {cond.contact[k].contact_force:g}"
+                               " N", pose)
+        if i == self._last:
+            return self._finish(t, state, f"MP '{cond.name}': progress reached s = {s:.4f}")
+        window = self._task_window(state, active=i + 1, epoch=state.window.epoch)
+        return self._enter(t, state, i + 1, f"MP '{cond.name}': progress reached s_{i + 1} = "
+                           f"{end:g}", window)
+
+    def _relocated(self, state, reference, origin: int, i: int, s: float, mask: np.ndarray,
+                   pose) -> tuple[SequencerState | None, str]:
+        """``state`` with the MPs from ``i`` on moved along the world axes of ``mask`` so that
+        the task's reference at ``s`` (MP ``i`` goes on there) lies at the TCP: the feature
+        is where the TCP found it (:mod:`~mpic_drake.sequencer.relocation`). Also the text
+        that says so. None (and why) for an offset beyond MP ``origin``'s ``relocate_max``:
+        what was found is not the feature."""
+        current = self._task_reference(state, reference, i)
+        sample = current.evaluate(np.array([s]))
+        delta = mask * (require_pose(pose, "relocate")[:3] - sample.p[0])
+        limit = self._task.mps()[origin].conditions.relocate_max
+        if np.linalg.norm(delta) > limit:
+            return None, (f"not relocated: the TCP is {1e3 * np.linalg.norm(delta):.1f} mm from "
+                          f"where MP '{self._names[i]}' goes on (relocate_max "
+                          f"{1e3 * limit:g} mm) -> hold")
+        moved = relocate(reference, state.relocated, i, delta)
+        return state.replace(relocated=moved), (f", MPs from '{self._names[i]}' on moved by "
+                                                f"{format_mm(delta)}")
+
+    def _with_goals(self, state, reference, i: int) -> SequencerState:
+        """``state`` with the goals of ``reference`` (MP ``i`` needs one)."""
+        if state.goals is not None and state.goals[0] is reference:
+            return state
+        goals = mp_goals(reference, self._b, self._goal_mps, self._names)
+        return state.replace(goals=(reference, goals))
+
+    def _early_end(self, t, state, s, met: list[str], pose, reference
+                   ) -> SequencerState:
+        """Before the MP's end: the next MP early (a threshold met, or the MP's duration over),
+        with a progress jump to its start (eq. (12)); else ``state``. A threshold's end
+        relocates the MPs after it by the TCP's offset from the goal (``relocate``)."""
+        i = state.active
+        cond = self._conditions[i]
+        duration = cond.duration_s
+        if not (met or (duration is not None and t - state.entry_time >= duration)):
+            return state
+        why = f"threshold {met[0]} met" if met else f"duration {duration:g} s over"
+        if i == self._last:
+            return self._finish(t, state, f"MP '{cond.name}': {why} at s = {s:.4f} (early)",
+                                s_reset=1.0)
+        end = float(self._b[i + 1])
+        if met and cond.relocate is not None:
+            moved, text = self._relocated(state, reference, i, i + 1, end, cond.relocate, pose)
+            if moved is None:
+                return self._fail(t, state, f"MP '{cond.name}': {why} at s = {s:.4f}, {text}")
+            state, why = moved, why + text
+        window = self._task_window(state, active=i + 1, epoch=state.window.epoch + 1,
+                                   s_reset=end)
+        return self._enter(t, state, i + 1, f"MP '{cond.name}': {why} at s = {s:.4f}: early "
+                           f"transition, s jumps to {end:g}", window, jump=(s, end))
+
+    def _step_reaction(self, t, state, s, wrench, pose, reference):
+        r = state.reaction
+        spec = r.reaction
+        origin = self._conditions[r.origin]
+        label = f"{spec.kind} after MP '{origin.name}'"
+        if t - r.start_time > spec.timeout_s:
+            return self._fail(t, state, f"{label}: not finished after {spec.timeout_s:g} s")
+        if spec.kind == "spiral":  # it presses into the workpiece: the MP's force limits hold
+            for k, err in enumerate(origin.errors):
+                if err.kind == "force_exceeded":
+                    why = self._fired(k, err, t, state, wrench)
+                    if why:
+                        return self._fail(t, state, f"{label}: {why}")
+            return self._step_spiral(t, state, s, pose, reference, label)
+        if spec.kind == "retreat_path":
+            start = float(self._b[r.origin])
+            if s <= start + self._end_tol:
+                return self._restart(t, state, r.origin, f"{label}: back at s = {start:g}, "
+                                     "MP restarts", s)
+            return state
+        # retreat_up
+        if s >= 1.0 - self._end_tol:
+            return self._fail(t, state, f"{label}: lifted by {spec.distance:g} m, holding")
+        return state
+
+    def _step_spiral(self, t, state, s, pose, reference, label: str) -> SequencerState:
+        """The spiral search: found when the TCP drops by ``spiral_depth``; the MP resumes at
+        the ``s`` of the error, or the next MP starts if that was the MP's end (a ``missed``
+        condition); with ``relocate`` the MPs from there on move by the search's offset.
+        Failed at the spiral's end."""
+        r = state.reaction
+        spec = r.reaction
+        p = require_pose(pose, "the spiral search")[:3]
+        z = p[2]
+        if t - r.start_time < SPIRAL_SETTLE_S - DWELL_SLACK:  # settling: the drop's origin
+            return state.replace(reaction=dataclasses.replace(r, z_start=float(z)))
+        dropped = z <= r.z_start - spec.spiral_depth
+        since = (t if r.dropped_since is None else r.dropped_since) if dropped else None
+        if since != r.dropped_since:
+            state = state.replace(reaction=dataclasses.replace(r, dropped_since=since))
+        if dropped and t - since >= SPIRAL_FOUND_DWELL_S - DWELL_SLACK:
+            end = float(self._b[r.origin + 1])
+            after = r.s_error >= end - self._boundary_tol  # the MP had ended: the next one
+            i, s_to = (r.origin + 1, end) if after else (r.origin, r.s_error)
+            found = f"{label}: found (TCP dropped {r.z_start - z:.4f} m)"
+            if after and r.origin == self._last:
+                return self._finish(t, state, f"{found}, task done", s_reset=1.0)
+            if spec.relocate:
+                moved, text = self._relocated(state, reference, r.origin, i, s_to,
+                                              axes_mask("xy"), pose)
+                if moved is None:
+                    return self._fail(t, state, f"{found}, {text}")
+                state, found = moved, found + text
+            window = self._task_window(state, active=i, epoch=state.window.epoch + 1,
+                                       s_reset=s_to)
+            goes_on = (f"MP '{self._names[i]}' starts" if after else
+                       f"MP resumes at s = {s_to:.4f}")
+            return self._enter(t, state, i, f"{found}, {goes_on}", window, jump=(s, s_to))
+        if s >= 1.0 - self._end_tol:
+            return self._fail(t, state, f"{label}: nothing found within "
+                              f"{spec.spiral_radius:g} m")
+        return state
+
+    # -- transitions -----------------------------------------------------------------------
+
+    def _enter(self, t, state, i, reason, window, jump=None, mode=Mode.NOMINAL,
+               reaction=None, name=None) -> SequencerState:
+        s_anchor = jump[1] if jump is not None else float(self._b[i])
+        status = TaskStatus(TaskState.RUNNING, i, name or self._names[i], reason, t,
+                            reaction="" if reaction is None else reaction.reaction.kind)
+        return state.replace(
+            mode=mode, active=i, entry_time=t, window=window, status=status,
+            anchor_s=max(s_anchor, float(self._b[i])), anchor_t=t,
+            jump_from=None if jump is None else jump[0],
+            jump_to=None if jump is None else jump[1],
+            reaction=reaction, met_since=(), violated=(), contact_seen=False)
+
+    def _finish(self, t, state, reason, s_reset=None) -> SequencerState:
+        last = self._last
+        window = state.window.with_changes(active=last, epoch=state.window.epoch + 1,
+                                           s_reset=s_reset, hold=True)
+        status = TaskStatus(TaskState.SUCCEEDED, last, self._names[last], reason, t)
+        return state.replace(mode=Mode.DONE, window=window, status=status, reaction=None)
+
+    def _fail(self, t, state, reason) -> SequencerState:
+        window = state.window.with_changes(epoch=state.window.epoch + 1, s_reset=None,
+                                           hold=True)
+        status = TaskStatus(TaskState.FAILED, state.active, state.status.active_mp_name,
+                            reason, t, reaction=state.status.reaction)
+        return state.replace(mode=Mode.DONE, window=window, status=status)
+
+    def _restart(self, t, state, i, reason, s) -> SequencerState:
+        start = float(self._b[i])
+        window = self._task_window(state, active=i, epoch=state.window.epoch + 1,
+                                   s_reset=start)
+        return self._enter(t, state, i, reason, window, jump=(s, start))
+
+    def _react(self, t, state, s, err: ErrorCondition, why: str, pose) -> SequencerState:
+        """Error condition ``err`` fired in the active MP: its reaction starts (or the task
+        fails: ``hold``, or no retries left)."""
+        r = err.reaction
+        i = state.active
+        reason = f"{why} -> {r.kind}"
+        if r.kind == "hold":
+            return self._fail(t, state, reason)
+        if state.retries[i] >= r.max_retries:
+            return self._fail(t, state, f"{why} -> {r.kind} not retried: {r.max_retries} "
+                              f"retries used, holding")
+        retries = tuple(n + (k == i) for k, n in enumerate(state.retries))
+        state = state.replace(retries=retries)
+        if r.kind == "restart_mp":
+            return self._restart(t, state, i, reason, s)
+        if r.kind == "restart_skill":
+            return self._restart(t, state, self._skill_first[i], reason, s)
+        z, p, jump = 0.0, None, None  # retreat_path: back along the path, no jump
+        if r.kind != "retreat_path":  # retreat_up, spiral: from the current pose, s = 0
+            pose = require_pose(pose, f"the reaction '{r.kind}'")
+            z, p, jump = float(pose[2]), tuple(float(v) for v in pose[:3]), (s, 0.0)
+        window = reaction_window(r, i, self._b, self._specs, state.window.epoch + 1, pose,
+                                 self._cartesian, task_reference=state.relocated)
+        active = ActiveReaction(r, i, t, s, z, p)
+        return self._enter(t, state, i, reason, window, jump=jump, mode=Mode.REACTION,
+                           reaction=active, name=f"{self._names[i]}/{r.kind}")
+
+
+__all__ = ["SequencerLogic"]
