@@ -122,12 +122,13 @@ def test_ports_use_the_shared_names():
 
 
 def _plain_peg_task() -> Task:
-    """The peg-in-hole task without the slide's contact and drop checks, whose span ends on
-    progress like the others (the checks have tests of their own)."""
+    """The peg-in-hole task without the approach's and the slide's contact and drop checks,
+    whose spans end on progress like the others (the checks have tests of their own)."""
     task = skills.peg_in_hole_task()
-    slide = task.mps()[2].conditions
-    slide.errors = [e for e in slide.errors if e.kind not in ("missed", "no_contact")]
-    slide.relocate = []
+    for mp in task.mps()[1:3]:
+        mp.conditions.errors = [e for e in mp.conditions.errors
+                                if e.kind not in ("missed", "no_contact")]
+        mp.conditions.relocate = []
     return validate_task(task)
 
 

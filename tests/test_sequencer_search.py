@@ -201,3 +201,47 @@ def test_a_search_measures_its_drop_from_where_the_tool_settled():
     assert rig.status.reaction == "spiral"
     rig.run(0.04, s=0.2, pose=_at_z(0.1035))
     assert rig.status.reaction == "" and "found (TCP dropped 0.0015 m)" in rig.status.reason
+
+
+def _approach_task():
+    """MP 'approach' on [0, 0.5] ends on contact (tool fz > 3 N) or probes for it; then 'b'."""
+    probe = Reaction(kind="probe", distance=0.005, duration_s=2.5, timeout_s=4.0)
+    return _task([_mp("approach", (0.0, 0.5),
+                      thresholds=[Threshold(signal="wrench", axis="fz", frame="tool",
+                                            greater=3.0)],
+                      errors=[ErrorCondition(kind="missed", reaction=probe)]),
+                  _mp("b", (0.5, 1.0))])
+
+
+def test_a_missed_contact_is_probed_for_straight_down_and_the_next_mp_starts_on_it():
+    rig = Rig(_approach_task(), reference=_flat_reference())
+    rig.run(s=0.5, wrench=np.zeros(6))  # the span is over without contact
+    w = rig.window
+    assert rig.status.reaction == "probe" and w.s_reset == 0.0 and w.active == 0
+    path = w.reference.evaluate(np.array([0.0, 1.0])).p
+    np.testing.assert_allclose(path - POSE[:3], [[0, 0, 0], [0, 0, -0.005]], atol=1e-12)
+    assert w.mps[0].sdot_ref == pytest.approx(1.0 / 2.5) and not np.any(w.mps[0].force_axes)
+    rig.run(s=0.3, wrench=PRESS)  # pressing 5 N: contact
+    w = rig.window
+    assert rig.status.reaction == "" and w.active == 1 and w.s_reset == pytest.approx(0.5)
+    assert "probe after MP 'approach': threshold wrench fz (tool) > 3 met, MP 'b' starts" in \
+        rig.status.reason
+
+
+def test_a_probe_without_contact_fails_the_task_holding():
+    rig = Rig(_approach_task(), reference=_flat_reference())
+    rig.run(s=0.5, wrench=np.zeros(6))
+    rig.run(s=0.0)
+    rig.run(s=1.0)
+    assert rig.status.state == TaskState.FAILED and rig.window.hold
+    assert "no contact within 0.005 m" in rig.status.reason
+
+
+def test_the_mp_before_a_probe_is_gated_and_a_probe_needs_a_missed_condition():
+    w = Rig(_approach_task(), reference=_flat_reference()).window
+    assert w.mps[1].name == "b (gated)"
+    task = _approach_task()
+    task.mps()[0].conditions.errors[0].kind = "timeout"
+    task.mps()[0].conditions.errors[0].limit = 1.0
+    with pytest.raises(ValueError, match="'probe' reacts to a 'missed' condition only"):
+        _task(*[s.mps for s in task.skills])

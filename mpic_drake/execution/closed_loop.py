@@ -264,6 +264,15 @@ def nominal_duration(task: Task) -> float:
     return total
 
 
+def time_limit(task: Task) -> float:
+    """The default simulated time limit of a run (s): twice the nominal duration and 5 s,
+    and the time limit of the task's longest search or probe (``spiral``, ``probe``), which
+    a run off the demonstrated world may need on top."""
+    searches = [err.reaction.timeout_s for mp in task.mps() for err in mp.conditions.errors
+                if err.reaction.kind in ("spiral", "probe")]
+    return 2.0 * nominal_duration(task) + 5.0 + max(searches, default=0.0)
+
+
 # The run's end is counted on a grid of this step from t = 0 (a running sum, as the report has
 # always counted it): the settle time starts at the first grid time after the task ended.
 _END_GRID_STEP = 0.1
@@ -341,7 +350,7 @@ def simulate(loop: ClosedLoop, options: RunOptions) -> tuple[RunLog, dict]:
     context = simulator.get_mutable_context()
     loop.logger.track(context)  # readable after an interrupt (execution/run.py)
     loop.station.set_initial_state(context, loop.q0)
-    t_max = options.max_sim_time or (2.0 * nominal_duration(loop.task) + 5.0)
+    t_max = options.max_sim_time or time_limit(loop.task)
     if loop.meshcat is not None:
         loop.meshcat.StartRecording()
     bar = _ProgressBar() if options.progress_bar else None

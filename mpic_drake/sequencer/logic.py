@@ -287,6 +287,8 @@ class SequencerLogic:
                     if why:
                         return self._fail(t, state, f"{label}: {why}")
             return self._step_spiral(t, state, s, pose, reference, label)
+        if spec.kind == "probe":
+            return self._step_probe(t, state, s, wrench, pose, reference, label)
         if spec.kind == "retreat_path":
             start = float(self._b[r.origin])
             if s <= start + self._end_tol:
@@ -296,6 +298,39 @@ class SequencerLogic:
         # retreat_up
         if s >= 1.0 - self._end_tol:
             return self._fail(t, state, f"{label}: lifted by {spec.distance:g} m, holding")
+        return state
+
+    def _step_probe(self, t, state, s, wrench, pose, reference, label: str) -> SequencerState:
+        """The probe for a contact the MP missed: the MP's thresholds met (for their dwell)
+        start the next MP at its start; the probe's end without one fails the task. The MP's
+        force limits hold meanwhile (it moves into the workpiece)."""
+        r = state.reaction
+        origin = self._conditions[r.origin]
+        for k, err in enumerate(origin.errors):
+            if err.kind == "force_exceeded":
+                why = self._fired(k, err, t, state, wrench)
+                if why:
+                    return self._fail(t, state, f"{label}: {why}")
+        goal = None
+        if r.origin in self._goal_mps:
+            state = self._with_goals(state, self._task_reference(state, reference, r.origin),
+                                     r.origin)
+            goal = state.goals[1][r.origin]
+        since = origin.met_since(state.met_since, t, wrench, pose, goal)
+        if since != state.met_since:
+            state = state.replace(met_since=since)
+        met = origin.met(since, t)
+        if met and r.origin == self._last:
+            return self._finish(t, state, f"{label}: threshold {met[0]} met", s_reset=1.0)
+        if met:
+            i, end = r.origin + 1, float(self._b[r.origin + 1])
+            window = self._task_window(state, active=i, epoch=state.window.epoch + 1,
+                                       s_reset=end)
+            return self._enter(t, state, i, f"{label}: threshold {met[0]} met, MP "
+                               f"'{self._names[i]}' starts", window, jump=(s, end))
+        if s >= 1.0 - self._end_tol:
+            return self._fail(t, state, f"{label}: no contact within {r.reaction.distance:g} m, "
+                              "holding")
         return state
 
     def _step_spiral(self, t, state, s, pose, reference, label: str) -> SequencerState:

@@ -17,7 +17,7 @@ from mpic_drake.task.presets import PRESETS
 from mpic_drake.task.schema import Reaction
 
 #: The reactions that move (the others restart an MP or hold).
-MOTIONS = ("retreat_path", "retreat_up", "spiral")
+MOTIONS = ("retreat_path", "retreat_up", "spiral", "probe")
 #: A spiral measures its drop from the TCP's height after this long (s).
 SPIRAL_SETTLE_S = 0.1
 #: A spiral's drop must last this long (s) to count as found.
@@ -184,6 +184,9 @@ def reaction_window(r: Reaction, i: int, boundaries, specs: list[MpSpec], epoch:
                         active=i, epoch=epoch, reference=task_reference)
     if r.kind == "retreat_up":
         reference, spec = lift_reference(pose, r.distance), lift_spec(specs[i], r, cartesian)
+    elif r.kind == "probe":  # down, world -z: contact expected within the window
+        reference = lift_reference(pose, -r.distance)
+        spec = lift_spec(specs[i], r, cartesian).replace(name=f"{specs[i].name}/probe")
     elif r.kind == "spiral":
         reference, spec = spiral_reference(pose, r), spiral_spec(specs[i], r)
     else:

@@ -61,7 +61,8 @@ GENERATED_PATHS = ("to_next_start", "lift")
 THRESHOLD_SIGNALS = ("wrench", "position")
 ERROR_KINDS = ("force_exceeded", "stuck", "timeout", "missed", "no_contact")
 FORCE_LIMIT_AXES = ("force", "torque") + WRENCH_AXES
-REACTION_KINDS = ("hold", "retreat_path", "retreat_up", "restart_mp", "restart_skill", "spiral")
+REACTION_KINDS = ("hold", "retreat_path", "retreat_up", "restart_mp", "restart_skill", "spiral",
+                  "probe")
 
 # Tolerance of the span tiling check (spans are written as decimals in files).
 SPAN_TOLERANCE = 1e-9
@@ -209,10 +210,14 @@ class Reaction:
             search in the world xy plane around the current TCP position, pressing down with
             ``spiral_force`` at a constant speed; it succeeds when the TCP drops by
             ``spiral_depth`` and the MP resumes where it stopped -- after a ``missed``
-            condition, at its span's end, the next MP starts; otherwise the task fails).
-        distance: lift of ``retreat_up`` (m).
+            condition, at its span's end, the next MP starts; otherwise the task fails),
+            ``probe`` (after a ``missed`` condition: on straight down, world -z, by
+            ``distance`` in ``duration_s`` in Cartesian motion, until one of the MP's
+            thresholds is met -- contact found within the window -- and the next MP starts;
+            without it the task fails).
+        distance: lift of ``retreat_up``, or depth of ``probe`` (m).
         speed: progress speed of ``retreat_path`` (1/s, positive).
-        duration_s: duration of the ``retreat_up`` and ``spiral`` motions (s).
+        duration_s: duration of the ``retreat_up``, ``probe`` and ``spiral`` motions (s).
         timeout_s: a reaction motion that has not finished after this long fails the task.
         max_retries: how often the reactions that retry (``retreat_path``, ``restart_mp``,
             ``restart_skill``, ``spiral``) may fire for this MP before the task fails.

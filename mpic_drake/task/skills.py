@@ -114,7 +114,9 @@ def approach_until_contact(span, *, segment: int, name: str = "approach",
 
     Contact: tool-frame ``f_z > contact_force`` (the tool pushes into the workpiece). The MP
     then ends at once (early transition). Too much force: retreat up. With
-    ``require_contact``, reaching the end of the span without contact is an error (hold).
+    ``require_contact``, reaching the end of the span without contact is an error: a probe on
+    down by 5 mm at 2 mm/s finds the contact (and the next MP starts) or fails the task; the
+    MPC does not preview the next MP meanwhile (the gate of a ``missed`` condition).
 
     Args:
         span: (start, end) of the global progress.
@@ -122,7 +124,7 @@ def approach_until_contact(span, *, segment: int, name: str = "approach",
         name: the MP's name.
         contact_force: contact threshold (N).
         force_limit: force bound of the MP and the error threshold (N).
-        require_contact: whether a missed contact is an error.
+        require_contact: whether a missed contact is probed for (else the next MP starts).
         sdot_ref: nominal path speed (1/s).
 
     Returns:
@@ -130,7 +132,8 @@ def approach_until_contact(span, *, segment: int, name: str = "approach",
     """
     errors = [_retreat_up_above(force_limit)]
     if require_contact:
-        errors.append(ErrorCondition(kind="missed", reaction=Reaction(kind="hold")))
+        errors.append(ErrorCondition(kind="missed", reaction=Reaction(
+            kind="probe", distance=0.005, duration_s=2.5, timeout_s=4.0)))
     mp = MP(name=name, span=_span(span),
             objective=Objective(segment=segment, pose=True),
             strategy=ControlStrategy(preset="cartesian_motion", sdot_ref=sdot_ref),
@@ -176,7 +179,7 @@ def hybrid_slide(span, *, segment: int, name: str = "slide", force_limit: float 
     return Skill(name=name, mps=[mp])
 
 
-def hole_search(radius: float = 0.005, pitch: float = 0.0005, speed: float = 0.01,
+def hole_search(radius: float = 0.0045, pitch: float = 0.0005, speed: float = 0.006,
                 force: float = 5.0, depth: float = 0.001, lateral_weight: float = 1e4
                 ) -> Reaction:
     """A search for a hole that is not where it was demonstrated (docs/architecture.md §4.2).
@@ -404,6 +407,10 @@ def peg_in_hole_task(elbow_z_max: float | None = None) -> Task:
       the preset's 10): knots of the horizon that reach a force-controlled span see a force
       error that the prediction removes only later, and the demonstrated force falls to 0 over
       the last 1 % of the slide (the demonstrator's peg tipped in);
+    * the approach requires contact: its span over without it, a probe on down finds it
+      (``require_contact``), and the slide's force control starts only on a touching peg;
+      meanwhile the MPC's horizon does not preview the force-controlled slide through the air
+      above the board (that preview once drove the peg into the board at 34 mm/s, 53 N);
     * the slide's force model uses the board's stiffness (``K_e`` z =
       :data:`PEG_BOARD_STIFFNESS`);
     * the slide ends early when the peg has dropped in (TCP :data:`PEG_DROP_DEPTH` below the
@@ -426,7 +433,8 @@ def peg_in_hole_task(elbow_z_max: float | None = None) -> Task:
     Returns:
         The validated task.
     """
-    approach = approach_until_contact((0.2, 0.5), segment=0, name="approach")
+    approach = approach_until_contact((0.2, 0.5), segment=0, name="approach",
+                                      require_contact=True)
     approach.mps[0].strategy.Q_sdot = PEG_PROGRESS_WEIGHT
     slide = hybrid_slide((0.5, 0.7), segment=1, name="slide")
     slide.mps[0].strategy.Q_sdot = PEG_PROGRESS_WEIGHT

@@ -407,6 +407,9 @@ def _validate_error(ck: _Checker, err: ErrorCondition, cond: Conditions, path: s
     ck.choice(f"{path}.frame", err.frame, FRAMES)
     ck.number(f"{path}.min_progress", err.min_progress, low=0.0, strict=True)
     ck.number(f"{path}.dwell_s", err.dwell_s, low=0.0)
+    if err.reaction.kind == "probe" and err.kind != "missed":
+        ck.fail(f"{path}.reaction.kind", "'probe' reacts to a 'missed' condition only (it goes "
+                "on to the next MP once a threshold is met)", err.reaction.kind)
     _validate_reaction(ck, err.reaction, f"{path}.reaction")
 
 

@@ -6,7 +6,8 @@
 # MPs over the global progress s (eq. (12)):
 #   [0, 0.2]   move to the start of the demonstration (generated joint path, joint motion)
 #   [0.2, 0.5] approach and contact, Cartesian motion along segment 0; ends early on contact
-#              (tool-frame f_z > 3 N: the tool pushes into the board)
+#              (tool-frame f_z > 3 N: the tool pushes into the board), else a probe goes on
+#              down for the contact (5 mm at most)
 #   [0.5, 0.7] hybrid slide towards the hole along segment 1, force along the tool's z axis;
 #              ends early when the peg has dropped into the hole, and the insertion then
 #              follows the hole where the peg found it (relocate: x, y); a slide that ends
@@ -57,6 +58,11 @@ skills:
         limit: 20.0
         axis: force
         reaction: {kind: retreat_up, distance: 0.03}
+      # No contact by the span's end: probe on down by 5 mm at 2 mm/s until the contact
+      # threshold is met (then the slide starts), else the task fails. The slide's force
+      # control starts only on a touching peg; the MPC does not preview it meanwhile.
+      - kind: missed
+        reaction: {kind: probe, distance: 0.005, duration_s: 2.5, timeout_s: 4.0}
 - name: slide
   mps:
   - name: slide
@@ -85,13 +91,13 @@ skills:
         frame: tool
         contact_force: 1.0
         reaction: {kind: retreat_up, distance: 0.03}
-      # The hole not where it was demonstrated: an Archimedean spiral out to 5 mm, 0.5 mm
-      # apart (under twice the 0.3 mm clearance), at 10 mm/s (15.7 s), pressing with 5 N and
+      # The hole not where it was demonstrated: an Archimedean spiral out to 4.5 mm, 0.5 mm
+      # apart (under twice the 0.3 mm clearance), at 6 mm/s (21.2 s), pressing with 5 N and
       # tracked softly in x, y (Q_p 1e4); found when the TCP drops 1 mm, and the insertion
       # starts there.
       - kind: missed
-        reaction: {kind: spiral, spiral_radius: 0.005, spiral_pitch: 0.0005, spiral_force: 5.0,
-                   spiral_depth: 0.001, duration_s: 15.7, timeout_s: 20.7, max_retries: 1,
+        reaction: {kind: spiral, spiral_radius: 0.0045, spiral_pitch: 0.0005, spiral_force: 5.0,
+                   spiral_depth: 0.001, duration_s: 21.2, timeout_s: 26.2, max_retries: 1,
                    spiral_lateral_weight: 10000.0, relocate: true}
       relocate: [x, y]
 - name: insert
