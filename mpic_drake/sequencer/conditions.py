@@ -136,9 +136,8 @@ class MpConditions:
 
     @property
     def goal_relative(self) -> bool:
-        """Whether the MP needs its goal: a threshold compares the TCP with it, or a
-        threshold's end relocates the MPs after it."""
-        return any(c.relative for c in self.thresholds) or self.relocate is not None
+        """Whether a threshold compares the TCP with the MP's goal."""
+        return any(c.relative for c in self.thresholds)
 
     @property
     def expects_contact(self) -> bool:

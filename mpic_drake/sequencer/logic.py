@@ -162,7 +162,8 @@ class SequencerLogic:
 
     def _task_window(self, state, active: int, **changes) -> MpWindow:
         """The task's window for MP ``active`` with ``changes``, on the relocated reference if
-        any (gated, :meth:`_gated_window`, while MP ``active`` has a ``missed`` condition)."""
+        any (gated while MP ``active`` has a ``missed`` condition:
+        :func:`~mpic_drake.sequencer.reactions.gated_window`)."""
         base = self._gated.get(active, self._base)
         return base.with_changes(reference=state.relocated, active=active, **changes)
 
@@ -252,7 +253,7 @@ class SequencerLogic:
                    ) -> SequencerState:
         """Before the MP's end: the next MP early (a threshold met, or the MP's duration over),
         with a progress jump to its start (eq. (12)); else ``state``. A threshold's end
-        relocates the MPs after it by the TCP's offset from the goal (``relocate``)."""
+        relocates the MPs after it so that the next one starts at the TCP (``relocate``)."""
         i = state.active
         cond = self._conditions[i]
         duration = cond.duration_s
