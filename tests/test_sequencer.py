@@ -426,11 +426,8 @@ def test_spiral_search_resumes_the_mp_when_the_tcp_drops():
     integral = np.concatenate([np.zeros((1, 3)), np.cumsum(
         0.5 * (fine.dp_ds[1:] + fine.dp_ds[:-1]) * np.diff(s)[:, None], axis=0)])
     np.testing.assert_allclose(integral, fine.p - POSE[:3], atol=1e-4)
-    rig.run(0.12, s=0.1, pose=POSE)  # past the spiral's settling time
     rig.run(s=0.3, pose=POSE - [0, 0, 0.001, 0, 0, 0, 0])
     assert rig.status.reaction == "spiral"
-    rig.run(s=0.35, pose=POSE - [0, 0, 0.0025, 0, 0, 0, 0])
-    assert rig.status.reaction == "spiral"  # dropped, but not for 0.03 s yet
     rig.run(s=0.35, pose=POSE - [0, 0, 0.0025, 0, 0, 0, 0])
     w2 = rig.window
     assert rig.status.reaction == "" and w2.reference is None
@@ -445,7 +442,7 @@ def test_spiral_without_success_fails_the_task():
     assert rig.status.reaction == "spiral"
     rig.run(s=1.0)  # not yet acknowledged: the MPC has not jumped to s_reset = 0
     assert rig.status.reaction == "spiral"
-    rig.run(0.12, s=0.0)
+    rig.run(s=0.0)
     rig.run(s=1.0)
     assert rig.status.state == TaskState.FAILED and "nothing found" in rig.status.reason
 

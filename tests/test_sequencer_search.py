@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mpic_drake.messages import TaskState
+from mpic_drake.sequencer.reactions import spiral_reference
 from mpic_drake.sequencer.relocation import RelocatedPathReference
 from mpic_drake.task.schema import ErrorCondition, Reaction, Threshold
 from tests.test_sequencer import (
@@ -100,7 +101,8 @@ def test_a_threshold_end_relocates_the_next_mps_by_the_tcps_offset_from_the_goal
 
 def _search(**changes):
     values = dict(kind="spiral", spiral_radius=0.005, spiral_pitch=0.0005, spiral_force=5.0,
-                  spiral_depth=0.001, duration_s=16.0, timeout_s=20.0, relocate=True)
+                  spiral_depth=0.001, duration_s=16.0, timeout_s=20.0, spiral_press_s=0.1,
+                  spiral_found_dwell_s=0.03, relocate=True)
     values.update(changes)
     return Reaction(**values)
 
@@ -183,6 +185,17 @@ def test_a_relocation_beyond_relocate_max_is_not_the_feature_and_fails_holding()
     assert rig.status.state == TaskState.FAILED and rig.window.hold
     assert "not relocated: the TCP is 6.0 mm from where MP 'b' goes on (relocate_max 5 mm)" \
         in rig.status.reason
+
+
+def test_a_search_presses_at_its_centre_first_and_measures_its_drop_from_there():
+    reference = spiral_reference(POSE, _search(spiral_press_s=1.0))
+    s = np.linspace(0.0, 1.0, 1601)
+    sample = reference.evaluate(s)
+    radius = np.linalg.norm(sample.p[:, :2] - POSE[:2], axis=1)
+    pressing = s <= 0.95 / 16.0  # the slope ramps in over the last table sample
+    assert radius[pressing].max() < 1e-5 and np.all(sample.dp_ds[pressing] == 0.0)
+    assert radius[-1] == pytest.approx(0.005, rel=1e-6)
+    assert np.all(sample.wrench[:, 2] == -5.0)
 
 
 def test_a_search_measures_its_drop_from_where_the_tool_settled():

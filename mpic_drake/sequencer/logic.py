@@ -25,8 +25,6 @@ from mpic_drake.sequencer.conditions import (
     require_pose,
 )
 from mpic_drake.sequencer.reactions import (
-    SPIRAL_FOUND_DWELL_S,
-    SPIRAL_SETTLE_S,
     ActiveReaction,
     gated_window,
     reaction_window,
@@ -343,13 +341,13 @@ class SequencerLogic:
         spec = r.reaction
         p = require_pose(pose, "the spiral search")[:3]
         z = p[2]
-        if t - r.start_time < SPIRAL_SETTLE_S - DWELL_SLACK:  # settling: the drop's origin
+        if t - r.start_time < spec.spiral_press_s - DWELL_SLACK:  # pressing at the centre
             return state.replace(reaction=dataclasses.replace(r, z_start=float(z)))
         dropped = z <= r.z_start - spec.spiral_depth
         since = (t if r.dropped_since is None else r.dropped_since) if dropped else None
         if since != r.dropped_since:
             state = state.replace(reaction=dataclasses.replace(r, dropped_since=since))
-        if dropped and t - since >= SPIRAL_FOUND_DWELL_S - DWELL_SLACK:
+        if dropped and t - since >= spec.spiral_found_dwell_s - DWELL_SLACK:
             end = float(self._b[r.origin + 1])
             after = r.s_error >= end - self._boundary_tol  # the MP had ended: the next one
             i, s_to = (r.origin + 1, end) if after else (r.origin, r.s_error)

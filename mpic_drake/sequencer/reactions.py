@@ -18,10 +18,6 @@ from mpic_drake.task.schema import Reaction
 
 #: The reactions that move (the others restart an MP or hold).
 MOTIONS = ("retreat_path", "retreat_up", "spiral", "probe")
-#: A spiral measures its drop from the TCP's height after this long (s).
-SPIRAL_SETTLE_S = 0.1
-#: A spiral's drop must last this long (s) to count as found.
-SPIRAL_FOUND_DWELL_S = 0.03
 
 
 @dataclass(frozen=True)
@@ -33,12 +29,12 @@ class ActiveReaction:
         origin: the MP whose error condition fired.
         start_time: when it started (s).
         s_error: the task's progress when the error fired.
-        z_start: the TCP's world z the spiral's drop is measured from: its z at the end of
-            the first :data:`SPIRAL_SETTLE_S` (the tool settled on the surface under the
-            spiral's own force; a tool that was hopping or pressing harder when the reaction
-            started is not "dropped" when it comes to rest).
+        z_start: the TCP's world z the spiral's drop is measured from: its z when the
+            reaction started, or at the end of its press at the centre (``spiral_press_s``:
+            the tool settled on the surface under the spiral's own force; one that was lifted
+            or hopping when the reaction started is not "dropped" when it comes to rest).
         dropped_since: since when the TCP has been ``spiral_depth`` below ``z_start`` without
-            a break (None: not now); found after :data:`SPIRAL_FOUND_DWELL_S`.
+            a break (None: not now); found after ``spiral_found_dwell_s``.
         p_start: the TCP's world position when it started (spiral, retreat_up; None for
             retreat_path).
     """
@@ -97,6 +93,8 @@ def spiral_reference(pose, reaction: Reaction) -> TabulatedPathReference:
         A one-MP :class:`TabulatedPathReference` over ``s in [0, 1]`` (pose and wrench).
     """
     p0, quat = _pose_parts(pose)
+    # The press at the centre: the first ``spiral_press_s`` of the duration.
+    f = min(reaction.spiral_press_s / reaction.duration_s, 0.5)
     a = reaction.spiral_pitch / (2.0 * np.pi)
     theta_max = reaction.spiral_radius / a
     fine = np.linspace(0.0, theta_max, 64 * int(np.ceil(theta_max)) + 2)
@@ -108,13 +106,24 @@ def spiral_reference(pose, reaction: Reaction) -> TabulatedPathReference:
     c, sn = np.cos(theta), np.sin(theta)
     r = a * theta
     p = p0 + np.stack([r * c, r * sn, np.zeros(grid)], axis=1)
-    # dp/ds_loc = dp/dtheta * dtheta/ds_loc, |dp/dtheta| = a sqrt(1 + theta^2): |dp/ds_loc| = L.
-    dtheta = length / (a * np.sqrt(1.0 + theta**2))
+    # dp/ds_loc = dp/dtheta * dtheta/ds_loc, |dp/dtheta| = a sqrt(1 + theta^2): |dp/ds_loc| = L
+    # over the spiral's part of s_loc, (1 - f).
+    dtheta = length / (1.0 - f) / (a * np.sqrt(1.0 + theta**2))
     dp = dtheta[:, None] * np.stack([a * c - r * sn, a * sn + r * c, np.zeros(grid)], axis=1)
-    wrench = np.zeros((grid, 6))
+    s_loc = f + (1.0 - f) * np.linspace(0.0, 1.0, grid)
+    if f > 0.0:  # the press: at the centre, not moving
+        s_loc = np.concatenate([[0.0], s_loc])
+        p, dp = np.vstack([p[:1], p]), np.vstack([np.zeros((1, 3)), dp])
+        dp[1] = 0.0  # at rest until the press ends (the slope ramps in over one sample)
+    # The table is on a uniform s_loc grid: resample.
+    uniform = np.linspace(0.0, 1.0, max(len(s_loc), int(np.ceil(len(s_loc) / (1.0 - f)))))
+    p = np.stack([np.interp(uniform, s_loc, p[:, k]) for k in range(3)], axis=1)
+    dp = np.stack([np.interp(uniform, s_loc, dp[:, k]) for k in range(3)], axis=1)
+    n = len(uniform)
+    wrench = np.zeros((n, 6))
     wrench[:, 2] = -reaction.spiral_force
-    table = MpTable(p=p, dp=dp, quat=np.tile(quat, (grid, 1)), omega=np.zeros((grid, 3)),
-                    wrench=wrench, dwrench=np.zeros((grid, 6)))
+    table = MpTable(p=p, dp=dp, quat=np.tile(quat, (n, 1)), omega=np.zeros((n, 3)),
+                    wrench=wrench, dwrench=np.zeros((n, 6)))
     return TabulatedPathReference([0.0, 1.0], [table])
 
 

@@ -225,6 +225,10 @@ class Reaction:
         spiral_pitch: radial growth per turn (m).
         spiral_force: pressing force of the spiral (N, world -z).
         spiral_depth: drop of the TCP that ends the search successfully (m).
+        spiral_press_s: the spiral first presses at its centre for this long (s; part of
+            ``duration_s``), and measures its drop from where the tool has settled then (a
+            tool that a previous MP left lifted off the surface is not "dropped" when it lands).
+        spiral_found_dwell_s: the drop must last this long (s) to count as found.
         spiral_lateral_weight: ``Q_p`` of the spiral's path in world x and y (the
             ``hybrid_force_motion`` preset's 1e5 by default); a search tracks it softer, so
             that a tool that dips into the feature is not dragged across its wall.
@@ -243,6 +247,8 @@ class Reaction:
     spiral_pitch: float = 0.001
     spiral_force: float = 5.0
     spiral_depth: float = 0.002
+    spiral_press_s: float = 0.0
+    spiral_found_dwell_s: float = 0.0
     spiral_lateral_weight: float = 1e5
     relocate: bool = False
 

@@ -184,7 +184,9 @@ def hole_search(radius: float = 0.0045, pitch: float = 0.0005, speed: float = 0.
                 ) -> Reaction:
     """A search for a hole that is not where it was demonstrated (docs/architecture.md §4.2).
 
-    An Archimedean spiral at ``speed`` (m/s) out to ``radius``, ``pitch`` apart (less than
+    First 1 s of pressing at the centre (the slide that missed may have left the tool lifted:
+    its demonstrated force falls to 0 where the demonstrator's peg dropped), then an
+    Archimedean spiral at ``speed`` (m/s) out to ``radius``, ``pitch`` apart (less than
     twice the clearance of the fit, so that some pass lies within it), pressing with ``force``
     (N); found when the TCP drops by ``depth`` (m). The path is tracked with the soft
     ``lateral_weight`` (``Q_p`` x, y; the hybrid preset's is 1e5): a tool that dips into the
@@ -192,10 +194,11 @@ def hole_search(radius: float = 0.0045, pitch: float = 0.0005, speed: float = 0.
     follow move to where it was found (``relocate``). Once.
     """
     length = np.pi * radius**2 / pitch  # the spiral's length, nearly (m)
-    duration = round(float(length / speed), 1)
+    duration = round(float(length / speed) + 1.0, 1)
     return Reaction(kind="spiral", spiral_radius=radius, spiral_pitch=pitch, spiral_force=force,
                     spiral_depth=depth, duration_s=duration, timeout_s=duration + 5.0,
-                    max_retries=1, spiral_lateral_weight=lateral_weight, relocate=True)
+                    max_retries=1, spiral_press_s=1.0, spiral_found_dwell_s=0.03,
+                    spiral_lateral_weight=lateral_weight, relocate=True)
 
 
 def insert(span, *, segment: int, name: str = "insert", force_limit: float = 30.0,
