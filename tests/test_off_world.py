@@ -1,8 +1,7 @@
 """Closed loop off the demonstrated world (the controller is not told): a board moved by 3 mm,
-whose hole the slide misses and the search finds, and a board lowered by 2 cm, where the
-approach finds no contact and its probe none within 5 mm. Both end safely; the moved board ends
-in success, the lowered one in a named error, never in a success. (The slide's own no-contact
-check, for a surface that ends under a sliding tool, is tested in test_sequencer_search.py.)"""
+whose hole the slide misses and the search finds, and a board lowered by 2 cm, under which the
+force-controlled slide finds no surface. Both end safely: the moved board inserted, the lowered
+one in a named error, never in a success."""
 
 import numpy as np
 import pytest
@@ -39,31 +38,25 @@ def test_a_hole_3_mm_away_is_searched_found_and_the_peg_inserted_there(moved_boa
     assert report["insertion_depth_m"] >= report["insertion_target_m"]
     # The peg went in where the hole is: 3 mm from the demonstrated y, within the clearance.
     assert log.tcp_pose[-1, 1] == pytest.approx(0.003, abs=0.0005)
-    # Far from the 114.6 N (3.8 x the bound) of the insertion forced beside the hole.
-    assert report["force_bound_ratio_max"] < 1.5
 
 
-@pytest.mark.xfail(strict=True, reason="open (issue 12): the true force's 10 ms peaks as the peg "
-                   "passes the hole's edge and enters it off-centre reach 1.1-1.3 x the MPs' "
-                   "bounds; docs/architecture.md §8.5")
 def test_a_hole_3_mm_away_ends_in_a_safe_success(moved_board_run):
     report, _ = moved_board_run
-    assert report["safe"] and report["success"], report["force_bound_ratio_max"]
+    assert report["safe"] and report["force_bound_ratio_max"] <= 1.1
+    assert report["success"], report["task_reason"]
 
 
-def test_no_surface_where_contact_was_demonstrated_fails_with_a_named_error(peg):
+def test_a_slide_without_its_surface_fails_with_a_named_error_and_never_succeeds(peg):
     lowered = StationConfig(tool="peg", board_pose=PoseConfig(translation=[0.6, 0.0, -0.02]))
     report, log, loop = execute_showcase(peg, RunOptions(progress_bar=False), lowered)
     assert not report["success"] and report["task_state"] == "failed"
     reasons = _reasons(report)
-    assert "MP 'approach': span ended without a threshold met -> probe" in reasons
-    assert report["task_reason"] == ("probe after MP 'approach': no contact within 0.005 m, "
-                                     "holding")
+    fired = next(r for r in reasons if "no contact:" in r)
+    assert fired.startswith("MP 'slide': no contact") and fired.endswith("-> retreat_up")
+    assert "lifted by 0.03 m" in report["task_reason"]
     assert report["safe"] and report["commanded_finite"]
-    # The force-controlled slide never started, and the tool stopped within the probe's
-    # window, not 2 cm down through free air: the TCP never went more than 5 mm (and 2 mm of
-    # braking) below the end of the approach's reference.
-    assert 2 not in set(log.active_mp.tolist())
-    approach_end = loop.reference.reference_for(loop.goal).evaluate(
-        np.array([np.nextafter(0.5, 0.0)])).p[0]
-    assert log.tcp_pose[:, 2].min() > approach_end[2] - 0.007
+    # It stopped within the window, not 2 cm down through free air: the TCP never went more
+    # than 5 mm (and a few mm of braking) below the lowest point of the slide's reference.
+    slide = np.array([m == 2 for m in log.active_mp])
+    reference = loop.reference.reference_for(loop.goal).evaluate(np.linspace(0.5, 0.7, 201))
+    assert log.tcp_pose[slide, 2].min() > reference.p[:, 2].min() - 0.008

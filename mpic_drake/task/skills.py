@@ -410,10 +410,6 @@ def peg_in_hole_task(elbow_z_max: float | None = None) -> Task:
       the preset's 10): knots of the horizon that reach a force-controlled span see a force
       error that the prediction removes only later, and the demonstrated force falls to 0 over
       the last 1 % of the slide (the demonstrator's peg tipped in);
-    * the approach requires contact: its span over without it, a probe on down finds it
-      (``require_contact``), and the slide's force control starts only on a touching peg;
-      meanwhile the MPC's horizon does not preview the force-controlled slide through the air
-      above the board (that preview once drove the peg into the board at 34 mm/s, 53 N);
     * the slide's force model uses the board's stiffness (``K_e`` z =
       :data:`PEG_BOARD_STIFFNESS`);
     * the slide ends early when the peg has dropped in (TCP :data:`PEG_DROP_DEPTH` below the
@@ -436,8 +432,7 @@ def peg_in_hole_task(elbow_z_max: float | None = None) -> Task:
     Returns:
         The validated task.
     """
-    approach = approach_until_contact((0.2, 0.5), segment=0, name="approach",
-                                      require_contact=True)
+    approach = approach_until_contact((0.2, 0.5), segment=0, name="approach")
     approach.mps[0].strategy.Q_sdot = PEG_PROGRESS_WEIGHT
     slide = hybrid_slide((0.5, 0.7), segment=1, name="slide")
     slide.mps[0].strategy.Q_sdot = PEG_PROGRESS_WEIGHT

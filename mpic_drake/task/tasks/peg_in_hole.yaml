@@ -6,8 +6,7 @@
 # MPs over the global progress s (eq. (12)):
 #   [0, 0.2]   move to the start of the demonstration (generated joint path, joint motion)
 #   [0.2, 0.5] approach and contact, Cartesian motion along segment 0; ends early on contact
-#              (tool-frame f_z > 3 N: the tool pushes into the board), else a probe goes on
-#              down for the contact (5 mm at most)
+#              (tool-frame f_z > 3 N: the tool pushes into the board)
 #   [0.5, 0.7] hybrid slide towards the hole along segment 1, force along the tool's z axis;
 #              ends early when the peg has dropped into the hole, and the insertion then
 #              follows the hole where the peg found it (relocate: x, y); a slide that ends
@@ -58,11 +57,6 @@ skills:
         limit: 20.0
         axis: force
         reaction: {kind: retreat_up, distance: 0.03}
-      # No contact by the span's end: probe on down by 5 mm at 2 mm/s until the contact
-      # threshold is met (then the slide starts), else the task fails. The slide's force
-      # control starts only on a touching peg; the MPC does not preview it meanwhile.
-      - kind: missed
-        reaction: {kind: probe, distance: 0.005, duration_s: 2.5, timeout_s: 4.0}
 - name: slide
   mps:
   - name: slide
