@@ -38,6 +38,10 @@ def test_a_hole_3_mm_away_is_searched_found_and_the_peg_inserted_there(moved_boa
     assert report["insertion_depth_m"] >= report["insertion_target_m"]
     # The peg went in where the hole is: 3 mm from the demonstrated y, within the clearance.
     assert log.tcp_pose[-1, 1] == pytest.approx(0.003, abs=0.0005)
+    # The report compares the insertion with the reference it followed, the relocated one
+    # (against the demonstrated path its RMSE would be about 2.8 mm).
+    insert = next(mp for mp in report["mps"] if mp["name"] == "insert")
+    assert insert["pos_rmse_m"] < 0.001
 
 
 def test_a_hole_3_mm_away_ends_in_a_safe_success(moved_board_run):

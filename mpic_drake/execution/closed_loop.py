@@ -57,11 +57,13 @@ from mpic_drake.messages import (
     PORT_TCP_POSE,
     PORT_WRENCH_ESTIMATE,
     GoalOffset,
+    PathReference,
     TaskState,
 )
 from mpic_drake.mpc.backends import BACKENDS
 from mpic_drake.mpc.controller import MpicPfController
 from mpic_drake.mpc.measurements import STALE_S
+from mpic_drake.sequencer.relocation import rebased
 from mpic_drake.sequencer.system import TaskSequencer
 from mpic_drake.station.build import Station, StationConfig, make_station
 from mpic_drake.task.schema import Task
@@ -136,6 +138,20 @@ class ClosedLoop:
     goal: GoalOffset | None
     q0: np.ndarray
     meshcat: object = None
+
+    def tracked_reference(self) -> PathReference:
+        """The task's reference as the run tracked it: the DMP reference for the run's goal,
+        with the relocations the sequencer made (:mod:`~mpic_drake.sequencer.relocation`) once
+        the run has been simulated. A relocation moves only the MPs from the one that goes on
+        where the feature was found, so the report and the plots compare every MP with what it
+        followed (an MP resumed after a search that relocated it: its part before the search
+        too)."""
+        base = self.reference.reference_for(self.goal)
+        context = self.logger.context
+        if context is None:
+            return base
+        state = self.sequencer.get_state(self.sequencer.GetMyContextFromRoot(context))
+        return base if state.relocated is None else rebased(state.relocated, base)
 
 
 def _check(task: Task, dmps: TaskDmps, options: RunOptions) -> None:

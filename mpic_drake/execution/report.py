@@ -255,7 +255,7 @@ def make_report(loop, log: RunLog, timing: dict, options, run_name: str,
         ``force_bound_excess_N`` reports any excess over the bound itself.
     """
     window = to_window(loop.task)
-    reference = loop.reference.reference_for(loop.goal)
+    reference = loop.tracked_reference()
     task_ok = bool(log.task_state) and log.task_state[-1] == TaskState.SUCCEEDED.value
     depth = float(log.insertion_depth[-1]) if len(log.insertion_depth) else 0.0
     estimated = _finite_max(np.linalg.norm(log.wrench[:, :3], axis=1)) if len(log.t) else None

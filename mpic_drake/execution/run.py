@@ -55,7 +55,7 @@ def write_outputs(loop: ClosedLoop, log: RunLog, report: dict, options: RunOptio
         from mpic_drake.execution.plots import plot_run
 
         plot_run(log, options.plots_dir, title=options.title,
-                 reference=loop.reference.reference_for(loop.goal),
+                 reference=loop.tracked_reference(),
                  window=to_window(loop.task), demo=demo_trace,
                  elbow_z_limit=options.elbow_z_max)
     if options.html is not None and loop.meshcat is not None:
