@@ -8,6 +8,7 @@ import pytest
 from mpic_drake.messages import TaskState
 from mpic_drake.sequencer.reactions import spiral_reference
 from mpic_drake.sequencer.relocation import RelocatedPathReference
+from mpic_drake.task import skills
 from mpic_drake.task.schema import ErrorCondition, Reaction, Threshold
 from tests.test_sequencer import (
     POSE,
@@ -258,3 +259,11 @@ def test_the_mp_before_a_probe_is_gated_and_a_probe_needs_a_missed_condition():
     task.mps()[0].conditions.errors[0].limit = 1.0
     with pytest.raises(ValueError, match="'probe' reacts to a 'missed' condition only"):
         _task(*[s.mps for s in task.skills])
+
+
+def test_a_plug_not_seated_at_the_insertions_end_fails_the_snap_task():
+    rig = Rig(skills.snap_assembly_task("ethernet"))  # goals 0.2 m below the TCP: not seated
+    for s in (0.2, 0.5, 1.0):
+        rig.run(s=s, wrench=PRESS)
+    assert rig.status.state == TaskState.FAILED and rig.window.hold
+    assert rig.status.reason == ("MP 'insert': span ended without a threshold met -> hold")

@@ -256,7 +256,8 @@ def snap_insert(span, *, segment: int, connector: str = "ethernet", name: str = 
       :mod:`mpic_drake.mpc.sqp`) that brakes the plug's run to the stop once the latch gives;
       the impact may still exceed ``F_max`` for a few ms (the PD's stored deflection drives the
       plug over the free travel behind the latch faster than the 10 ms MPC can brake);
-    * a seated threshold (:func:`_seated`) that ends the MP once the plug sits at its stop.
+    * a seated threshold (:func:`_seated`) that ends the MP once the plug sits at its stop,
+      and the span's end without it an error (:func:`_unseated`: the task fails, holding).
 
     The force bound sits 10 N above the connector's rated peak (:data:`CONNECTOR_PEAK_FORCE_N`);
     the error fires at 1.25 times it (retreat up). Measured reasons: docs/architecture.md §8.4.
@@ -295,8 +296,18 @@ def snap_insert(span, *, segment: int, connector: str = "ethernet", name: str = 
                 _retreat_up_above(1.25 * bound),
                 ErrorCondition(kind="stuck", limit=stuck_s, min_progress=0.006,
                                reaction=_press_through(latch_peak)),
-            ]))
+            ] + _unseated(seated_tolerance)))
     return Skill(name=name, mps=[mp])
+
+
+def _unseated(tolerance: float) -> list[ErrorCondition]:
+    """The span over and the plug not seated: hold, the task fails (the seated threshold is
+    the task's own test of its outcome, the one a real robot has; without it a plug left on
+    the board's face beside a moved socket ended "succeeded" on progress). None without a
+    seated threshold."""
+    if tolerance == 0:
+        return []
+    return [ErrorCondition(kind="missed", reaction=Reaction(kind="hold"))]
 
 
 def _press_through(latch_peak: float) -> Reaction:

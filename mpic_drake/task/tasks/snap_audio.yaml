@@ -68,3 +68,6 @@ skills:
         reaction: {kind: spiral, spiral_force: 13.2, spiral_radius: 0.0005,
                    spiral_pitch: 0.00025, spiral_depth: 0.0015, duration_s: 20.0,
                    timeout_s: 25.0, max_retries: 2}
+      # The span over and the plug not seated: hold, the task fails (a plug left on the
+      # board's face beside a moved socket is no success).
+      - {kind: missed, reaction: {kind: hold}}
