@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mpic_drake.messages import PORT_PATH_REFERENCE, PORT_TCP_POSE, PathReference
+from mpic_drake.sequencer.relocation import axes_mask
 from mpic_drake.task.schema import (
     MP,
     POSITION_AXES,
@@ -131,8 +132,7 @@ class MpConditions:
             missed=next((e for e in errors if e.kind == "missed"), None),
             contact=tuple(ContactCheck.compile(e, axes) if e.kind == "no_contact" else None
                           for e in errors),
-            relocate=(np.array([1.0 if a in mp.conditions.relocate else 0.0
-                                for a in POSITION_AXES]) if mp.conditions.relocate else None))
+            relocate=axes_mask(mp.conditions.relocate) if mp.conditions.relocate else None)
 
     @property
     def goal_relative(self) -> bool:

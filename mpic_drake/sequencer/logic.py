@@ -189,10 +189,7 @@ class SequencerLogic:
                 why = self._fired(k, err, t, state, wrench)
             if why:
                 return self._react(t, state, s, err, f"MP '{cond.name}': {why}", pose)
-        goal = None
-        if i in self._goal_mps:
-            state = self._with_goals(state, self._task_reference(state, reference, i), i)
-            goal = state.goals[1][i]
+        state, goal = self._goal(state, reference, i)
         since = cond.met_since(state.met_since, t, wrench, pose, goal)
         if cond.expects_contact and not state.contact_seen:
             since = (None,) * len(since)  # contact expected: a threshold counts once touched
@@ -240,12 +237,16 @@ class SequencerLogic:
         return state.replace(relocated=moved), (f", MPs from '{self._names[i]}' on moved by "
                                                 f"{format_mm(delta)}")
 
-    def _with_goals(self, state, reference, i: int) -> SequencerState:
-        """``state`` with the goals of ``reference`` (MP ``i`` needs one)."""
-        if state.goals is not None and state.goals[0] is reference:
-            return state
-        goals = mp_goals(reference, self._b, self._goal_mps, self._names)
-        return state.replace(goals=(reference, goals))
+    def _goal(self, state, reference, i: int) -> tuple[SequencerState, np.ndarray | None]:
+        """MP ``i``'s goal position, if a threshold of it needs one (else None), from the task's
+        reference (relocated, if so), and ``state`` with the goal memo of that reference."""
+        if i not in self._goal_mps:
+            return state, None
+        current = self._task_reference(state, reference, i)
+        if state.goals is None or state.goals[0] is not current:
+            state = state.replace(goals=(current, mp_goals(current, self._b, self._goal_mps,
+                                                           self._names)))
+        return state, state.goals[1][i]
 
     def _early_end(self, t, state, s, met: list[str], pose, reference
                    ) -> SequencerState:
@@ -279,15 +280,15 @@ class SequencerLogic:
         label = f"{spec.kind} after MP '{origin.name}'"
         if t - r.start_time > spec.timeout_s:
             return self._fail(t, state, f"{label}: not finished after {spec.timeout_s:g} s")
-        if spec.kind == "spiral":  # it presses into the workpiece: the MP's force limits hold
+        if spec.kind in ("spiral", "probe"):  # into the workpiece: the MP's force limits hold
             for k, err in enumerate(origin.errors):
                 if err.kind == "force_exceeded":
                     why = self._fired(k, err, t, state, wrench)
                     if why:
                         return self._fail(t, state, f"{label}: {why}")
+            if spec.kind == "probe":
+                return self._step_probe(t, state, s, wrench, pose, reference, label)
             return self._step_spiral(t, state, s, pose, reference, label)
-        if spec.kind == "probe":
-            return self._step_probe(t, state, s, wrench, pose, reference, label)
         if spec.kind == "retreat_path":
             start = float(self._b[r.origin])
             if s <= start + self._end_tol:
@@ -301,20 +302,11 @@ class SequencerLogic:
 
     def _step_probe(self, t, state, s, wrench, pose, reference, label: str) -> SequencerState:
         """The probe for a contact the MP missed: the MP's thresholds met (for their dwell)
-        start the next MP at its start; the probe's end without one fails the task. The MP's
-        force limits hold meanwhile (it moves into the workpiece)."""
+        start the next MP at its start; the probe's end without one fails the task (the MP's
+        force limits are checked by :meth:`_step_reaction`)."""
         r = state.reaction
         origin = self._conditions[r.origin]
-        for k, err in enumerate(origin.errors):
-            if err.kind == "force_exceeded":
-                why = self._fired(k, err, t, state, wrench)
-                if why:
-                    return self._fail(t, state, f"{label}: {why}")
-        goal = None
-        if r.origin in self._goal_mps:
-            state = self._with_goals(state, self._task_reference(state, reference, r.origin),
-                                     r.origin)
-            goal = state.goals[1][r.origin]
+        state, goal = self._goal(state, reference, r.origin)
         since = origin.met_since(state.met_since, t, wrench, pose, goal)
         if since != state.met_since:
             state = state.replace(met_since=since)
