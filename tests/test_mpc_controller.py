@@ -172,7 +172,8 @@ def _model_loop(controller=None, q0=pp.Q_HOME, delta=(0.0, 0.1, 0.0), contact=No
     return _closed_loop(plant, ctrl, reference or ref, window or win, ["robot_state"]), kin
 
 
-def test_model_plant_force_tracking_while_sliding():
+def _press_and_slide():
+    """A hybrid slide 2.5 mm into a plane of 1e4 N/m at -5 N, from rest at the surface."""
     kin = PandaKinematics()
     q_home = pp.Q_HOME
     p_home, _ = tcp_pose(kin, q_home)
@@ -183,6 +184,11 @@ def test_model_plant_force_tracking_while_sliding():
     ref = TabulatedPathReference([0.0, 1.0], [line_table(
         p0, p0 + np.array([0.0, 0.05, 0.0]), quat, wrench=[0, 0, -5.0, 0, 0, 0])])
     win = MpWindow([0.0, 1.0], [hybrid_mp("slide", 0.0, 1.0, K_e=1e4, sdot_ref=0.3)])
+    return kin, q_home, q_d0, p0, z_plane, ref, win
+
+
+def test_model_plant_force_tracking_while_sliding():
+    kin, q_home, q_d0, p0, z_plane, ref, win = _press_and_slide()
     plant = ModelPlant(kin, q_home, PlaneContact(z_plane, 1e4))
     sim, read = _closed_loop(plant, MpicPfController(kin, q_d0=q_d0), ref, win,
                              ["robot_state", "wrench_estimate"])
@@ -191,6 +197,27 @@ def test_model_plant_force_tracking_while_sliding():
     q_end = rows[-1][1]["robot_state"][:7]
     assert kin.evaluate(q_end[None]).p_tcp[0, 1] - p0[1] > 0.02  # it slid
     assert np.sqrt(np.mean((fz + 5.0) ** 2)) <= 0.5
+
+
+def test_snopt_in_the_loop_reaches_contact_and_tracks_the_force():
+    """The exact NLP (SNOPT through Drake) as the controller's backend, 0.6 s of the slide:
+    every cycle solved, the contact found and the force tracked."""
+    from pydrake.solvers import SnoptSolver
+
+    if not SnoptSolver().available():
+        pytest.skip("SNOPT not in this Drake build")
+    kin, q_home, q_d0, p0, z_plane, ref, win = _press_and_slide()
+    plant = ModelPlant(kin, q_home, PlaneContact(z_plane, 1e4))
+    ctrl = MpicPfController(kin, backend="snopt", q_d0=q_d0, tolerance=1e-4)
+    sim, read = _closed_loop(plant, ctrl, ref, win, ["robot_state", "wrench_estimate"])
+    rows = _run(sim, read, 0.6)
+    statuses = [r["stats"].status for _, r in rows]
+    assert statuses.count(SolverStatus.SOLVED) == len(statuses), statuses
+    fz = np.array([r["wrench_estimate"][2] for t, r in rows])
+    assert fz.min() < -4.0  # in contact
+    assert np.sqrt(np.mean((fz[30:] + 5.0) ** 2)) <= 0.5
+    q_end = rows[-1][1]["robot_state"][:7]
+    assert kin.evaluate(q_end[None]).p_tcp[0, 1] - p0[1] > 0.005  # it slides
 
 
 def test_injected_failures_fall_back_then_hold_and_flag():

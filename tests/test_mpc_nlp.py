@@ -8,7 +8,7 @@ from mpic_drake.messages import INF
 from mpic_drake.mpc.backends import make_solver
 from mpic_drake.mpc.cost import plan_cost
 from mpic_drake.mpc.linearize import MpcProblem
-from mpic_drake.mpc.ocp import IS, NU, NX, MpicModel, Trajectory
+from mpic_drake.mpc.ocp import IS, NU, NX, MpicModel, OcpConfig, Trajectory
 from mpic_drake.mpc.osqp_workspace import OsqpQpSolver, OsqpSettings
 from mpic_drake.mpc.problems import single_line
 from mpic_drake.mpc.sqp import SqpSolver
@@ -16,14 +16,13 @@ from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.kinematics import PandaKinematics
 
 
-@pytest.fixture(scope="module")
-def frozen_problem():
+def _frozen(config=None):
     """A problem 0.3 s into a line with an elbow bound and a TCP speed bound, psi frozen."""
     kin = PandaKinematics()
     q0 = pp.Q_HOME
     ref, win, _ = single_line(kin, q0, [0.0, 0.15, 0.05],
                               elbow_upper=np.array([INF, INF, 0.655]), tcp_speed_max=0.3)
-    model = MpicModel(kin)
+    model = MpicModel(kin, config)
     rti = SqpSolver(model)
     z = np.zeros(NX)
     z[:7] = z[7:14] = q0
@@ -38,19 +37,32 @@ def frozen_problem():
     return model, MpcProblem(z.copy(), ref, win, guess.z[:, IS].copy()), guess
 
 
+def _converged_rti(model, problem, guess):
+    tight = SqpSolver(model, lambda qp: OsqpQpSolver(qp, OsqpSettings(
+        eps_abs=1e-7, eps_rel=1e-7, max_iter=20000, polish=True)))
+    return tight.solve(problem, guess, max_sqp_iter=10, tol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def frozen_problem():
+    return _frozen()
+
+
 def test_rti_converged_and_snopt_agree_on_the_cost(frozen_problem):
+    """SNOPT through the structured program reaches the KKT point of the frozen cycle: its
+    cost is that of the RTI iterated to convergence, its plan feasible."""
     if not SnoptSolver().available():
         pytest.skip("SNOPT not in this Drake build")
     model, problem, guess = frozen_problem
-    tight = SqpSolver(model, lambda qp: OsqpQpSolver(qp, OsqpSettings(
-        eps_abs=1e-7, eps_rel=1e-7, max_iter=20000, polish=True)))
-    r_rti = tight.solve(problem, guess, max_sqp_iter=10, tol=1e-6)
-    r_nlp = make_solver("snopt", model).solve(problem, guess)
-    assert r_rti.ok and r_nlp.ok
+    r_rti = _converged_rti(model, problem, guess)
+    snopt = make_solver("snopt", model, tolerance=1e-6)
+    r_nlp = snopt.solve(problem, guess)
+    assert r_rti.ok and r_nlp.ok and r_nlp.converged, r_nlp.status
+    assert snopt.last_violation < 1e-6
     cost = lambda traj: plan_cost(model.cfg, model, traj, problem.reference,  # noqa: E731
                                   problem.window, problem.mp_index_s)
-    assert r_rti.cost == pytest.approx(r_nlp.cost, rel=0.02)
-    assert cost(r_rti.traj) == pytest.approx(cost(r_nlp.traj), rel=0.02)
+    assert r_nlp.cost == pytest.approx(r_rti.cost, rel=0.005)
+    assert cost(r_nlp.traj) == pytest.approx(cost(r_rti.traj), rel=0.005)
     # The elbow starts above its bound (soft constraint) at the top of its self-motion circle,
     # where it cannot drop fast without moving the TCP; both plans bring it down alike.
     el_rti = model.kin.evaluate(r_rti.traj.z[:, :7]).p_elbow[:, 2]
@@ -60,7 +72,115 @@ def test_rti_converged_and_snopt_agree_on_the_cost(frozen_problem):
     assert np.all(np.diff(el_rti) < 0)
 
 
+def test_ipopt_reaches_the_converged_cost_on_a_short_horizon():
+    """IPOPT (limited-memory Hessian through Drake) on the frozen cycle with N = 4: a KKT
+    point at the converged RTI's cost. The full horizon takes it minutes (docs §8.6)."""
+    from pydrake.solvers import IpoptSolver
+
+    if not IpoptSolver().available():
+        pytest.skip("IPOPT not in this Drake build")
+    model, problem, guess = _frozen(OcpConfig(N=4, T=0.05))
+    r_rti = _converged_rti(model, problem, guess)
+    ipopt = make_solver("ipopt", model, tolerance=1e-6, max_iterations=300)
+    r_nlp = ipopt.solve(problem, guess)
+    assert r_rti.ok and r_nlp.ok and r_nlp.converged, r_nlp.status
+    assert ipopt.last_violation < 1e-6
+    assert r_nlp.cost == pytest.approx(r_rti.cost, rel=0.005)
+
+
 def test_nlp_rejects_unknown_solver(frozen_problem):
     model = frozen_problem[0]
     with pytest.raises(ValueError, match="'cplex'"):
         make_solver("cplex", model)
+
+
+# --- the structured NLP's evaluators ----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def force_cycle():
+    """A cycle of the standard problem (elbow bound, TCP box and speed bound added) with every
+    knot in the force-controlled slide, at a random state near the path, ``psi`` frozen."""
+    from mpic_drake.messages import MpWindow
+    from mpic_drake.mpc.problems import hybrid_mp, standard_sequence, tcp_pose
+
+    kin = PandaKinematics()
+    q0 = np.array([0.0, 0.3, 0.0, -2.0, 0.0, 2.3, np.pi / 4])
+    p0, _ = tcp_pose(kin, q0)
+    ref, _, _ = standard_sequence(kin, q0, p0[2] - 0.08)
+    slide = hybrid_mp("slide", 0.0, 1.0, K_e=5e4, elbow_upper=np.array([INF, INF, 0.6]),
+                      tcp_lower=np.array([-INF, -INF, 0.0]), tcp_speed_max=0.2)
+    window = MpWindow([0.0, 1.0], [slide])
+    model = MpicModel(kin)
+    rng = np.random.default_rng(3)
+    N = model.cfg.N
+    z = np.zeros((N + 1, NX))
+    z[:, :7] = q0 + 0.05 * rng.standard_normal((N + 1, 7))
+    z[:, 7:14] = z[:, :7] + 0.01 * rng.standard_normal((N + 1, 7))
+    z[:, 14:20] = [0.0, 0.0, -5.0, 0.0, 0.0, 0.0] + rng.standard_normal((N + 1, 6))
+    z[:, IS] = np.linspace(0.55, 0.7, N + 1)
+    z[:, IS + 1] = 0.3
+    w = 0.1 * rng.standard_normal((N, NU))
+    guess = Trajectory(z, w)
+    return model, MpcProblem(z[0].copy(), ref, window, z[:, IS].copy()), guess
+
+
+def _finite_difference(f, v, eps=1e-6):
+    cols = []
+    for i in range(len(v)):
+        dv = np.zeros_like(v)
+        dv[i] = eps
+        cols.append((np.atleast_1d(f(v + dv)) - np.atleast_1d(f(v - dv))) / (2 * eps))
+    return np.stack(cols, axis=-1)
+
+
+def test_structured_evaluators_derivatives_match_finite_differences(force_cycle):
+    from mpic_drake.mpc.nlp import StructuredNlp
+    from mpic_drake.mpc.qp import GROUP_ELBOW, GROUP_SPEED, GROUP_TCP, constraint_groups
+
+    model, problem, guess = force_cycle
+    groups = constraint_groups(problem.window)
+    assert {GROUP_ELBOW, GROUP_TCP, GROUP_SPEED} <= set(groups)
+    nlp = StructuredNlp(model, groups, knots_per_block=3)
+    x = nlp.qp.pack(guess)
+    x[nlp.qp.slack_cols] = np.random.default_rng(0).uniform(0, 0.1, nlp.qp.slack_cols.shape)
+    nlp.update(problem, guess)
+    assert nlp.params.kd.active.all()
+    for block in (nlp.blocks[0], nlp.blocks[5], nlp.cost_blocks[0], nlp.cost_blocks[-1]):
+        v = x[block.cols]
+        _, J = block.value_and_jacobian(v)
+        fd = _finite_difference(block.value, v)
+        scale = max(1.0, np.abs(J).max())
+        np.testing.assert_allclose(J, fd.reshape(J.shape), atol=2e-6 * scale)
+        assert np.abs(J).max() > 0
+    # The declared sparsity covers every nonzero of the Jacobian.
+    block = nlp.blocks[2]
+    _, J = block.value_and_jacobian(x[block.cols])
+    declared = np.zeros(J.shape, dtype=bool)
+    for r, c in block.sparsity():
+        declared[r, c] = True
+    assert not np.any((J != 0) & ~declared)
+
+
+def test_structured_nlp_values_are_the_models(force_cycle):
+    """The dynamics rows vanish on a trajectory of the model itself; the violation measure
+    sees a wrong knot."""
+    from mpic_drake.mpc.nlp import StructuredNlp
+    from mpic_drake.mpc.qp import constraint_groups
+
+    model, problem, guess = force_cycle
+    nlp = StructuredNlp(model, constraint_groups(problem.window))
+    nlp.update(problem, guess)
+    kd0 = nlp.params.kd0
+    z = guess.z.copy()
+    for k in range(model.cfg.N):
+        z[k + 1] = model.step(z[k][None], guess.w[k][None], kd0.S[k:k + 1], kd0.K_e[k:k + 1],
+                              kd0.active[k:k + 1])[0]
+    x = nlp.qp.pack(Trajectory(z, guess.w))
+    for block in nlp.blocks:
+        assert np.abs(block.value(x[block.cols]).reshape(block.B, -1)[:, :13]).max() < 1e-12
+    x[nlp.qp.slack_cols] = nlp._feasible_slacks(x)
+    box = np.clip(x, nlp._lb, nlp._ub)
+    assert nlp.max_violation(box) < 1e-9
+    box[nlp.qp.z_cols[7, 2]] += 1e-3
+    assert nlp.max_violation(box) == pytest.approx(1e-3, rel=1e-6)

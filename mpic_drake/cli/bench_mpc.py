@@ -83,7 +83,8 @@ def run_backend(backend: str, steps: int, check_every: int = 25, verbose: bool =
     cc = ctrl.GetMyContextFromRoot(ctx)
     pc = plant.GetMyContextFromRoot(ctx)
     check = _ConvergedCheck(ctrl, ref, win)
-    log = {name: [] for name in ("solve_ms", "iters", "statuses", "gaps", "elbow", "fz", "s")}
+    log = {name: [] for name in ("solve_ms", "iters", "statuses", "gaps", "elbow", "fz", "s",
+                                 "violation")}
     t_wall = time.perf_counter()
     for k in range(steps):
         sim.AdvanceTo((k + 1) * ctrl.period)
@@ -92,6 +93,9 @@ def run_backend(backend: str, steps: int, check_every: int = 25, verbose: bool =
             log["solve_ms"].append(st.solve_time_ms)
             log["iters"].append(st.iterations)
         log["statuses"].append(st.status.value)
+        violation = getattr(ctrl.solver, "last_violation", None)  # the NLP backends
+        if violation is not None:
+            log["violation"].append(float(violation))
         x = plant.GetOutputPort("robot_state").Eval(pc)
         log["elbow"].append(float(kin.evaluate(np.asarray(x)[None, :7]).p_elbow[0, 2]))
         log["fz"].append(float(plant.GetOutputPort("wrench_estimate").Eval(pc)[2]))
@@ -100,7 +104,7 @@ def run_backend(backend: str, steps: int, check_every: int = 25, verbose: bool =
             gap = check.gap(*ctrl.last_solve(cc))
             if gap is not None:
                 log["gaps"].append(gap)
-        if verbose and k % 100 == 99:
+        if verbose and (k % 100 == 99 or (backend in ("snopt", "ipopt") and k % 10 == 9)):
             print(f"  [{backend}] step {k + 1}/{steps}  s = {log['s'][-1]:.3f}  "
                   f"median so far {np.median(log['solve_ms']):.2f} ms", flush=True)
     return _figures(backend, steps, log, time.perf_counter() - t_wall)
@@ -144,6 +148,8 @@ def _figures(backend: str, steps: int, log: dict, wall: float) -> dict:
         "cost_gap_vs_converged": {"checks": len(gaps),
                                   "median": float(np.median(gaps)) if gaps else None,
                                   "max": float(np.max(gaps)) if gaps else None},
+        "max_constraint_violation": (float(np.nanmax(log["violation"])) if log["violation"]
+                                     else None),
         "final_s": log["s"][-1],
         "elbow_z_max_m": float(np.max(log["elbow"])),
         "elbow_z_limit_m": ELBOW_Z_MAX,
@@ -178,7 +184,9 @@ def main(argv: list[str]) -> int:
                 opts["reuse_max"] = args.reuse_max
             if args.reuse_rtol is not None:
                 opts["reuse_rtol"] = args.reuse_rtol
-        res = run_backend(be, steps, 0 if nlp else args.check_every, **opts)
+        # An NLP cycle costs far more than the converged check: check every one of them.
+        res = run_backend(be, steps, min(args.check_every, 1) if nlp else args.check_every,
+                          **opts)
         report["backends"][be] = res
         _print_figures(be, res)
     if args.json:
@@ -240,6 +248,9 @@ def _print_figures(be: str, res: dict) -> None:
     if gap["checks"]:
         print(f"{be}: cost vs converged over {gap['checks']} checks: median "
               f"{100 * gap['median']:+.3f} %  max {100 * gap['max']:+.3f} %")
+    if res["max_constraint_violation"] is not None:
+        print(f"{be}: largest constraint violation of a plan "
+              f"{res['max_constraint_violation']:.2e}")
     print(f"{be}: final s {res['final_s']:.4f}  elbow z max {res['elbow_z_max_m']:.4f} "
           f"(limit {ELBOW_Z_MAX})  f_z RMSE in the slide "
           f"{res['force_rmse_N_in_slide']}  wall {res['wall_s']:.1f} s", flush=True)

@@ -1,38 +1,72 @@
-"""The exact multiple-shooting NLP of MPIC-PF as a Drake ``MathematicalProgram`` (SNOPT / IPOPT).
+"""The exact multiple-shooting NLP of MPIC-PF as a structured Drake ``MathematicalProgram``
+(SNOPT / IPOPT; docs/architecture.md §4.3 and §8.6).
 
 The same OCP as the real-time QP of :mod:`mpic_drake.mpc.sqp` (same variables, soft-constraint
-groups, slack penalties and per-knot MP choice), but with the nonlinear model, kinematics and
-references instead of their linearisation: the reference the RTI solution is checked against.
+groups, slack penalties and per-knot MP choice ``psi``), with the nonlinear model, kinematics
+and references instead of their linearisation: the reference the RTI solution is checked
+against, and a closed-loop backend of its own.
+
+What Drake sees (:class:`StructuredNlp`, built once per constraint-group pattern and updated in
+place every cycle):
+
+* **Bounding boxes** (C++): ``z_0 = z_init``, the ``q_d`` box, the input box, ``sigma >= 0``;
+  one ``BoundingBoxConstraint`` whose bounds are set per cycle.
+* **Linear rows** (C++): the ``q_d``, ``s``, ``sdot`` rows of the dynamics (constant), and the
+  soft rows that are linear in the variables (joint box, progress, force bound; coefficients
+  constant, bounds per cycle).
+* **Quadratic costs** (C++), one per knot: the inputs' weights ``R``, ``R_s`` of (11), the
+  ``q_d`` regularisation and the slacks' quadratic and exact (L1) penalties.
+* **Python evaluators per block of knots** (:class:`_DynamicsBlock`, :class:`_CostBlock`): the
+  ``q`` and ``F`` rows of the dynamics (``J(q)`` in the force terms), the kinematic soft rows
+  (elbow box, TCP box, predicted TCP speed) and the tracking cost (11), each over its own
+  variables only, with exact analytic derivatives (the Jacobian's own derivative from
+  :meth:`~mpic_drake.robot.kinematics.PandaKinematics.jacobian_derivative`) and a declared
+  gradient sparsity. Drake hands each evaluator AutoDiffXd inputs seeded over the block's own
+  variables; the evaluator reads the values, computes value and Jacobian in numpy and returns
+  them as AutoDiffXd (chained through the seed unless it is the identity).
+
+``psi`` of eq. (10) and the speed reference's braking cap are frozen at the progress values of
+the warm start (or ``problem.mp_index_s``): ``psi`` is a step in ``s`` and would make the NLP
+non-smooth. The RTI freezes them at the same place.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from pydrake.autodiffutils import AutoDiffXd, ExtractValue, InitializeAutoDiff
-from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver, SolverOptions
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.solvers import (
+    IpoptSolver,
+    MathematicalProgram,
+    SnoptSolver,
+    SolutionResult,
+    SolverOptions,
+)
 
 from mpic_drake.mpc.cost import tracking_cost
-from mpic_drake.mpc.linearize import HorizonLinearizer, MpcProblem, predicted_speed_terms
+from mpic_drake.mpc.linearize import HorizonLinearizer, MpcProblem
 from mpic_drake.mpc.ocp import (
     IF,
     IQ,
     IQD,
     IS,
     ISD,
+    NF,
     NQ,
-    NU,
-    NX,
     KnotData,
     MpicModel,
     Trajectory,
+    force_gain_derivative,
     slice_knots,
 )
 from mpic_drake.mpc.qp import (
+    BIG,
     GROUP_ELBOW,
     GROUP_FORCE,
+    GROUP_NAMES,
     GROUP_PROGRESS,
     GROUP_Q,
     GROUP_SPEED,
@@ -43,299 +77,634 @@ from mpic_drake.mpc.qp import (
 )
 from mpic_drake.mpc.sqp import SolveResult
 
-_FD_EPS = 1e-6
+KINEMATIC_GROUPS = (GROUP_ELBOW, GROUP_TCP, GROUP_SPEED)
+LINEAR_GROUPS = (GROUP_Q, GROUP_PROGRESS, GROUP_FORCE)
+# Feasibility (max violation of any row, in the rows' own units) under which a plan that the
+# solver stopped on at its iteration or time cap is still used.
+FEASIBLE_TOL = 1e-5
+# SNOPT's INFO codes of a solve stopped at a cap: iteration limit, major iteration limit,
+# time limit (SNOPT 7 user's guide, §8.6).
+SNOPT_CAPPED = (31, 32, 34)
+
+
+@dataclass
+class NlpOptions:
+    """Options of the exact NLP backends.
+
+    Attributes:
+        tolerance: optimality tolerance (SNOPT ``Major optimality tolerance``, IPOPT ``tol``).
+        feasibility: SNOPT ``Major feasibility tolerance`` (IPOPT: ``constr_viol_tol``).
+        max_iterations: SNOPT major iterations / IPOPT iterations per solve (the cycle's cap).
+        time_limit_s: SNOPT ``Time limit`` / IPOPT ``max_wall_time`` per solve (None: none).
+        knots_per_block: knots per Python evaluator (1: one evaluator per knot).
+        hessian: SNOPT ``Hessian limited memory`` (``"limited"``) or ``full memory``.
+        scaling: scale each variable by ``1 / sqrt(H_ii)`` of the Gauss-Newton Hessian at the
+            warm start, clipped to ``scaling_range`` (Drake's ``SetVariableScaling``; SNOPT).
+    """
+
+    tolerance: float = 1e-5
+    feasibility: float = 1e-7
+    max_iterations: int = 100
+    time_limit_s: float | None = None
+    knots_per_block: int = 5
+    hessian: str = "limited"
+    scaling: bool = True
+    scaling_range: tuple[float, float] = (1e-3, 1e2)
 
 
 class NlpSolver:
-    """Solves the full NLP of one cycle with SNOPT or IPOPT, warm-started from ``guess``.
+    """Solves one cycle's NLP with SNOPT or IPOPT, warm-started from the shifted plan.
 
-    * Decision variables ``x = [z_0..z_N, w_0..w_{N-1}, sigma_1..sigma_N]`` (the QP's
-      layout).
-    * Cost: the stage cost (11) at knots 1..N and inputs at 0..N-1, one vectorised Python cost
-      with its exact gradient (``AutoDiffXd(f, grad)``; Drake seeds the inputs with the
-      identity), plus the linear and quadratic slack penalties as Drake costs.
-    * Dynamics ``z_{k+1} = F_h(z_k, w_k)`` (the discrete model of :mod:`~mpic_drake.mpc.ocp`)
-      and the nonlinear soft rows (elbow box, TCP box, TCP speed ``J_v(q) qdot`` with the
-      model's predicted joint velocity ``qdot``, as in the QP) in one vectorised Python
-      constraint; its Jacobian is analytic except for the ``q``-columns of the force terms and
-      of ``J_v(q) qdot``, which come from central differences over all knots in one batch
-      (error ~1e-9). The gradient sparsity is declared.
-    * Linear soft rows (joint box, progress, force bound) as one sparse ``LinearConstraint``;
-      z_0, the ``q_d`` box, the input box and ``sigma >= 0`` as bounding boxes.
-    * ``psi`` of eq. (10) and the speed reference's braking cap are frozen at the progress
-      values of the warm start (or ``problem.mp_index_s``): ``psi`` is a step in ``s`` and
-      would make the NLP non-smooth. The RTI freezes them at the same place.
+    Drake's SNOPT and IPOPT interfaces take a primal initial guess only: SNOPT starts cold
+    (no basis or multipliers), and Drake's IPOPT asserts that it is not asked for initial
+    multipliers (``warm_start_init_point`` cannot be used). IPOPT runs with a limited-memory
+    Hessian: Drake gives it no Hessian of the Lagrangian. See docs/architecture.md §8.6.
+
+    A solve that ends on the iteration or time cap with a feasible point (every row within
+    :data:`FEASIBLE_TOL`) returns that plan as usable but not converged: the controller's next
+    cycle continues from it, as the RTI does from its single step.
 
     Args:
         model: the §4.3 model.
         solver: ``"snopt"`` or ``"ipopt"``.
-        tolerance: optimality tolerance (SNOPT ``Major optimality tolerance``, IPOPT ``tol``).
-        max_iterations: major iterations (SNOPT, default 500) / iterations (IPOPT, default
-            100: its iterations are slow through Drake's dense AutoDiff gradients).
+        options: :class:`NlpOptions` (default); keyword arguments override its fields.
     """
 
-    def __init__(self, model: MpicModel, solver: str = "snopt", tolerance: float = 1e-5,
-                 max_iterations: int | None = None):
+    def __init__(self, model: MpicModel, solver: str = "snopt",
+                 options: NlpOptions | None = None, **overrides):
         if solver not in ("snopt", "ipopt"):
             raise ValueError(f"NlpSolver: solver must be 'snopt' or 'ipopt', got '{solver}'")
         self.model = model
         self.cfg = model.cfg
         self.name = solver
+        self.nlp_options = NlpOptions(**{**(options or NlpOptions()).__dict__, **overrides})
         self._solver = SnoptSolver() if solver == "snopt" else IpoptSolver()
         if not self._solver.available():
             raise RuntimeError(f"NlpSolver: {solver} is not available in this Drake build")
-        self.options = SolverOptions()
-        sid = self._solver.solver_id()
-        if max_iterations is None:
-            max_iterations = 500 if solver == "snopt" else 100
-        if solver == "snopt":
-            # Spec-file names (misspellings pass silently, docs/architecture.md §4.3).
-            self.options.SetOption(sid, "Major optimality tolerance", tolerance)
-            self.options.SetOption(sid, "Major feasibility tolerance", 1e-7)
-            self.options.SetOption(sid, "Major iterations limit", max_iterations)
-            self.options.SetOption(sid, "Iterations limit", 100000)
-        else:
-            self.options.SetOption(sid, "tol", tolerance)
-            self.options.SetOption(sid, "max_iter", max_iterations)
-            self.options.SetOption(sid, "print_level", 0)
-        self.linearizer = HorizonLinearizer(model)
+        self.options = self._solver_options()
+        self._programs: dict[tuple[int, ...], StructuredNlp] = {}
         self.last_result = None
+        self.last_violation = float("nan")  # max constraint violation of the last solve
 
-    # ---------------------------------------------------------------------------------------
+    def _solver_options(self) -> SolverOptions:
+        """The solver's options (SNOPT spec-file names: misspellings pass silently)."""
+        o, opts = self.nlp_options, SolverOptions()
+        sid = self._solver.solver_id()
+        if self.name == "snopt":
+            for name, value in (("Major optimality tolerance", o.tolerance),
+                                ("Major feasibility tolerance", o.feasibility),
+                                ("Minor feasibility tolerance", o.feasibility),
+                                ("Major iterations limit", o.max_iterations),
+                                ("Iterations limit", 100000),
+                                ("Verify level", -1),
+                                ("Scale option", 0)):
+                opts.SetOption(sid, name, value)
+            opts.SetOption(sid, "Hessian full memory" if o.hessian == "full"
+                           else "Hessian limited memory", 1)
+            if o.time_limit_s is not None:
+                opts.SetOption(sid, "Time limit", float(o.time_limit_s))
+        else:
+            # IPOPT's own warm-start option (warm_start_init_point) needs initial multipliers,
+            # which Drake does not pass; a smaller mu_init and bound_push measured worse
+            # (docs/architecture.md §8.6). The "acceptable" stop ends the slow tail of its
+            # limited-memory Hessian.
+            for name, value in (("tol", o.tolerance), ("constr_viol_tol", o.feasibility),
+                                ("acceptable_tol", 10.0 * o.tolerance), ("acceptable_iter", 3),
+                                ("max_iter", o.max_iterations), ("print_level", 0),
+                                ("mu_strategy", "adaptive")):
+                opts.SetOption(sid, name, value)
+            if o.time_limit_s is not None:
+                opts.SetOption(sid, "max_wall_time", float(o.time_limit_s))
+        return opts
+
+    def program_for(self, groups: tuple[int, ...]) -> StructuredNlp:
+        """The structured program of a constraint-group pattern, built on first use."""
+        if groups not in self._programs:
+            o = self.nlp_options
+            self._programs[groups] = StructuredNlp(
+                self.model, groups, o.knots_per_block,
+                scaling_range=o.scaling_range if o.scaling else None)
+        return self._programs[groups]
 
     def solve(self, problem: MpcProblem, guess: Trajectory, state=None) -> SolveResult:
-        """Builds and solves the NLP of ``problem`` from ``guess`` (``state`` unused: each solve
-        builds its program anew, warm-started from ``guess`` only)."""
+        """Updates the program of ``problem`` in place and solves it from ``guess``
+        (``state`` unused: Drake's NLP solvers take no dual or basis warm start)."""
         t0 = time.perf_counter()
-        model = self.model
-        guess = guess.copy()
-        guess.z[0] = problem.z_init
-        s_sel = guess.z[:, IS].copy() if problem.mp_index_s is None else problem.mp_index_s
-        frozen = MpcProblem(problem.z_init, problem.reference, problem.window, s_sel)
-        groups = constraint_groups(problem.window)
-        qp = MultipleShootingQp(model, groups)
-        qp.fill(self.linearizer.linearize(frozen, guess), problem.z_init)
-        kd = KnotData.from_window(problem.window, s_sel)
-        ev = _Evaluator(model, qp, problem.reference, kd, s_sel)
-
-        prog = MathematicalProgram()
-        x = prog.NewContinuousVariables(qp.n, "x")
-        nzw = qp.nz + qp.nw
-        prog.AddCost(ev.cost, x[:nzw])
-        sig = x[nzw:]
-        l1 = qp.qvec[nzw:]
-        l2 = qp.Px[qp.P_pos["Hsl"]].ravel()
-        prog.AddLinearCost(l1, 0.0, sig)
-        prog.AddQuadraticCost(np.diag(l2), np.zeros(len(sig)), sig, is_convex=True)
-        # Bounding boxes: z_0, q_d box, input box, slacks >= 0 (identity rows of the QP).
-        lb = np.full(qp.n, -np.inf)
-        ub = np.full(qp.n, np.inf)
-        for name, cols in (("fix0", qp.z_cols[0]), ("qd_box", qp.z_cols[1:, 7:14]),
-                           ("w_box", qp.w_cols), ("slack_pos", qp.slack_cols)):
-            rows = qp.rows[name]
-            lb[cols.ravel()] = qp.l[rows.ravel()]
-            ub[cols.ravel()] = np.minimum(qp.u[rows.ravel()], np.inf)
-        ub[qp.slack_cols.ravel()] = np.inf
-        prog.AddBoundingBoxConstraint(lb, ub, x)
-        # Linear soft rows.
-        lin_rows = np.concatenate([qp.soft_rows[g].ravel() for g in groups
-                                   if g in (GROUP_Q, GROUP_PROGRESS, GROUP_FORCE)])
-        A_lin = qp.A[lin_rows]
-        prog.AddLinearConstraint(sp.csc_matrix(A_lin), inf_bounds(qp.l[lin_rows]),
-                                 inf_bounds(qp.u[lin_rows]), x)
-        # Nonlinear rows: dynamics and the kinematic soft rows.
-        c_lb, c_ub = ev.bounds()
-        binding = prog.AddConstraint(ev.constraints, c_lb, c_ub, x)
-        binding.evaluator().SetGradientSparsityPattern(ev.sparsity())
-        x0 = qp.pack(guess)
-        prog.SetInitialGuess(x, x0)
-
-        result = self._solver.Solve(prog, x0, self.options)
+        nlp = self.program_for(constraint_groups(problem.window))
+        x0 = nlp.update(problem, guess)
+        result = self._solver.Solve(nlp.prog, x0, self.options)
         self.last_result = result
-        xs = result.GetSolution(x)
-        ok = bool(result.is_success()) and bool(np.all(np.isfinite(xs)))
-        traj = qp.unpack(xs)
-        return SolveResult(traj=traj, ok=ok, converged=ok, qp_iterations=0, sqp_iterations=1,
-                           cost=float(result.get_optimal_cost()),
-                           solve_time_ms=1e3 * (time.perf_counter() - t0),
-                           status=str(result.get_solution_result()),
-                           max_slack=float(np.max(xs[nzw:], initial=0.0)),
-                           qp_converged=ok)
+        xs = result.GetSolution(nlp.x)
+        finite = bool(np.all(np.isfinite(xs)))
+        violation = nlp.max_violation(xs) if finite else float("inf")
+        self.last_violation = violation
+        converged = bool(result.is_success()) and finite
+        capped = result.get_solution_result() == SolutionResult.kIterationLimit or (
+            self.name == "snopt" and result.get_solver_details().info in SNOPT_CAPPED)
+        ok = finite and (converged or violation <= FEASIBLE_TOL)
+        status = str(result.get_solution_result()).split(".")[-1]
+        if not converged and ok:
+            status += " (feasible)" if not capped else " (cap, feasible)"
+        return SolveResult(traj=nlp.qp.unpack(xs), ok=ok, converged=converged,
+                           qp_iterations=nlp.evaluations(),
+                           sqp_iterations=1, cost=float(result.get_optimal_cost()),
+                           solve_time_ms=1e3 * (time.perf_counter() - t0), status=status,
+                           max_slack=float(np.max(xs[nlp.qp.nz + nlp.qp.nw:], initial=0.0)),
+                           qp_converged=converged)
 
 
-def _predicted_speed(model: MpicModel, J: np.ndarray, z: np.ndarray, w: np.ndarray,
-                     active: np.ndarray) -> np.ndarray:
-    """(K, 3) predicted TCP velocity ``J_v qdot`` with ``qdot`` of the model's joint equation.
+class StructuredNlp:
+    """The NLP of one constraint-group pattern as a Drake program, built once, updated per
+    cycle (see the module docstring for what is evaluated where).
+
+    Variables: the layout of :class:`~mpic_drake.mpc.qp.MultipleShootingQp`,
+    ``x = [z_0..z_N, w_0..w_{N-1}, sigma_1..sigma_N]``.
 
     Args:
-        model: the §4.3 model. J: (K, 6, 7) TCP Jacobians at ``z[:, q]``.
-        z: (K, 22) states. w: (K, 8) inputs. active: (K,) force control active (``a``).
+        model: the §4.3 model.
+        groups: the soft-constraint groups (:func:`~mpic_drake.mpc.qp.constraint_groups`).
+        knots_per_block: knots per Python evaluator.
     """
+
+    def __init__(self, model: MpicModel, groups: tuple[int, ...], knots_per_block: int = 5,
+                 scaling_range: tuple[float, float] | None = (1e-3, 1e2)):
+        if knots_per_block < 1:
+            raise ValueError(f"knots_per_block must be >= 1, got {knots_per_block}")
+        self.model, self.cfg, self.groups = model, model.cfg, tuple(groups)
+        self.qp = qp = MultipleShootingQp(model, self.groups)
+        N = self.N = self.cfg.N
+        self.prog = MathematicalProgram()
+        self.x = self.prog.NewContinuousVariables(qp.n, "x")
+        self.params: _CycleParameters | None = None
+        self.scaling_range = scaling_range
+        self._linearizer = HorizonLinearizer(model)
+        self.scales = np.ones(qp.n)
+        ng = len(self.groups)
+        self.slack_of = {g: (qp.slack_cols[:, j], qp.slack_cols[:, ng + j])
+                         for j, g in enumerate(self.groups)}
+        self._box = self.prog.AddBoundingBoxConstraint(np.full(qp.n, -np.inf),
+                                                       np.full(qp.n, np.inf), self.x)
+        self._add_linear_dynamics()
+        self._add_linear_soft_rows()
+        self._add_quadratic_costs()
+        edges = list(range(0, N, knots_per_block)) + [N]
+        self.blocks = [_DynamicsBlock(self, k0, k1) for k0, k1 in zip(edges[:-1], edges[1:],
+                                                                       strict=True)]
+        self.cost_blocks = [_CostBlock(self, k0, k1) for k0, k1 in zip(edges[:-1], edges[1:],
+                                                                        strict=True)]
+        for b in self.blocks:
+            binding = self.prog.AddConstraint(b.evaluate, np.zeros(b.m), np.zeros(b.m),
+                                              self.x[b.cols])
+            binding.evaluator().SetGradientSparsityPattern(b.sparsity())
+            b.binding = binding
+        for c in self.cost_blocks:
+            self.prog.AddCost(c.evaluate, self.x[c.cols])
+
+    # Construction ------------------------------------------------------------------------------
+
+    def _add_linear_dynamics(self) -> None:
+        """``q_d+ = q_d + h qdot_d``, ``s+ = s + h sdot + h^2/2 sddot``, ``sdot+ = sdot + h sddot``:
+        the dynamics rows with constant coefficients (the QP's, ocp.py)."""
+        qp, h = self.qp, self.model.h
+        rows, cols, vals = [], [], []
+        r = 0
+        for k in range(self.N):
+            z0, z1, w = qp.z_cols[k], qp.z_cols[k + 1], qp.w_cols[k]
+            for i in range(NQ):
+                rows += [r, r, r]
+                cols += [z1[7 + i], z0[7 + i], w[i]]
+                vals += [1.0, -1.0, -h]
+                r += 1
+            rows += [r] * 4
+            cols += [z1[IS], z0[IS], z0[ISD], w[NQ]]
+            vals += [1.0, -1.0, -h, -0.5 * h * h]
+            r += 1
+            rows += [r] * 3
+            cols += [z1[ISD], z0[ISD], w[NQ]]
+            vals += [1.0, -1.0, -h]
+            r += 1
+        A = sp.csc_matrix((vals, (rows, cols)), shape=(r, qp.n))
+        self.prog.AddLinearEqualityConstraint(A, np.zeros(r), self.x)
+
+    def _add_linear_soft_rows(self) -> None:
+        """``c - sigma^+ + sigma^- in [lower, upper]`` for the groups linear in the variables."""
+        qp = self.qp
+        self._lin_groups = [g for g in self.groups if g in LINEAR_GROUPS]
+        rows, cols, vals = [], [], []
+        r = 0
+        self._lin_rows = {}
+        for g in self._lin_groups:
+            start = r
+            for k in range(self.N):
+                z1 = qp.z_cols[k + 1]
+                cq = (z1[IQ] if g == GROUP_Q else z1[IS:ISD + 1] if g == GROUP_PROGRESS
+                      else z1[IF])
+                sp_, sm = self.slack_of[g][0][k], self.slack_of[g][1][k]
+                for c in np.arange(z1.shape[0])[cq] if isinstance(cq, slice) else cq:
+                    rows += [r, r, r]
+                    cols += [int(c), int(sp_), int(sm)]
+                    vals += [1.0, -1.0, 1.0]
+                    r += 1
+            self._lin_rows[g] = np.arange(start, r).reshape(self.N, -1)
+        self._lin = None
+        if r:
+            A = sp.csc_matrix((vals, (rows, cols)), shape=(r, qp.n))
+            self._lin = self.prog.AddLinearConstraint(A, np.full(r, -np.inf),
+                                                      np.full(r, np.inf), self.x)
+        self._lin_m = r
+
+    def _add_quadratic_costs(self) -> None:
+        """Per knot k = 1..N: ``1/2 |w_{k-1}|^2_{R_w} + 1/2 qd_reg |q_d,k|^2`` and the slack
+        penalties of knot k, with the inputs' weights set per cycle."""
+        qp, cfg = self.qp, self.cfg
+        lin = np.array([cfg.slack_penalty[GROUP_NAMES[g]][0] for g in self.groups] * 2)
+        quad = np.array([cfg.slack_penalty[GROUP_NAMES[g]][1] for g in self.groups] * 2)
+        self._qcosts = []
+        for k in range(self.N):
+            cols = np.concatenate([qp.z_cols[k + 1, IQD], qp.w_cols[k], qp.slack_cols[k]])
+            diag = np.concatenate([np.full(NQ, cfg.qd_reg), np.zeros(qp.w_cols.shape[1]), quad])
+            b = np.concatenate([np.zeros(NQ + qp.w_cols.shape[1]), lin])
+            self._qcosts.append(self.prog.AddQuadraticCost(np.diag(diag), b, self.x[cols],
+                                                           is_convex=True))
+        self._qdiag_base = [np.diag(c.evaluator().Q()).copy() for c in self._qcosts]
+        self._qb = [c.evaluator().b().copy() for c in self._qcosts]
+
+    # Every cycle -------------------------------------------------------------------------------
+
+    def update(self, problem: MpcProblem, guess: Trajectory) -> np.ndarray:
+        """Writes one cycle's parameters and bounds into the program; returns the initial
+        guess (``guess`` with ``z_0`` the measured state, slacks at their feasible minimum)."""
+        qp, N = self.qp, self.N
+        guess = guess.copy()
+        guess.z[0] = problem.z_init
+        s_sel = (guess.z[:, IS].copy() if problem.mp_index_s is None
+                 else np.asarray(problem.mp_index_s, dtype=float))
+        kd = KnotData.from_window(problem.window, s_sel)
+        self.params = _CycleParameters(reference=problem.reference, kd=kd, s_sel=s_sel,
+                                       kd0=slice_knots(kd, slice(0, -1)),
+                                       kd1=slice_knots(kd, slice(1, None)))
+        now, nxt = slice(0, -1), slice(1, None)
+        # Bounding boxes.
+        lb = np.full(qp.n, -np.inf)
+        ub = np.full(qp.n, np.inf)
+        lb[qp.z_cols[0]] = ub[qp.z_cols[0]] = problem.z_init
+        lb[qp.z_cols[1:, IQD]] = kd.q_min[nxt]
+        ub[qp.z_cols[1:, IQD]] = kd.q_max[nxt]
+        w_max = np.concatenate([kd.qdot_d_max[now], kd.sddot_max[now][:, None]], axis=1)
+        lb[qp.w_cols], ub[qp.w_cols] = -w_max, w_max
+        lb[qp.slack_cols] = 0.0
+        self._box.evaluator().set_bounds(lb, ub)
+        self._lb, self._ub = lb, ub
+        # Linear soft rows.
+        if self._lin is not None:
+            lo, up = np.empty(self._lin_m), np.empty(self._lin_m)
+            for g in self._lin_groups:
+                lower, upper = _group_bounds(g, kd, N)
+                lo[self._lin_rows[g]], up[self._lin_rows[g]] = lower, upper
+            self._lin.evaluator().set_bounds(inf_bounds(np.maximum(lo, -BIG)),
+                                             inf_bounds(np.minimum(up, BIG)))
+        # Input weights.
+        R_w = self.params.kd0.input_weights()
+        for k, c in enumerate(self._qcosts):
+            diag = self._qdiag_base[k].copy()
+            diag[NQ:NQ + R_w.shape[1]] = R_w[k]
+            c.evaluator().UpdateCoefficients(np.diag(diag), self._qb[k], 0.0, is_convex=True)
+        # Nonlinear rows' bounds.
+        for b in self.blocks:
+            lower, upper = b.bounds(kd)
+            b.binding.evaluator().set_bounds(lower, upper)
+        if self.scaling_range is not None:
+            self._set_scaling(problem, guess, s_sel)
+        for c in self.cost_blocks:
+            c.gradient_calls = 0
+        x0 = qp.pack(guess)
+        x0[qp.slack_cols] = self._feasible_slacks(x0)
+        return np.clip(x0, lb, ub)
+
+    def _set_scaling(self, problem: MpcProblem, guess: Trajectory, s_sel: np.ndarray) -> None:
+        """Scales each variable by ``1 / sqrt(H_ii)`` of the Gauss-Newton Hessian of the cost
+        at the warm start (the RTI's QP, :mod:`~mpic_drake.mpc.qp`), clipped to
+        ``scaling_range``: the quasi-Newton Hessian then starts near the problem's curvature,
+        whose diagonal spans 1e-8 (``q_d``) to 1e4 (slacks). SNOPT converged a frozen cycle in
+        26 evaluations with it and stopped at its 60-iteration cap without
+        (docs/architecture.md §8.6)."""
+        qp = self.qp
+        frozen = MpcProblem(problem.z_init, problem.reference, problem.window, s_sel)
+        qp.fill(self._linearizer.linearize(frozen, guess), problem.z_init)
+        d = np.zeros(qp.n)
+        d[qp.P_diag_cols] = qp.Px[qp.P_diag_pos]
+        lo, hi = self.scaling_range
+        scales = np.clip(1.0 / np.sqrt(np.maximum(d, 1e-300)), lo, hi)
+        changed = np.flatnonzero(np.abs(np.log(scales / self.scales)) > np.log(1.5))
+        for i in changed:
+            self.prog.SetVariableScaling(self.x[i], float(scales[i]))
+        self.scales[changed] = scales[changed]
+
+    def _feasible_slacks(self, x: np.ndarray) -> np.ndarray:
+        """(N, n_g) the smallest slacks that make the soft rows of ``x`` hold."""
+        out = np.zeros(self.qp.slack_cols.shape)
+        p = self.params
+        for j, g in enumerate(self.groups):
+            val = self._group_values(g, x)
+            lower, upper = _group_bounds(g, p.kd, self.N)
+            out[:, j] = np.max(np.maximum(val - upper, 0.0), axis=1)
+            out[:, len(self.groups) + j] = np.max(np.maximum(lower - val, 0.0), axis=1)
+        return out
+
+    def _group_values(self, g: int, x: np.ndarray) -> np.ndarray:
+        """(N, rows) the bounded quantity of a soft group at ``x``, slacks excluded."""
+        qp, model = self.qp, self.model
+        z = x[qp.z_cols]
+        if g == GROUP_Q:
+            return z[1:, IQ]
+        if g == GROUP_PROGRESS:
+            return z[1:, IS:ISD + 1]
+        if g == GROUP_FORCE:
+            return z[1:, IF]
+        if g in (GROUP_ELBOW, GROUP_TCP):
+            kin = model.kin.evaluate(z[1:, IQ])
+            return kin.p_elbow if g == GROUP_ELBOW else kin.p_tcp
+        kin = model.kin.evaluate(z[:-1, IQ])
+        return _predicted_speed(model, kin.J_tcp, z[:-1], x[qp.w_cols][:, :NQ],
+                                self.params.kd0.active)
+
+    def max_violation(self, x: np.ndarray) -> float:
+        """The largest violation of any constraint at ``x``: dynamics, boxes, soft rows (with
+        their slacks), in the rows' own units."""
+        qp, model, p = self.qp, self.model, self.params
+        z, w = x[qp.z_cols], x[qp.w_cols]
+        kd0 = p.kd0
+        dyn = np.abs(z[1:] - model.step(z[:-1], w, kd0.S, kd0.K_e, kd0.active))
+        box = np.maximum(self._lb - x, 0.0) + np.maximum(x - self._ub, 0.0)
+        worst = [float(dyn.max()), float(box.max())]
+        slack = x[qp.slack_cols]
+        ng = len(self.groups)
+        for j, g in enumerate(self.groups):
+            val = self._group_values(g, x) - slack[:, j:j + 1] + slack[:, ng + j:ng + j + 1]
+            lower, upper = _group_bounds(g, p.kd, self.N)
+            worst.append(float(np.max(np.maximum(val - upper, 0.0) + np.maximum(lower - val,
+                                                                               0.0))))
+        return max(worst)
+
+    def evaluations(self) -> int:
+        """Gradient evaluations of the NLP's functions in the last solve (Drake reports no
+        iteration count for SNOPT or IPOPT)."""
+        return self.cost_blocks[0].gradient_calls
+
+
+@dataclass
+class _CycleParameters:
+    """What the evaluators read in one cycle: the reference and the MP of every knot."""
+
+    reference: object
+    kd: KnotData
+    s_sel: np.ndarray
+    kd0: KnotData
+    kd1: KnotData
+
+
+def _group_bounds(g: int, kd: KnotData, N: int) -> tuple[np.ndarray, np.ndarray]:
+    """(N, rows) lower and upper bounds of a soft group's rows (knots 1..N; the speed rows'
+    bound is that of knot k = 0..N-1, as in the QP)."""
+    nxt, now = slice(1, None), slice(0, -1)
+    if g == GROUP_Q:
+        return kd.q_min[nxt], kd.q_max[nxt]
+    if g == GROUP_PROGRESS:
+        return (np.stack([np.zeros(N), kd.sdot_min[nxt]], axis=1),
+                np.stack([np.ones(N), kd.sdot_max[nxt]], axis=1))
+    if g == GROUP_FORCE:
+        return -kd.F_max[nxt], kd.F_max[nxt]
+    if g == GROUP_ELBOW:
+        return kd.elbow_lower[nxt], kd.elbow_upper[nxt]
+    if g == GROUP_TCP:
+        return kd.tcp_lower[nxt], kd.tcp_upper[nxt]
+    up = np.repeat(kd.tcp_speed_max[now][:, None], 3, axis=1)
+    return -up, up
+
+
+def _predicted_speed(model: MpicModel, J: np.ndarray, z: np.ndarray, qdot_d: np.ndarray,
+                     active: np.ndarray) -> np.ndarray:
+    """(K, 3) predicted TCP velocity ``J_v qdot`` with ``qdot`` of the model's joint equation
+    (the QP's speed rows, :class:`~mpic_drake.mpc.qp.MultipleShootingQp`)."""
     JtF = np.einsum("kri,kr->ki", J, z[:, IF])
-    qdot = (w[:, :NQ] + model.K_D * (z[:, IQD] - z[:, IQ])
+    qdot = (qdot_d + model.K_D * (z[:, IQD] - z[:, IQ])
             - np.asarray(active, dtype=float)[:, None] * model.D_inv * JtF)
     return np.einsum("kij,kj->ki", J[:, :3], qdot)
 
 
-class _QPerturbed:
-    """The knots' states with each joint angle moved by +-``_FD_EPS``, as one batch of
-    ``2 NQ N`` knots (all + perturbations, then all -), for central differences in ``q``."""
-
-    def __init__(self, zk: np.ndarray, wk: np.ndarray, kd0: KnotData, kin):
-        self.N = zk.shape[0]
-        eye = np.eye(NQ) * _FD_EPS
-        zp = np.repeat(zk[None], NQ, axis=0).copy()  # (7, N, 22)
-        zm = zp.copy()
-        zp[:, :, IQ] += eye[:, None, :]
-        zm[:, :, IQ] -= eye[:, None, :]
-
-        def both(a):
-            tiled = np.tile(a, (NQ,) + (1,) * (a.ndim - 1))
-            return np.concatenate([tiled, tiled])
-
-        self.z = np.concatenate([zp.reshape(-1, NX), zm.reshape(-1, NX)])
-        self.w = both(wk)
-        self.S, self.K_e, self.active = both(kd0.S), both(kd0.K_e), both(kd0.active)
-        self.kin = kin.evaluate(self.z[:, IQ])
-
-    def derivative(self, f: np.ndarray) -> np.ndarray:
-        """(N, width, NQ) central difference of ``f`` (2 NQ N, width) evaluated on the batch."""
-        half = NQ * self.N
-        return np.transpose(((f[:half] - f[half:]) / (2 * _FD_EPS)).reshape(NQ, self.N, -1),
-                            (1, 2, 0))
+def _chain(J: np.ndarray, seed: np.ndarray) -> np.ndarray:
+    """``J @ seed``: the derivatives with respect to the variables Drake seeded. Drake seeds
+    a binding's own variables with the identity, scaled by the program's variable scaling
+    (a diagonal); both are applied without a matrix product."""
+    n = J.shape[1]
+    if seed.shape == (n, n):
+        d = np.diagonal(seed)
+        if np.count_nonzero(seed) == np.count_nonzero(d):
+            return J * d
+    return J @ seed
 
 
 class _Evaluator:
-    """Vectorised cost and constraint functions of the NLP with their derivatives."""
+    """A Python evaluator over its own variables ``cols``: Drake calls :meth:`evaluate` with
+    floats (value only) or AutoDiffXd (value and derivatives)."""
 
-    def __init__(self, model: MpicModel, qp: MultipleShootingQp, reference, kd: KnotData,
-                 s_sel: np.ndarray):
-        self.model, self.qp, self.ref, self.kd, self.s_sel = model, qp, reference, kd, s_sel
-        self.cfg = model.cfg
-        self.N = self.cfg.N
-        self.kd0 = slice_knots(kd, slice(0, -1))
-        self.kd1 = slice_knots(kd, slice(1, None))
-        self.R_w = self.kd0.input_weights()
-        self.kin_groups = [g for g in qp.groups if g in (GROUP_ELBOW, GROUP_TCP, GROUP_SPEED)]
-        ngr = len(qp.groups)
-        self.slack_col = {g: (qp.slack_cols[:, j], qp.slack_cols[:, ngr + j])
-                          for j, g in enumerate(qp.groups)}
-        self.m_dyn = self.N * NX
-        self.m = self.m_dyn + 3 * self.N * len(self.kin_groups)
+    cols: np.ndarray
+    gradient_calls: int = 0
 
-    # Cost ------------------------------------------------------------------------------------
-
-    def _split(self, v):
-        qp = self.qp
-        return (v[: qp.nz].reshape(self.N + 1, NX), v[qp.nz: qp.nz + qp.nw].reshape(self.N, NU))
-
-    def cost_value_grad(self, v):
-        cfg, z_w = self.cfg, self._split(v)
-        z, w = z_w
-        kin = self.model.kin.evaluate(z[1:, IQ])
-        cd = tracking_cost(cfg, z[1:], kin, self.ref, self.kd1, self.s_sel[1:])
-        f = (cd.value.sum() + 0.5 * np.sum(self.R_w * w * w)
-             + 0.5 * cfg.qd_reg * np.sum(z[1:, IQD] ** 2))
-        gz = np.zeros_like(z)
-        gy = np.einsum("kri,kr->ki", cd.Jr, cd.W * cd.r)
-        gz[1:, IQ] = gy[:, :7]
-        gz[1:, IF] = gy[:, 7:13]
-        gz[1:, IS] = gy[:, 13] + cd.s_grad
-        gz[1:, ISD] = cd.sd_w * (z[1:, ISD] - cd.sd_ref)
-        gz[1:, IQD] = cfg.qd_reg * z[1:, IQD]
-        gw = self.R_w * w
-        return float(f), np.concatenate([gz.ravel(), gw.ravel()])
-
-    def cost(self, x):
+    def evaluate(self, x):
         if x.dtype == object:
-            f, g = self.cost_value_grad(ExtractValue(x).ravel())
-            return AutoDiffXd(f, g)
-        return self.cost_value_grad(np.asarray(x, dtype=float))[0]
+            self.gradient_calls += 1
+            v = ExtractValue(x).ravel()
+            val, J = self.value_and_jacobian(v)
+            J = _chain(J, ExtractGradient(x))
+            return self._output(InitializeAutoDiff(val.reshape(-1, 1), J).ravel())
+        return self._output(self.value(np.asarray(x, dtype=float)))
 
-    # Constraints -----------------------------------------------------------------------------
+    @staticmethod
+    def _output(y):
+        return y
 
-    def bounds(self):
-        kd1, kd0 = self.kd1, self.kd0
-        lb = [np.zeros(self.m_dyn)]
-        ub = [np.zeros(self.m_dyn)]
+    def value(self, v: np.ndarray):
+        return self.value_and_jacobian(v)[0]
+
+    def value_and_jacobian(self, v: np.ndarray):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class _DynamicsBlock(_Evaluator):
+    """Knots ``k0..k1-1``: the ``q`` and ``F`` rows of the dynamics ``z_{k+1} = F_h(z_k, w_k)``
+    and the kinematic soft rows (elbow and TCP box at ``q_{k+1}``, predicted TCP speed at
+    knot k), per knot ``[q (7), F (6), elbow (3), tcp (3), speed (3)]`` (present groups only).
+
+    Local variables: ``q``, ``F`` of knots k0..k1, ``q_d``, ``qdot_d`` of knots k0..k1-1 and
+    the kinematic groups' slacks of knots k0+1..k1.
+    """
+
+    def __init__(self, nlp: StructuredNlp, k0: int, k1: int):
+        self.nlp, self.model, self.k0, self.k1 = nlp, nlp.model, k0, k1
+        qp = nlp.qp
+        self.B = B = k1 - k0
+        self.kin_groups = [g for g in nlp.groups if g in KINEMATIC_GROUPS]
+        zc, wc = qp.z_cols, qp.w_cols
+        parts = {"q": zc[k0:k1 + 1, IQ], "F": zc[k0:k1 + 1, IF], "qd": zc[k0:k1, IQD],
+                 "v": wc[k0:k1, :NQ]}
         for g in self.kin_groups:
-            if g == GROUP_ELBOW:
-                up, lo = kd1.elbow_upper, kd1.elbow_lower
-            elif g == GROUP_TCP:
-                up, lo = kd1.tcp_upper, kd1.tcp_lower
-            else:
-                up = np.repeat(kd0.tcp_speed_max[:, None], 3, axis=1)
-                lo = -up
-            lb.append(lo.ravel())
-            ub.append(up.ravel())
-        return np.concatenate(lb), np.concatenate(ub)
+            sp_, sm = nlp.slack_of[g]
+            parts[f"s+{g}"] = sp_[k0:k1, None]
+            parts[f"s-{g}"] = sm[k0:k1, None]
+        self.cols = np.concatenate([a.ravel() for a in parts.values()])
+        self.n = len(self.cols)
+        self.loc, off = {}, 0
+        for name, a in parts.items():
+            self.loc[name] = np.arange(off, off + a.size).reshape(a.shape)
+            off += a.size
+        self.nr = 13 + 3 * len(self.kin_groups)
+        self.m = B * self.nr
+        self.binding = None
 
-    def _rows(self, v):
-        """Constraint values (m,) and dense Jacobian (m, n)."""
-        model, qp, N, kd0 = self.model, self.qp, self.N, self.kd0
-        z, w = self._split(v)
-        zk, wk = z[:-1], w
-        A, B, z_next = model.linearize(zk, wk, kd0.S, kd0.K_e, kd0.active)
-        # Exact q-columns of the model step (force terms) by central differences, one batch.
-        fd = _QPerturbed(zk, wk, kd0, model.kin)
-        A[:, :, IQ] = fd.derivative(model.step(fd.z, fd.w, fd.S, fd.K_e, fd.active, kin=fd.kin))
-        J = np.zeros((self.m, qp.n))
-        rows_dyn = (np.arange(N)[:, None] * NX + np.arange(NX)[None, :])  # (N, 22)
-        vals = [(z[1:] - z_next).ravel()]
-        # d/dz_{k+1} = I, d/dz_k = -A_k, d/dw_k = -B_k.
-        J[rows_dyn.ravel(), qp.z_cols[1:].ravel()] = 1.0
-        J[rows_dyn[:, :, None], qp.z_cols[:-1][:, None, :]] = -A
-        J[rows_dyn[:, :, None], qp.w_cols[:, None, :]] = -B
-        off = self.m_dyn
-        kin = model.kin.evaluate(z[:, IQ]) if self.kin_groups else None
-        for g in self.kin_groups:
-            sc = self.slack_col[g]
-            val, derivatives = self._kinematic_row(g, kin, zk, wk, fd)
-            # One row per bounded quantity: c - sigma^+ + sigma^- in [lower, upper].
-            rows = off + np.arange(3 * N).reshape(N, 3)
-            vals.append((val - v[sc[0]][:, None] + v[sc[1]][:, None]).ravel())
-            for cols, dval in derivatives:
-                J[rows[:, :, None], cols[:, None, :]] = dval
-            J[rows, sc[0][:, None]] = -1.0
-            J[rows, sc[1][:, None]] = 1.0
-            off += 3 * N
-        return np.concatenate(vals), J
+    def bounds(self, kd: KnotData) -> tuple[np.ndarray, np.ndarray]:
+        lo = np.zeros((self.B, self.nr))
+        up = np.zeros((self.B, self.nr))
+        for j, g in enumerate(self.kin_groups):
+            lower, upper = _group_bounds(g, kd, self.nlp.N)
+            sl = slice(13 + 3 * j, 16 + 3 * j)
+            lo[:, sl] = lower[self.k0:self.k1]
+            up[:, sl] = upper[self.k0:self.k1]
+        return inf_bounds(np.maximum(lo, -BIG)).ravel(), inf_bounds(np.minimum(up, BIG)).ravel()
 
-    def _kinematic_row(self, g: int, kin, zk, wk, fd: _QPerturbed):
-        """Values (N, 3) of a kinematic soft group and its derivatives as (columns, values)."""
-        model, qp, kd0 = self.model, self.qp, self.kd0
-        if g in (GROUP_ELBOW, GROUP_TCP):
-            p = kin.p_elbow[1:] if g == GROUP_ELBOW else kin.p_tcp[1:]
-            Jp = kin.J_elbow[1:] if g == GROUP_ELBOW else kin.J_tcp[1:, :3]
-            return p, [(qp.z_cols[1:, :7], Jp)]
-        # Predicted TCP velocity J_v(q_k) qdot_k of the model (see MultipleShootingQp).
-        Jv, JvF = predicted_speed_terms(model, kin.J_tcp[:-1], kd0.active)
-        val = _predicted_speed(model, kin.J_tcp[:-1], zk, wk, kd0.active)
-        cols_extra = np.concatenate([qp.w_cols[:, :NQ], qp.z_cols[:-1, IQD],
-                                     qp.z_cols[:-1, IF]], axis=1)
-        dval_extra = np.concatenate([Jv, Jv * model.K_D, JvF], axis=2)
-        # Its q-derivative by central differences (the TCP Jacobian of the FD batch).
-        dval_q = fd.derivative(_predicted_speed(model, fd.kin.J_tcp, fd.z, fd.w, fd.active))
-        return val, [(qp.z_cols[:-1, :7], dval_q), (cols_extra, dval_extra)]
+    def sparsity(self) -> list[tuple[int, int]]:
+        """The structural nonzeros of the block's Jacobian (dense within each pair of a row
+        group and a variable group it depends on)."""
+        loc, B = self.loc, self.B
+        mask = np.zeros((B, self.nr, self.n), dtype=bool)
+        b = np.arange(B)[:, None, None]
 
-    def constraints(self, x):
-        if x.dtype == object:
-            val, J = self._rows(ExtractValue(x).ravel())
-            return InitializeAutoDiff(val[:, None], J).ravel()
-        return self._rows(np.asarray(x, dtype=float))[0]
+        def dense(rows, cols):  # rows (r,), cols (B, c)
+            mask[b, np.asarray(rows)[None, :, None], cols[:, None, :]] = True
 
-    def sparsity(self):
-        """Structural nonzeros of the constraint Jacobian."""
-        v = np.random.default_rng(0).standard_normal(self.qp.n)
-        # Structural pattern: evaluate with every knot in force control and generic values.
-        saved = self.kd0
-        S = np.ones_like(saved.S)
-        self.kd0 = type(saved)(**{**saved.__dict__, "S": S,
-                                  "active": np.ones_like(saved.active)})
-        try:
-            _, J = self._rows(v)
-        finally:
-            self.kd0 = saved
-        r, c = np.nonzero(J)
+        def diagonal(rows, cols):  # row i with column i of each knot's group
+            mask[b[:, :, 0], np.asarray(rows)[None, :], cols] = True
+
+        rq, rF = np.arange(NQ), NQ + np.arange(NF)
+        for name in ("qd", "v"):
+            diagonal(rq, loc[name])
+        diagonal(rq, loc["q"][1:])
+        dense(rq, loc["q"][:-1])
+        dense(rq, loc["F"][:-1])
+        diagonal(rF, loc["F"][1:])
+        diagonal(rF, loc["F"][:-1])
+        dense(rF, loc["v"])
+        dense(rF, loc["q"][:-1])
+        for j, g in enumerate(self.kin_groups):
+            r3 = 13 + 3 * j + np.arange(3)
+            deps = ([loc["q"][1:]] if g in (GROUP_ELBOW, GROUP_TCP)
+                    else [loc["v"], loc["qd"], loc["F"][:-1], loc["q"][:-1]])
+            for cols in deps + [loc[f"s+{g}"], loc[f"s-{g}"]]:
+                dense(r3, cols)
+        r, c = np.nonzero(mask.reshape(self.m, self.n))
         return list(zip(r.tolist(), c.tolist(), strict=True))
 
+    def value_and_jacobian(self, v: np.ndarray):
+        kd0 = self.nlp.params.kd0
+        sl = slice(self.k0, self.k1)
+        val, J = self._evaluate(v, kd0.S[sl], kd0.K_e[sl], kd0.active[sl].astype(float))
+        return val.ravel(), J.reshape(self.m, self.n)
+
+    def _evaluate(self, v, S, K_e, a):
+        """Values (B, nr) and Jacobian (B, nr, n) of the block's rows at local values ``v``."""
+        model, loc, B = self.model, self.loc, self.B
+        h, phi = model.h, model.phi
+        q, F = v[loc["q"]], v[loc["F"]]
+        qd, u = v[loc["qd"]], v[loc["v"]]
+        kin = model.kin.evaluate(q)
+        J0 = kin.J_tcp[:-1]
+        dJ0 = model.kin.jacobian_derivative(slice_knots(kin, slice(0, -1)))  # (B, 7, 6, 7)
+        q0, F0, q1, F1 = q[:-1], F[:-1], q[1:], F[1:]
+        JtF = np.einsum("kri,kr->ki", J0, F0)
+        dJtF = np.einsum("kicr,kc->kri", dJ0, F0)  # (B, 7 rows, 7 joints): d(J^T F)/dq
+        cg = model.gamma * model.D_inv  # (7,)
+        val = np.empty((B, self.nr))
+        Jac = np.zeros((B, self.nr, self.n))
+        b = np.arange(B)
+        rq = np.arange(NQ)
+        # q rows: q_{k+1} - (q_d + h v + phi (q - q_d) - a gamma D^-1 J^T F).
+        val[:, :NQ] = q1 - (qd + h * u + phi * (q0 - qd) - a[:, None] * cg * JtF)
+        Jac[b[:, None], rq, loc["q"][1:]] = 1.0
+        Jq0 = -np.eye(NQ) * phi + a[:, None, None] * cg[None, :, None] * dJtF
+        Jac[b[:, None, None], rq[None, :, None], loc["q"][:-1][:, None, :]] = Jq0
+        Jac[b[:, None], rq, loc["qd"]] = -(1.0 - phi)
+        Jac[b[:, None], rq, loc["v"]] = -h
+        JF0 = a[:, None, None] * cg[None, :, None] * np.swapaxes(J0, 1, 2)  # (B, 7, 6)
+        Jac[b[:, None, None], rq[None, :, None], loc["F"][:-1][:, None, :]] = JF0
+        # F rows: F_{k+1} - (F + h S K_ges(q) J(q) qdot_d).
+        rF = NQ + np.arange(NF)
+        Jac[b[:, None], rF, loc["F"][1:]] = 1.0
+        Jac[b[:, None], rF, loc["F"][:-1]] = -1.0
+        if np.any(S):
+            KJ, dKJ = force_gain_derivative(J0, dJ0, model.cfg.kp, K_e, S,
+                                            model.cfg.pinv_damping)
+            KJ, dKJ = h * KJ, h * dKJ
+            val[:, rF] = F1 - (F0 + np.einsum("krj,kj->kr", KJ, u))
+            Jac[b[:, None, None], rF[None, :, None], loc["v"][:, None, :]] = -KJ
+            Jac[b[:, None, None], rF[None, :, None], loc["q"][:-1][:, None, :]] = -np.einsum(
+                "kirj,kj->kri", dKJ, u)
+        else:
+            val[:, rF] = F1 - F0
+        # Kinematic soft rows: c - sigma^+ + sigma^-.
+        for j, g in enumerate(self.kin_groups):
+            r3 = 13 + 3 * j + np.arange(3)
+            if g in (GROUP_ELBOW, GROUP_TCP):
+                p = kin.p_elbow[1:] if g == GROUP_ELBOW else kin.p_tcp[1:]
+                Jp = kin.J_elbow[1:] if g == GROUP_ELBOW else kin.J_tcp[1:, :3]
+                val[:, r3] = p
+                Jac[b[:, None, None], r3[None, :, None], loc["q"][1:][:, None, :]] = Jp
+            else:
+                Jv = J0[:, :3]
+                qdot = u + model.K_D * (qd - q0) - a[:, None] * model.D_inv * JtF
+                val[:, r3] = np.einsum("kij,kj->ki", Jv, qdot)
+                JvDinv = Jv * model.D_inv  # (B, 3, 7)
+                Jac[b[:, None, None], r3[None, :, None], loc["v"][:, None, :]] = Jv
+                Jac[b[:, None, None], r3[None, :, None], loc["qd"][:, None, :]] = Jv * model.K_D
+                Jac[b[:, None, None], r3[None, :, None], loc["F"][:-1][:, None, :]] = (
+                    -a[:, None, None] * JvDinv @ np.swapaxes(J0, 1, 2))
+                dq = (np.einsum("kirj,kj->kri", dJ0[:, :, :3], qdot) - Jv * model.K_D
+                      - a[:, None, None] * JvDinv @ dJtF)
+                Jac[b[:, None, None], r3[None, :, None], loc["q"][:-1][:, None, :]] = dq
+            val[:, r3] += -v[loc[f"s+{g}"]] + v[loc[f"s-{g}"]]
+            Jac[b[:, None], r3, loc[f"s+{g}"]] = -1.0
+            Jac[b[:, None], r3, loc[f"s-{g}"]] = 1.0
+        return val, Jac
+
+
+class _CostBlock(_Evaluator):
+    """The tracking cost (11) of knots ``k0+1..k1`` (the inputs' terms are quadratic costs of
+    their own), over ``[q, F, s, sdot]`` of those knots, with its exact gradient."""
+
+    @staticmethod
+    def _output(y):
+        return y[0]  # a cost is a scalar
+
+    def __init__(self, nlp: StructuredNlp, k0: int, k1: int):
+        self.nlp, self.model, self.k0, self.k1 = nlp, nlp.model, k0, k1
+        zc = nlp.qp.z_cols[k0 + 1:k1 + 1]
+        self.local = np.concatenate([np.arange(0, NQ), np.arange(2 * NQ, 2 * NQ + NF),
+                                     [IS, ISD]])
+        self.cols = zc[:, self.local].ravel()
+        self.B = k1 - k0
+
+    def value_and_jacobian(self, v: np.ndarray):
+        p, cfg = self.nlp.params, self.model.cfg
+        B = self.B
+        z = np.zeros((B, IS + 2))
+        z[:, self.local] = v.reshape(B, -1)
+        sl = slice(self.k0, self.k1)
+        kin = self.model.kin.evaluate(z[:, IQ])
+        kd1 = slice_knots(p.kd1, sl)
+        cd = tracking_cost(cfg, z, kin, p.reference, kd1, p.s_sel[1:][sl])
+        gy = np.einsum("kri,kr->ki", cd.Jr, cd.W * cd.r)  # over y = [q, F, s]
+        g = np.empty((B, len(self.local)))
+        g[:, :NQ] = gy[:, :NQ]
+        g[:, NQ:NQ + NF] = gy[:, NQ:NQ + NF]
+        g[:, NQ + NF] = gy[:, NQ + NF] + cd.s_grad
+        g[:, NQ + NF + 1] = cd.sd_w * (z[:, ISD] - cd.sd_ref)
+        return np.array([cd.value.sum()]), g.reshape(1, -1)

@@ -102,6 +102,41 @@ def force_gain(J: np.ndarray, kp: np.ndarray, K_e: np.ndarray, S: np.ndarray,
     return (S[:, :, None] * K_ges) @ J
 
 
+def force_gain_derivative(J: np.ndarray, dJ: np.ndarray, kp: np.ndarray, K_e: np.ndarray,
+                          S: np.ndarray, damping: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`force_gain` and its exact derivative along each joint angle.
+
+    With ``M = J J^T + l^2 I``, ``J^{T+} = M^-1 J``, ``K_c = J^{T+} K_p J^{T+ T}``,
+    ``N = K_c + K_e`` and ``K_ges = N^-1 K_e K_c``, along joint i (``dJ`` = dJ/dq_i)::
+
+        dM      = dJ J^T + J dJ^T                 dJ^{T+} = M^-1 (dJ - dM J^{T+})
+        dK_c    = dJ^{T+} K_p J^{T+ T} + J^{T+} K_p dJ^{T+ T}
+        dK_ges  = N^-1 (K_e dK_c - dK_c K_ges)    d(S K_ges J) = S (dK_ges J + K_ges dJ)
+
+    Args:
+        J: (K, 6, 7) TCP Jacobians. dJ: (K, 7, 6, 7) their derivatives
+            (:meth:`~mpic_drake.robot.kinematics.PandaKinematics.jacobian_derivative`).
+        kp, K_e, S, damping: as in :func:`force_gain`.
+
+    Returns:
+        ``S K_ges J`` (K, 6, 7) and its derivative (K, 7, 6, 7), index 1 the joint.
+    """
+    Jt = np.swapaxes(J, 1, 2)
+    M = J @ Jt + damping**2 * np.eye(6)
+    Jtp = np.linalg.solve(M, J)
+    K_c = (Jtp * kp) @ np.swapaxes(Jtp, 1, 2)
+    Ke = K_e[:, :, None] * np.eye(6)
+    N = K_c + Ke
+    K_ges = np.linalg.solve(N, Ke @ K_c)
+    dM = dJ @ Jt[:, None] + J[:, None] @ np.swapaxes(dJ, 2, 3)
+    dJtp = np.linalg.solve(M[:, None], dJ - dM @ Jtp[:, None])
+    A = (dJtp * kp) @ np.swapaxes(Jtp, 1, 2)[:, None]
+    dK_c = A + np.swapaxes(A, 2, 3)
+    dK_ges = np.linalg.solve(N[:, None], Ke[:, None] @ dK_c - dK_c @ K_ges[:, None])
+    Sm = S[:, None, :, None]
+    return (S[:, :, None] * K_ges) @ J, Sm * (dK_ges @ J[:, None] + K_ges[:, None] @ dJ)
+
+
 # ------------------------------------------------------------------------------------------
 # Per-knot MP data (eq. (9)-(10)) and references
 # ------------------------------------------------------------------------------------------

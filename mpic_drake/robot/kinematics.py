@@ -120,9 +120,50 @@ class PandaKinematics:
         J[:, 3:, :] = z.transpose(0, 2, 1)
         return p_tcp, X_T[:, :3, :3], J
 
+    @staticmethod
+    def jacobian_derivative(kin: ChainKinematics) -> np.ndarray:
+        """Exact derivative of the TCP Jacobian with respect to the joint angles.
+
+        For the geometric Jacobian of a chain of revolute joints (axis ``z_j``, translational
+        column ``J_v,j = z_j x (p - o_j)``, rotational column ``z_j``), differentiating along
+        joint ``i`` gives (Jacobi's identity)::
+
+            dJ_v,j / dq_i = z_i x J_v,j  (i < j),      z_j x J_v,i  (i >= j)
+            dJ_w,j / dq_i = z_i x z_j    (i < j),      0            (i >= j)
+
+        Args:
+            kin: the kinematics of K configurations (:meth:`evaluate`).
+
+        Returns:
+            (K, 7, 6, 7) ``dJ[k, i, :, j] = d J_tcp[k, :, j] / d q_i``.
+        """
+        z = kin.X_links[:, :7, :3, 2]  # (K, 7, 3) joint axes in W
+        Jv = np.swapaxes(kin.J_tcp[:, :3], 1, 2)  # (K, 7, 3) translational columns
+        K = z.shape[0]
+        zi = np.broadcast_to(z[:, :, None, :], (K, 7, 7, 3))  # [k, i, j] = z_i
+        zj = np.broadcast_to(z[:, None, :, :], (K, 7, 7, 3))  # [k, i, j] = z_j
+        vi = np.broadcast_to(Jv[:, :, None, :], (K, 7, 7, 3))  # J_v,i
+        vj = np.broadcast_to(Jv[:, None, :, :], (K, 7, 7, 3))  # J_v,j
+        before = (np.arange(7)[:, None] < np.arange(7)[None, :])[None, :, :, None]  # i < j
+        dv = np.where(before, _cross(zi, vj), _cross(zj, vi))
+        dw = np.where(before, _cross(zi, zj), 0.0)
+        out = np.empty((K, 7, 6, 7))
+        out[:, :, :3, :] = np.swapaxes(dv, 2, 3)
+        out[:, :, 3:, :] = np.swapaxes(dw, 2, 3)
+        return out
+
     def tcp_pose(self, q: np.ndarray) -> np.ndarray:
         """(K, 4, 4) TCP poses in W."""
         return self.link_poses(q)[:, 6] @ self._X_7T
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` over the last axis of two arrays of 3-vectors of the same shape."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
 
 
 def _cross_into(out: np.ndarray, a: np.ndarray, b: np.ndarray) -> None:
