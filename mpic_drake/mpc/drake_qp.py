@@ -6,7 +6,13 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolverOptions
+from pydrake.solvers import (
+    ClarabelSolver,
+    MathematicalProgram,
+    OsqpSolver,
+    SolutionResult,
+    SolverOptions,
+)
 
 from mpic_drake.mpc.osqp_workspace import OsqpSettings, QpResult
 from mpic_drake.mpc.qp import MultipleShootingQp, inf_bounds
@@ -24,27 +30,38 @@ class DrakeQpSolver:
     Drake's solvers re-run their setup on every ``Solve`` (OSQP: factorisation from scratch, no
     workspace reuse), which is why this is not the default.
 
+    Drake's solvers take no dual warm start, so every OSQP solve runs with the cold iteration
+    cap of the workspace (``cold_max_iter``), and an iterate that stops there is used when it
+    nearly satisfies the constraints, the rule of the OSQP workspace. Before, the warm cap of
+    200 iterations left most solves of the force-controlled slide of ``bench mpc`` at
+    ``kIterationLimit``; each was a failed solve, and the controller held at s = 0.60
+    (docs/architecture.md §8.6).
+
     Args:
         qp: the multiple-shooting QP (its ``Px``, ``qvec``, ``Ax``, ``l``, ``u`` are read on
             every solve).
         which: ``"osqp"`` or ``"clarabel"``.
-        settings: OSQP tolerances and iteration cap (also used for Clarabel's tolerances).
+        settings: OSQP tolerances (also used for Clarabel's tolerances).
+        max_iter: OSQP's iteration cap (the workspace's cold cap).
+        max_primal_residual: the largest constraint violation of a usable unconverged iterate.
     """
 
     def __init__(self, qp: MultipleShootingQp, which: str = "osqp",
-                 settings: OsqpSettings | None = None):
+                 settings: OsqpSettings | None = None, max_iter: int = 4000,
+                 max_primal_residual: float = 1e-3):
         if which not in ("osqp", "clarabel"):
             raise ValueError(f"DrakeQpSolver: which must be 'osqp' or 'clarabel', got '{which}'")
         self.qp = qp
         self.which = which
         self.settings = settings or OsqpSettings()
+        self.max_primal_residual = float(max_primal_residual)
         self._solver = OsqpSolver() if which == "osqp" else ClarabelSolver()
         self.options = SolverOptions()
         sid = self._solver.solver_id()
         st = self.settings
         if which == "osqp":
             for name, value in (("eps_abs", st.eps_abs), ("eps_rel", st.eps_rel),
-                                ("max_iter", st.max_iter), ("polishing", int(st.polish)),
+                                ("max_iter", int(max_iter)), ("polishing", int(st.polish)),
                                 ("rho", st.rho), ("adaptive_rho", int(st.adaptive_rho))):
                 self.options.SetOption(sid, name, value)
         else:
@@ -100,6 +117,12 @@ class DrakeQpSolver:
         x = result.GetSolution(self.x)
         details = result.get_solver_details()
         iters = int(details.iter if self.which == "osqp" else details.iterations)
-        ok = bool(result.is_success()) and bool(np.all(np.isfinite(x)))
+        converged = bool(result.is_success()) and bool(np.all(np.isfinite(x)))
+        ok = converged
+        if (not ok and result.get_solution_result() == SolutionResult.kIterationLimit
+                and np.all(np.isfinite(x))):
+            Ax = qp.A @ x
+            ok = bool(np.max(np.maximum(Ax - qp.u, 0.0) + np.maximum(qp.l - Ax, 0.0))
+                      <= self.max_primal_residual)
         return QpResult(x=x, y=None, ok=ok, iterations=iters,
-                        status=str(result.get_solution_result()), converged=ok)
+                        status=str(result.get_solution_result()), converged=converged)
