@@ -12,6 +12,13 @@ wrench faults (:mod:`~mpic_drake.execution.faults`) a ``wrench_faults`` system s
 station's ``wrench_estimate`` and all its consumers (the recorders too).
 :func:`build_closed_loop` builds it for a task and its DMPs on a station; :func:`simulate` runs it
 until the task has succeeded or failed (plus a settle time) or a time limit.
+
+With ``RunOptions.lcm`` the controller drives a robot over LCM instead
+(:mod:`mpic_drake.hardware`, docs/architecture.md §2.1): the Diagram holds the robot's LCM
+interface (named ``panda_lcm``, the station's ports) in the station's place, and, on an
+in-process ``memq://`` URL, the simulated driver too (nothing outside the process can answer
+there). The simulated station is still built, as the model of the cell (its TCP, its board) for
+planning and the report. Such a run goes at real-time rate 1; commands carry the wall clock.
 """
 
 from __future__ import annotations
@@ -92,6 +99,10 @@ class RunOptions:
         faults: faults to inject (:mod:`~mpic_drake.execution.faults`; parsed ``--fault``).
         board_offset: (DX m, DY m, DYAW degrees) the workpiece moved in the simulated world
             only: unlike ``goal_offset``, the controller and the task's goal are not told.
+        lcm: drive a robot over LCM at this URL (:mod:`mpic_drake.hardware`) instead of the
+            simulated station; ``memq://`` serves the simulated driver in this process.
+        lcm_config: the LCM link's settings (channels, timeouts; default
+            :class:`~mpic_drake.hardware.config.PandaLcmConfig`), its URL replaced by ``lcm``.
     """
 
     solver: str = "rti"
@@ -108,6 +119,8 @@ class RunOptions:
     title: str = "task"
     faults: tuple[Fault, ...] = ()
     board_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    lcm: str | None = None
+    lcm_config: object = None
 
 
 @dataclass
@@ -123,8 +136,11 @@ class ClosedLoop:
         task: the task as run (with the elbow bound, if any).
         dmps: the DMPs as run (generated MPs planned).
         goal: the goal offset fed to the reference (None: as demonstrated).
-        q0: (7,) the robot's initial configuration.
+        q0: (7,) the robot's initial configuration (over LCM: the first status's).
         meshcat: the Meshcat drawn into, or None.
+        hardware: over LCM, the robot's interface (:class:`~mpic_drake.hardware.interface.
+            PandaLcmInterface`) in the station's place; else None.
+        driver: on ``memq://``, the in-process simulated driver; else None.
     """
 
     diagram: object
@@ -138,6 +154,8 @@ class ClosedLoop:
     goal: GoalOffset | None
     q0: np.ndarray
     meshcat: object = None
+    hardware: object = None
+    driver: object = None
 
     def tracked_reference(self) -> PathReference:
         """The task's reference as the run tracked it: the DMP reference for the run's goal,
@@ -199,7 +217,7 @@ def _add_logger(builder: DiagramBuilder, st, sequencer, controller, wrench) -> R
     ``desired_state``."""
     vectors = {name: st.GetOutputPort(name) for name in (
         PORT_ROBOT_STATE, PORT_TCP_POSE, PORT_ELBOW_POSITION, "insertion_depth",
-        "true_contact_wrench")}
+        "true_contact_wrench") if st.HasOutputPort(name)}  # a robot has no true wrench
     vectors[PORT_WRENCH_ESTIMATE] = wrench
     vectors[PORT_PROGRESS] = controller.GetOutputPort(PORT_PROGRESS)
     vectors[PORT_DESIRED_STATE] = controller.GetOutputPort(PORT_DESIRED_STATE)
@@ -250,12 +268,18 @@ def build_closed_loop(task: Task, dmps: TaskDmps, station_config: StationConfig,
         task = with_elbow_bound(task, options.elbow_z_max)
     config = _moved_station_config(station_config, options)
     station = make_station(config, meshcat=meshcat)
-    q0 = np.asarray(config.q0, dtype=float)
+    builder = DiagramBuilder()
+    if options.lcm is None:
+        st, hardware, driver = builder.AddNamedSystem("station", station.diagram), None, None
+        q0 = np.asarray(config.q0, dtype=float)
+    else:
+        from mpic_drake.hardware.run import add_robot_over_lcm
+
+        st, hardware, driver, q0 = add_robot_over_lcm(builder, station, options.lcm,
+                                                      options.lcm_config)
     goal = goal_offset_for(task, options.goal_offset)
     dmps = complete_generated_mps(task, dmps, station, q0, goal)
 
-    builder = DiagramBuilder()
-    st = builder.AddNamedSystem("station", station.diagram)
     reference = builder.AddNamedSystem("dmp_reference", DmpReference(dmps))
     sequencer = builder.AddNamedSystem("task_sequencer", TaskSequencer(task))
     controller = builder.AddNamedSystem(
@@ -269,7 +293,8 @@ def build_closed_loop(task: Task, dmps: TaskDmps, station_config: StationConfig,
     diagram.set_name("mpic_drake_execution")
     return ClosedLoop(diagram=diagram, station=station, reference=reference,
                       sequencer=sequencer, controller=controller, logger=logger, task=task,
-                      dmps=dmps, goal=goal, q0=q0, meshcat=meshcat)
+                      dmps=dmps, goal=goal, q0=q0, meshcat=meshcat, hardware=hardware,
+                      driver=driver)
 
 
 def nominal_duration(task: Task) -> float:
@@ -338,6 +363,11 @@ class _TaskEndMonitor:
         self._step_start = context.get_time()
         self._bar = bar
         self.task_end: float | None = None
+        self._fault = None
+        if loop.hardware is not None:  # a stale robot status stopped commanding: end the run
+            self._fault = (loop.hardware.port("status_fault"),
+                           loop.diagram.GetSubsystemContext(loop.hardware.diagram, context))
+        self.status_fault = False
 
     def __call__(self, context):
         t = context.get_time()
@@ -349,6 +379,9 @@ class _TaskEndMonitor:
         if self.task_end is None and status.state != TaskState.RUNNING:
             self.task_end = self._step_start
             return EventStatus.ReachedTermination(self._sequencer, "the task has ended")
+        if self._fault is not None and self._fault[0].Eval(self._fault[1])[0] > 0.5:
+            self.status_fault = True
+            return EventStatus.ReachedTermination(self._sequencer, "the robot's status is stale")
         self._step_start = t
         return EventStatus.DidNothing()
 
@@ -359,13 +392,23 @@ def simulate(loop: ClosedLoop, options: RunOptions) -> tuple[RunLog, dict]:
     The simulator's monitor ends the simulation when the sequencer's status turns terminal;
     it then goes on to :func:`end_time`.
 
+    Over LCM (``loop.hardware``) the simulator runs at real-time rate 1, a stale status ends
+    the run at once (timing ``status_fault``), and at the end, or on Ctrl-C, the robot holds
+    its last command briefly before commanding stops.
+
     Returns:
-        (the run log, timing figures: ``sim_time_s``, ``wall_time_s``, ``realtime_factor``).
+        (the run log, timing figures: ``sim_time_s``, ``wall_time_s``, ``realtime_factor``,
+        and over LCM ``status_fault``).
     """
     simulator = Simulator(loop.diagram)
     context = simulator.get_mutable_context()
     loop.logger.track(context)  # readable after an interrupt (execution/run.py)
-    loop.station.set_initial_state(context, loop.q0)
+    if loop.hardware is None:
+        loop.station.set_initial_state(context, loop.q0)
+    else:
+        simulator.set_target_realtime_rate(1.0)
+        if loop.driver is not None:
+            loop.driver.station.set_initial_state(context, loop.q0)
     t_max = options.max_sim_time or time_limit(loop.task)
     if loop.meshcat is not None:
         loop.meshcat.StartRecording()
@@ -374,10 +417,14 @@ def simulate(loop: ClosedLoop, options: RunOptions) -> tuple[RunLog, dict]:
     simulator.set_monitor(monitor)
     simulator.Initialize()
     wall0 = time.perf_counter()
-    simulator.AdvanceTo(t_max)
-    if monitor.task_end is not None:
-        t_stop = end_time(monitor.task_end, options.settle_time, t_max)
-        simulator.AdvanceTo(max(t_stop, context.get_time()))
+    try:
+        simulator.AdvanceTo(t_max)
+        if monitor.task_end is not None and not monitor.status_fault:
+            t_stop = end_time(monitor.task_end, options.settle_time, t_max)
+            simulator.AdvanceTo(max(t_stop, context.get_time()))
+    finally:
+        if loop.hardware is not None:
+            loop.hardware.hold_and_stop(context)
     wall = time.perf_counter() - wall0
     if bar is not None:
         bar.close()
@@ -385,9 +432,11 @@ def simulate(loop: ClosedLoop, options: RunOptions) -> tuple[RunLog, dict]:
         loop.meshcat.StopRecording()
         loop.meshcat.PublishRecording()
     sim_time = context.get_time()
-    return loop.logger.log(context), {
-        "sim_time_s": sim_time, "wall_time_s": wall,
-        "realtime_factor": sim_time / wall if wall > 0 else float("inf")}
+    timing = {"sim_time_s": sim_time, "wall_time_s": wall,
+              "realtime_factor": sim_time / wall if wall > 0 else float("inf")}
+    if loop.hardware is not None:
+        timing["status_fault"] = monitor.status_fault
+    return loop.logger.log(context), timing
 
 
 class _ProgressBar:

@@ -59,6 +59,8 @@ output ``snap_latched``      1     1 while the socket's latch holds the plug, el
 output ``true_contact_wrench``  6  the tool's true wrench on the environment, from the plant's
                                    contacts and the socket's force (simulation's ground truth;
                                    same convention as ``wrench_estimate``, unfiltered)
+output ``external_torque``   7     the momentum observer's residual (joint torques on the
+                                   robot, Drake's sign; zero unless the observer runs)
 =========================  ======  ==========================================================
 """
 
@@ -93,7 +95,11 @@ from mpic_drake.station.config import (
     load_station_config,
     validate_station_config,
 )
-from mpic_drake.station.estimator import PORT_FT_WRENCH, ContactForceEstimator
+from mpic_drake.station.estimator import (
+    PORT_EXTERNAL_TORQUE,
+    PORT_FT_WRENCH,
+    ContactForceEstimator,
+)
 from mpic_drake.station.pd_controller import PORT_COMMANDED_TORQUE, PdGravityController
 from mpic_drake.station.resources import package_url, register_package
 from mpic_drake.station.sensors import (
@@ -304,6 +310,7 @@ def make_station(config: StationConfig | str | None = None, meshcat=None) -> Sta
         PORT_CONTACT_RESULTS: plant.get_contact_results_output_port(),
         PORT_QUERY_OBJECT: scene_graph.get_query_output_port(),
         PORT_TRUE_CONTACT_WRENCH: true_wrench,
+        PORT_EXTERNAL_TORQUE: estimator.GetOutputPort(PORT_EXTERNAL_TORQUE),
     }
     for name, port in outputs.items():
         builder.ExportOutput(port, name)

@@ -42,12 +42,32 @@ from mpic_drake.station.config import ESTIMATOR_KINDS as KINDS
 from mpic_drake.station.config import EstimatorConfig
 
 PORT_FT_WRENCH = "ft_wrench"
+PORT_EXTERNAL_TORQUE = "external_torque"  # the observer's residual r (on the robot)
 
 
 def _cross(a, b) -> list:
     """a x b for 3-vectors given as sequences of floats: the same products and differences as
     np.cross, without its per-call overhead, which is large on 3-vectors at 1 kHz."""
     return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def wrench_from_external_torque(J: np.ndarray, tau_ext: np.ndarray,
+                                 pinv_damping2: float) -> np.ndarray:
+    """The robot's wrench on the environment at the TCP from an external joint torque.
+
+    ``tau_ext = J^T F_ext`` (Drake's sign: the environment's generalized force on the robot, the
+    observer's residual ``r``) is mapped by the damped pseudo-inverse of ``J^T``,
+    ``F_ext = (J J^T + lambda^2 I)^-1 J tau_ext``, and the estimate is ``-F_ext``
+    (docs/architecture.md §3). The robot over LCM (``mpic_drake.hardware``) maps Franka's
+    external torque through the same function.
+
+    Args:
+        J: (6, 7) TCP Jacobian, rows [v; omega], world axes.
+        tau_ext: (7,) the external joint torque (N m), Drake's sign.
+        pinv_damping2: lambda^2 of the damped pseudo-inverse.
+    """
+    F_ext = np.linalg.solve(J @ J.T + pinv_damping2 * np.eye(6), J @ tau_ext)
+    return -F_ext
 
 
 class NormalStream:
@@ -180,7 +200,7 @@ class ContactForceEstimator(LeafSystem):
         self.DeclareStateOutputPort(PORT_WRENCH_ESTIMATE,
                                     self._ft if self._kind == "ft_sensor" else self._w_obs)
         self.DeclareStateOutputPort(PORT_FT_WRENCH, self._ft)
-        self.DeclareStateOutputPort("external_torque", self._r)
+        self.DeclareStateOutputPort(PORT_EXTERNAL_TORQUE, self._r)
 
     @property
     def kind(self) -> str:
@@ -230,9 +250,7 @@ class ContactForceEstimator(LeafSystem):
 
     def wrench_from_residual(self, q: np.ndarray, r: np.ndarray) -> np.ndarray:
         """The robot's wrench on the environment from the residual r = J^T F_ext."""
-        J = self.tcp_jacobian(q)
-        F_ext = np.linalg.solve(J @ J.T + self._lambda2 * np.eye(6), J @ r)
-        return -F_ext
+        return wrench_from_external_torque(self.tcp_jacobian(q), r, self._lambda2)
 
     # -- events and outputs --------------------------------------------------------------------
 
