@@ -62,7 +62,7 @@ def _run_showcase(args) -> int:
     options = options_from_args(args, args.name)
     try:
         report, _, _ = run_showcase(args.name, options, args.demo, teach_seed=args.seed)
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, FileNotFoundError, TimeoutError) as e:
         return fail(f"demo {args.name}", f"error: {e}")
     print_summary(report)
     print_perturbations(report)

@@ -29,6 +29,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("mpic_drake.cli.sweep", "randomised closed-loop trials of a showcase"),
     "validate": ("mpic_drake.cli.validate", "check a task YAML file and summarise it"),
     "bench": ("mpic_drake.cli.bench", "benchmarks: bench dmp, bench mpc"),
+    "sim-driver": ("mpic_drake.cli.sim_driver",
+                   "serve the simulated station over LCM like drake-franka-driver"),
 }
 
 

@@ -17,6 +17,9 @@ from mpic_drake.cli.arguments import LazyChoices, fail
 
 SOLVERS = LazyChoices("mpic_drake.mpc.backends", "BACKENDS")
 
+# = mpic_drake.hardware.config.DEFAULT_LCM_URL (not imported: the parser imports no Drake).
+LCM_DEFAULT_URL = "udpm://239.255.76.67:7667?ttl=0"
+
 FAULT_HELP = ("inject a fault (repeatable): ft-nan:S:DURATION, ft-spike:S:NEWTONS, "
               "ft-stale:S:DURATION (from the progress S on; DURATION s), solver-error:RATE, "
               "solver-delay:RATE:MS (per solve, seeded by --seed)")
@@ -65,6 +68,10 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar=("DX", "DY", "DYAW"),
                         help="move the workpiece in the simulated world only (m, m, degrees): "
                              "the controller and the task are not told")
+    parser.add_argument("--lcm", nargs="?", const=LCM_DEFAULT_URL, default=None, metavar="URL",
+                        help="drive a robot over LCM (drake-franka-driver, or mpic-drake "
+                             f"sim-driver) at URL (default {LCM_DEFAULT_URL}) instead of the "
+                             "simulation; memq:// serves the simulated driver in this process")
 
 
 def options_from_args(args, title: str):
@@ -76,7 +83,7 @@ def options_from_args(args, title: str):
                       plots_dir=args.plots, report=args.report, seed=args.seed,
                       max_sim_time=args.max_time, progress_bar=not args.no_progress,
                       title=title, faults=tuple(args.fault),
-                      board_offset=tuple(args.board_offset))
+                      board_offset=tuple(args.board_offset), lcm=args.lcm)
 
 
 def print_perturbations(report: dict) -> None:
@@ -112,7 +119,7 @@ def run(args) -> int:
         task, dmps, base = load_trained_task(args.task)
         config = station_config_for_task(task, base, args.station)
         report, _, _ = run_trained(task, dmps, config, options_from_args(args, task.name))
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, FileNotFoundError, TimeoutError) as e:
         return fail("run", f"error: {e}")
     print_summary(report)
     print_perturbations(report)

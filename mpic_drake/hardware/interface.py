@@ -98,7 +98,8 @@ class PandaLcmInterface:
 
 def make_panda_lcm_interface(station, config: PandaLcmConfig | None = None,
                              lcm: DrakeLcm | None = None,
-                             lcm_interface: bool = True) -> PandaLcmInterface:
+                             lcm_interface: bool = True,
+                             q_initial=None, wait_s: float = 0.0) -> PandaLcmInterface:
     """Builds the robot's LCM interface with the station's ports (module docstring).
 
     Args:
@@ -109,6 +110,11 @@ def make_panda_lcm_interface(station, config: PandaLcmConfig | None = None,
         lcm: the DrakeLcm to use (default: one on ``config.lcm_url``).
         lcm_interface: add Drake's ``LcmInterfaceSystem`` (exactly one per DrakeLcm in a
             Diagram: False when another part of the same Diagram adds it).
+        q_initial: (7,) the robot's position known before its first status reaches the
+            Diagram (:class:`~mpic_drake.hardware.sensing.PandaStatusDecoder`), or None.
+        wait_s: the Simulator's initialization waits this long (wall clock, s) for a status,
+            so that the run starts on one (0: it does not wait; a driver in the same Diagram
+            cannot answer before the run).
     """
     config = config or PandaLcmConfig()
     lcm = lcm or DrakeLcm(config.lcm_url)
@@ -116,8 +122,9 @@ def make_panda_lcm_interface(station, config: PandaLcmConfig | None = None,
     if lcm_interface:
         builder.AddNamedSystem("lcm_interface", LcmInterfaceSystem(lcm))
     status = builder.AddNamedSystem("status_subscriber", LcmSubscriberSystem.Make(
-        config.status_channel, lcmt_panda_status, lcm))
-    decoder = builder.AddNamedSystem("status_decoder", PandaStatusDecoder())
+        config.status_channel, lcmt_panda_status, lcm,
+        wait_for_message_on_initialization_timeout=float(wait_s)))
+    decoder = builder.AddNamedSystem("status_decoder", PandaStatusDecoder(q_initial))
     builder.Connect(status.get_output_port(), decoder.GetInputPort(PORT_PANDA_STATUS))
     kinematics = station.kinematics()
     feature = station.feature_pose(station.feature)

@@ -37,9 +37,11 @@ def add_robot_over_lcm(builder, station, url: str, lcm_config: PandaLcmConfig | 
     """
     config = dataclasses.replace(lcm_config or PandaLcmConfig(), lcm_url=url)
     lcm = DrakeLcm(url)
-    hardware = make_panda_lcm_interface(station, config, lcm)
+    in_process = url.startswith(IN_PROCESS_SCHEME)
+    q0 = (np.asarray(station.config.q0, dtype=float) if in_process
+          else wait_for_first_status(lcm, config))
+    hardware = make_panda_lcm_interface(station, config, lcm, q_initial=q0,
+                                        wait_s=0.0 if in_process else config.first_status_timeout_s)
     st = builder.AddNamedSystem("panda_lcm", hardware.diagram)
-    if url.startswith(IN_PROCESS_SCHEME):
-        driver = add_simulated_driver(builder, station.config, lcm, config)
-        return st, hardware, driver, np.asarray(station.config.q0, dtype=float)
-    return st, hardware, None, wait_for_first_status(lcm, config)
+    driver = add_simulated_driver(builder, station.config, lcm, config) if in_process else None
+    return st, hardware, driver, q0

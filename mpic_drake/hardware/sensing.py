@@ -48,15 +48,25 @@ class PandaStatusDecoder(LeafSystem):
     Input ports:
         panda_status: ``lcmt_panda_status`` (a Python-serialized LcmSubscriberSystem's output).
     Output ports:
-        robot_state: (14,) [q, v] measured; zeros before the first valid status (as Drake's
-            ``PandaStatusReceiver``: nothing may command from it, see
+        robot_state: (14,) [q, v] measured; before the first valid status ``[q_initial, 0]``
+            (Drake's ``PandaStatusReceiver`` reads zeros there, which the controller would
+            take for a measurement; nothing is commanded from it either way, see
             :class:`~mpic_drake.hardware.command.SafePandaCommandSender`).
-        external_torque: (7,) the external joint torque in Drake's sign (on the robot).
+        external_torque: (7,) the external joint torque in Drake's sign (on the robot); zero
+            before the first valid status.
+
+    Args:
+        q_initial: (7,) where the robot is known to stand before its first status arrives in
+            the Context (the position of a status waited for before the run, or the simulated
+            driver's initial one); default zeros.
     """
 
-    def __init__(self):
+    def __init__(self, q_initial=None):
         super().__init__()
         n = pp.NUM_JOINTS
+        self._x_initial = np.zeros(2 * n)
+        if q_initial is not None:
+            self._x_initial[:n] = np.asarray(q_initial, dtype=float).reshape(n)
         self._status = self.DeclareAbstractInputPort(
             "panda_status", AbstractValue.Make(lcmt_panda_status()))
         self.DeclareVectorOutputPort(PORT_ROBOT_STATE, 2 * n, self._calc_state)
@@ -65,7 +75,7 @@ class PandaStatusDecoder(LeafSystem):
     def _calc_state(self, context, output):
         msg = self._status.Eval(context)
         if not is_valid_status(msg):
-            output.SetFromVector(np.zeros(2 * pp.NUM_JOINTS))
+            output.SetFromVector(self._x_initial)
             return
         output.SetFromVector(np.concatenate([msg.joint_position, msg.joint_velocity]))
 
