@@ -12,7 +12,8 @@ What it keeps of the driver (RobotLocomotion/drake-franka-driver, BSD-3):
 * position mode only: a command whose ``control_mode_expected`` is not exactly position, that
   carries velocities or torques, or a position that is not finite, is refused (counted; the
   real driver stops);
-* a command older than ``expire_sec`` against the wall clock is dropped (counted);
+* a command whose ``utime`` is further than ``expire_sec`` from the wall clock is dropped
+  (counted), and the robot stays at the last command taken;
 * statuses at 1 kHz on the status channel, ``utime`` on the wall clock, ``robot_utime`` the
   simulated time; ``joint_torque_external`` in Franka's sign
   (:func:`~mpic_drake.hardware.franka.external_torque_to_franka`) from the station's momentum
@@ -75,9 +76,14 @@ class SimulatedCommandReceiver(LeafSystem):
     Output ports:
         desired_state: (14,) [q_d, qdot_d] for the station's PD.
 
-    State (discrete, updated every ``period``): ``q_d`` (7), ``qdot_d`` (7), the last command's
+    State (discrete, updated every ``period``): the command taken last (7), the last command's
     ``utime``, and the counts of commands taken, expired and refused, the sum and the maximum
     of the taken commands' latency (wall clock at the tick less their ``utime``, s).
+
+    Timing. ``desired_state`` is a function of the message and the state: a command that
+    arrived (the subscriber's update, at the start of a tick) drives the PD over that same tick,
+    as the real driver hands a command to libfranka in the tick it polled it; the tick's update
+    then records it. Without a new command the output is the last command with zero velocity.
 
     Args:
         expire_sec: a command older than this (wall clock, s) is dropped.
@@ -94,12 +100,15 @@ class SimulatedCommandReceiver(LeafSystem):
         self._command = self.DeclareAbstractInputPort(
             PORT_PANDA_COMMAND, AbstractValue.Make(lcmt_panda_command()))
         self._state = self.DeclareVectorInputPort(PORT_ROBOT_STATE, 2 * n)
-        self._x_d = self.DeclareDiscreteState(2 * n)
+        self._q_taken = self.DeclareDiscreteState(n)
         self._utime = self.DeclareDiscreteState(1)
         self._stats = self.DeclareDiscreteState(5)  # taken, expired, refused, latency sum, max
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
-        self.DeclareStateOutputPort(PORT_DESIRED_STATE, self._x_d)
+        self.DeclareVectorOutputPort(PORT_DESIRED_STATE, 2 * n, self._calc_desired,
+                                     prerequisites_of_calc={self.xd_ticket(),
+                                                            self._command.ticket(),
+                                                            self.time_ticket()})
         self.last_refusal: str | None = None  # a diagnostic of the object
 
     def statistics(self, context) -> dict:
@@ -111,35 +120,50 @@ class SimulatedCommandReceiver(LeafSystem):
                 "latency_max_ms": 1e3 * peak if taken else None}
 
     def _initialize(self, context, discrete_state):
-        q = self._state.Eval(context)[:pp.NUM_JOINTS]
-        discrete_state.get_mutable_vector(self._x_d).SetFromVector(
-            np.concatenate([q, np.zeros(pp.NUM_JOINTS)]))
+        discrete_state.get_mutable_vector(self._q_taken).SetFromVector(
+            self._state.Eval(context)[:pp.NUM_JOINTS])
+
+    def _new_command(self, context):
+        """(the message, its verdict: None without a new one, else "taken", "expired" or the
+        reason it is refused, its latency in s)."""
+        msg = self._command.Eval(context)
+        if msg.utime == 0 or msg.utime == context.get_discrete_state(self._utime).value()[0]:
+            return msg, None, 0.0
+        latency_us = wall_utime() - msg.utime
+        error = command_error(msg)
+        if error is not None:
+            return msg, error, 0.0
+        if abs(latency_us) > self._expire_us:  # the driver's test, both ways
+            return msg, "expired", 0.0
+        return msg, "taken", 1e-6 * latency_us
+
+    def _calc_desired(self, context, output):
+        n = pp.NUM_JOINTS
+        q_taken = context.get_discrete_state(self._q_taken).value()
+        msg, verdict, _ = self._new_command(context)
+        if verdict == "taken":
+            q_new = np.asarray(msg.joint_position, dtype=float)
+            output.SetFromVector(np.concatenate([q_new, (q_new - q_taken) / self._h]))
+        else:  # no new command: hold the last one
+            output.SetFromVector(np.concatenate([q_taken, np.zeros(n)]))
 
     def _update(self, context, discrete_state):
-        n = pp.NUM_JOINTS
-        x_d = np.array(context.get_discrete_state(self._x_d).value())
-        x_d[n:] = 0.0  # no new command this tick: hold
-        msg = self._command.Eval(context)
-        last = context.get_discrete_state(self._utime).value()[0]
-        if msg.utime != 0 and msg.utime != last:
-            discrete_state.get_mutable_vector(self._utime).SetFromVector([float(msg.utime)])
-            stats = np.array(context.get_discrete_state(self._stats).value())
-            latency_us = wall_utime() - msg.utime
-            error = command_error(msg)
-            if error is not None:
-                stats[2] += 1
-                self.last_refusal = error
-            elif latency_us > self._expire_us:
-                stats[1] += 1
-            else:
-                q_new = np.asarray(msg.joint_position, dtype=float)
-                x_d[n:] = (q_new - x_d[:n]) / self._h
-                x_d[:n] = q_new
-                stats[0] += 1
-                stats[3] += 1e-6 * latency_us
-                stats[4] = max(stats[4], 1e-6 * latency_us)
-            discrete_state.get_mutable_vector(self._stats).SetFromVector(stats)
-        discrete_state.get_mutable_vector(self._x_d).SetFromVector(x_d)
+        msg, verdict, latency = self._new_command(context)
+        if verdict is None:
+            return
+        discrete_state.get_mutable_vector(self._utime).SetFromVector([float(msg.utime)])
+        stats = np.array(context.get_discrete_state(self._stats).value())
+        if verdict == "taken":
+            discrete_state.get_mutable_vector(self._q_taken).SetFromVector(msg.joint_position)
+            stats[0] += 1
+            stats[3] += latency
+            stats[4] = max(stats[4], latency)
+        elif verdict == "expired":
+            stats[1] += 1
+        else:
+            stats[2] += 1
+            self.last_refusal = verdict
+        discrete_state.get_mutable_vector(self._stats).SetFromVector(stats)
 
 
 class SimulatedStatusSender(LeafSystem):
