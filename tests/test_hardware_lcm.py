@@ -238,3 +238,15 @@ def test_pressing_the_board_reads_fz_negative_through_the_external_torque_path()
     assert wrench[2] < -2.0, wrench  # and the estimate over LCM says so, with its sign
     assert wrench[2] == pytest.approx(truth[2], rel=0.15)
     assert hw.port("status_fault").Eval(sub)[0] == 0.0
+
+
+def test_the_command_line_has_sim_driver_and_run_and_demo_over_lcm():
+    from mpic_drake.cli.main import build_parser
+
+    parser = build_parser()
+    args = parser.parse_args(["sim-driver", "--showcase", "snap-audio", "--expire-sec", "0.05"])
+    assert args.lcm == DEFAULT_LCM_URL and args.showcase == "snap-audio"
+    assert args.expire_sec == 0.05
+    assert parser.parse_args(["run", "t.yaml", "--lcm"]).lcm == DEFAULT_LCM_URL
+    assert parser.parse_args(["run", "t.yaml"]).lcm is None
+    assert parser.parse_args(["demo", "peg-in-hole", "--lcm", "memq://"]).lcm == "memq://"

@@ -436,6 +436,10 @@ def simulate(loop: ClosedLoop, options: RunOptions) -> tuple[RunLog, dict]:
               "realtime_factor": sim_time / wall if wall > 0 else float("inf")}
     if loop.hardware is not None:
         timing["status_fault"] = monitor.status_fault
+        if monitor.status_fault:
+            print(f"the robot's status was older than "
+                  f"{loop.hardware.config.status_timeout_s:g} s at t = {sim_time:.2f} s: "
+                  "commanding stopped, the run ended", file=sys.stderr)
     return loop.logger.log(context), timing
 
 

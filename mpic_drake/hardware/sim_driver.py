@@ -34,8 +34,11 @@ from __future__ import annotations
 
 import copy
 import math
+import signal
 import sys
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -309,10 +312,31 @@ def make_simulated_driver(station_config: StationConfig, config: PandaLcmConfig 
     return diagram, driver, lcm
 
 
+def _stop(signum, frame):
+    raise KeyboardInterrupt
+
+
+@contextmanager
+def _stopped_by_signals():
+    """SIGINT and SIGTERM stop the driver (as KeyboardInterrupt), also where it was started
+    in the background with SIGINT ignored; the handlers are restored afterwards. Only the main
+    thread can set them; elsewhere nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
 def serve(station_config: StationConfig, config: PandaLcmConfig | None = None,
           expire_sec: float = DEFAULT_EXPIRE_SEC, duration: float | None = None,
           stream=None) -> dict:
-    """Runs the simulated driver at real-time rate 1 until Ctrl-C (or ``duration`` s).
+    """Runs the simulated driver at real-time rate 1 until Ctrl-C or SIGTERM (or ``duration``
+    simulated s).
 
     Returns:
         The command statistics (:meth:`SimulatedCommandReceiver.statistics`), with the
@@ -331,12 +355,13 @@ def serve(station_config: StationConfig, config: PandaLcmConfig | None = None,
           f"expire {expire_sec:g} s); Ctrl-C stops", file=stream, flush=True)
     simulator.Initialize()
     wall0 = time.perf_counter()
-    try:
-        end = math.inf if duration is None else float(duration)
-        while context.get_time() < end:
-            simulator.AdvanceTo(min(context.get_time() + 1.0, end))
-    except KeyboardInterrupt:
-        pass
+    end = math.inf if duration is None else float(duration)
+    with _stopped_by_signals():
+        try:
+            while context.get_time() < end:
+                simulator.AdvanceTo(min(context.get_time() + 1.0, end))
+        except KeyboardInterrupt:
+            pass
     stats = driver.statistics(context)
     stats.update(sim_time_s=context.get_time(), wall_time_s=time.perf_counter() - wall0)
     return stats
