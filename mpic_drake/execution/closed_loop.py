@@ -19,6 +19,8 @@ interface (named ``panda_lcm``, the station's ports) in the station's place, and
 in-process ``memq://`` URL, the simulated driver too (nothing outside the process can answer
 there). The simulated station is still built, as the model of the cell (its TCP, its board) for
 planning and the report. Such a run goes at real-time rate 1; commands carry the wall clock.
+Against a robot the report has no true contact force (it judges the force bounds on the
+estimate); with the in-process driver it has the driver's simulated one.
 """
 
 from __future__ import annotations
@@ -211,13 +213,17 @@ def _connect(builder: DiagramBuilder, st, goal_source, reference, sequencer, con
     c(st.GetOutputPort(PORT_TCP_POSE), sequencer.GetInputPort(PORT_TCP_POSE))
 
 
-def _add_logger(builder: DiagramBuilder, st, sequencer, controller, wrench) -> RunLogger:
+def _add_logger(builder: DiagramBuilder, st, sequencer, controller, wrench,
+                truth=None) -> RunLogger:
     """The run's recorders, sampling at the MPC's period; the wrench logged is ``wrench``,
     what the controller saw (with the faults, if any); the command logged is the controller's
-    ``desired_state``."""
+    ``desired_state``; the true contact wrench is the station's, or ``truth`` (the in-process
+    simulated driver's over LCM), or none (a robot)."""
     vectors = {name: st.GetOutputPort(name) for name in (
         PORT_ROBOT_STATE, PORT_TCP_POSE, PORT_ELBOW_POSITION, "insertion_depth",
-        "true_contact_wrench") if st.HasOutputPort(name)}  # a robot has no true wrench
+        "true_contact_wrench") if st.HasOutputPort(name)}
+    if truth is not None:
+        vectors["true_contact_wrench"] = truth
     vectors[PORT_WRENCH_ESTIMATE] = wrench
     vectors[PORT_PROGRESS] = controller.GetOutputPort(PORT_PROGRESS)
     vectors[PORT_DESIRED_STATE] = controller.GetOutputPort(PORT_DESIRED_STATE)
@@ -288,7 +294,8 @@ def build_closed_loop(task: Task, dmps: TaskDmps, station_config: StationConfig,
     goal_source = builder.AddNamedSystem("goal", ConstantValueSource(AbstractValue.Make(goal)))
     wrench = _add_faults(builder, st, controller, options)
     _connect(builder, st, goal_source, reference, sequencer, controller, wrench)
-    logger = _add_logger(builder, st, sequencer, controller, wrench)
+    truth = None if driver is None else driver.station_system.GetOutputPort("true_contact_wrench")
+    logger = _add_logger(builder, st, sequencer, controller, wrench, truth)
     diagram = builder.Build()
     diagram.set_name("mpic_drake_execution")
     return ClosedLoop(diagram=diagram, station=station, reference=reference,

@@ -17,7 +17,10 @@ Drake's ``PandaCommandSender`` writes ``utime = context time × 1e6``, which the
 expired unless the context's time is the wall clock; this sender stamps the wall clock itself,
 so a run's context time can start at 0. It publishes directly on the ``DrakeLcm`` from a
 periodic publish event (the event at ``t + h`` sends the command that the update at ``t``
-computed), which lets it send nothing at all while it must not command.
+computed), which lets it send nothing at all while it must not command. Since the command goes
+out at ``t + h``, the update evaluates the controller's ramp there, ``q_d + h qdot_d``
+(between its updates the MPC's ``q_d`` moves at ``qdot_d``, docs/architecture.md §2): the
+robot then gets at ``t + h`` the ``q_d`` the simulated station's PD would have had.
 
 The status's age is counted from when this system first saw it (its ``utime`` changed), on
 the wall clock. A controller that was itself held up (a tick more than half the timeout after
@@ -150,7 +153,9 @@ class SafePandaCommandSender(LeafSystem):
             discrete_state.get_mutable_vector(self._mode).SetFromVector([STATUS_FAULT])
             return
         q_cmd = context.get_discrete_state(self._q_cmd).value()
-        q_d = self._desired.Eval(context)[:pp.NUM_JOINTS]
+        # The command goes out at t + h: the controller's ramp q_d + h qdot_d at that time.
+        x_d = self._desired.Eval(context)
+        q_d = x_d[:pp.NUM_JOINTS] + self._h * x_d[pp.NUM_JOINTS:]
         discrete_state.get_mutable_vector(self._q_cmd).SetFromVector(
             self.limited_step(q_cmd, q_d))
 
