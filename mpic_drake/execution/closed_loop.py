@@ -30,6 +30,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -78,6 +79,9 @@ from mpic_drake.station.build import Station, StationConfig, make_station
 from mpic_drake.task.schema import Task
 from mpic_drake.task.to_spec import to_mp_specs
 
+if TYPE_CHECKING:
+    from mpic_drake.hardware.config import PandaLcmConfig
+
 
 @dataclass
 class RunOptions:
@@ -122,7 +126,7 @@ class RunOptions:
     faults: tuple[Fault, ...] = ()
     board_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     lcm: str | None = None
-    lcm_config: object = None
+    lcm_config: PandaLcmConfig | None = None
 
 
 @dataclass

@@ -66,6 +66,7 @@ from mpic_drake.messages import (
     PORT_TCP_POSE,
     PORT_WRENCH_ESTIMATE,
 )
+from mpic_drake.station.board import FEATURES
 
 
 @dataclass
@@ -128,8 +129,6 @@ def make_panda_lcm_interface(station, config: PandaLcmConfig | None = None,
     builder.Connect(status.get_output_port(), decoder.GetInputPort(PORT_PANDA_STATUS))
     kinematics = station.kinematics()
     feature = station.feature_pose(station.feature)
-    from mpic_drake.station.board import FEATURES
-
     sensors = builder.AddNamedSystem("joint_space_sensors", JointSpaceSensors(
         kinematics, feature, FEATURES[station.feature].opening))
     builder.Connect(decoder.GetOutputPort(PORT_ROBOT_STATE), sensors.GetInputPort(PORT_ROBOT_STATE))
