@@ -175,14 +175,15 @@ def test_hold_and_stop_sends_the_last_command_then_nothing(station):
     assert len(bench.commands) == n
 
 
-def _driver_bench(station_config, desired_source_factory):
+def _driver_bench(station_config, desired_source_factory, ft_channel=None):
     """The in-process driver with the interface in one Diagram."""
     lcm = DrakeLcm("memq://")
     station = make_station(station_config)
-    hw = make_panda_lcm_interface(station, PandaLcmConfig(lcm_url="memq://"), lcm)
+    config = PandaLcmConfig(lcm_url="memq://", ft_channel=ft_channel)
+    hw = make_panda_lcm_interface(station, config, lcm)
     builder = DiagramBuilder()
     st = builder.AddSystem(hw.diagram)
-    driver = add_simulated_driver(builder, station.config, lcm)
+    driver = add_simulated_driver(builder, station.config, lcm, config)
     source = builder.AddSystem(desired_source_factory(station))
     builder.Connect(source.get_output_port(), st.GetInputPort("desired_state"))
     diagram = builder.Build()
@@ -214,7 +215,8 @@ def test_the_simulated_driver_drops_expired_commands_and_refuses_velocities():
     assert stats["taken"] > 0 and stats["latency_max_ms"] < 100.0
 
 
-def test_pressing_the_board_reads_fz_negative_through_the_external_torque_path():
+@pytest.mark.parametrize("ft_channel", [None, "PANDA_FT"], ids=["external_torque", "ft_channel"])
+def test_pressing_the_board_reads_fz_negative_over_lcm(ft_channel):
     from mpic_drake.robot.ik import solve_tcp_ik
 
     def press(station):
@@ -228,7 +230,8 @@ def test_pressing_the_board_reads_fz_negative_through_the_external_torque_path()
             np.zeros(7), np.zeros(7))
         return TrajectorySource(traj, output_derivative_order=1)
 
-    diagram, simulator, context, hw, driver, _ = _driver_bench(StationConfig(tool="peg"), press)
+    diagram, simulator, context, hw, driver, _ = _driver_bench(StationConfig(tool="peg"), press,
+                                                               ft_channel)
     simulator.AdvanceTo(2.6)
     sub = diagram.GetSubsystemContext(hw.diagram, context)
     wrench = hw.port("wrench_estimate").Eval(sub)
