@@ -253,3 +253,21 @@ def test_the_command_line_has_sim_driver_and_run_and_demo_over_lcm():
     assert parser.parse_args(["run", "t.yaml", "--lcm"]).lcm == DEFAULT_LCM_URL
     assert parser.parse_args(["run", "t.yaml"]).lcm is None
     assert parser.parse_args(["demo", "peg-in-hole", "--lcm", "memq://"]).lcm == "memq://"
+
+
+def test_a_controller_held_up_is_not_taken_for_a_stale_robot_for_one_tick_only(station):
+    config = PandaLcmConfig(lcm_url="memq://", status_timeout_s=0.05)
+    bench = _Bench(station, np.concatenate([Q0, np.zeros(7)]), config)
+    bench.step(0.02, status_q=Q0)
+    # Held up for longer than the timeout (a long solve), statuses queued meanwhile: one
+    # arrives before the next tick, as the driver kept sending.
+    time.sleep(0.06)
+    bench.step(0.005, status_q=Q0)
+    assert bench.mode() == COMMANDING
+    # Held up again, now with no status since: the late tick is given grace ...
+    time.sleep(0.06)
+    bench.simulator.AdvanceTo(bench.context.get_time() + 1e-3)
+    assert bench.mode() == COMMANDING
+    # ... and the next tick, on time, finds the status too old.
+    bench.simulator.AdvanceTo(bench.context.get_time() + 1e-3)
+    assert bench.mode() == STATUS_FAULT

@@ -25,7 +25,8 @@ robot then gets at ``t + h`` the ``q_d`` the simulated station's PD would have h
 The status's age is counted from when this system first saw it (its ``utime`` changed), on
 the wall clock. A controller that was itself held up (a tick more than half the timeout after
 the previous one: a long MPC solve in the same thread) does not count that gap against the
-robot; it decides at the next tick, once the statuses queued meanwhile have been handled.
+robot; it decides at the next tick, once the statuses queued meanwhile have been handled. That
+grace covers one tick: after two held-up ticks in a row the age counts again.
 """
 
 from __future__ import annotations
@@ -65,7 +66,8 @@ class SafePandaCommandSender(LeafSystem):
 
     State (discrete, updated every ``config.command_period_s``): the command (7), the mode
     (waiting, commanding, status fault, stopped), the last status's ``utime`` and the wall time
-    it was seen (s), and the wall time of the previous tick (s). The number of commands
+    it was seen (s), the wall time of the previous tick (s) and whether it was held up. The
+    number of commands
     published (:attr:`commands_published`) is a diagnostic of the object, not of a Context.
 
     Args:
@@ -95,7 +97,8 @@ class SafePandaCommandSender(LeafSystem):
         self._q_cmd = self.DeclareDiscreteState(n)
         self._mode = self.DeclareDiscreteState(BasicVector([WAITING]))
         self._seen = self.DeclareDiscreteState(2)  # [status utime, wall time it was seen]
-        self._tick = self.DeclareDiscreteState(1)  # wall time of the previous tick (0: none)
+        # [wall time of the previous tick (0: none), 1 if that tick was held up]
+        self._tick = self.DeclareDiscreteState(2)
         self.commands_published = 0
         self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
         self.DeclarePeriodicPublishEvent(self._h, 0.0, self._publish)
@@ -133,8 +136,9 @@ class SafePandaCommandSender(LeafSystem):
         now = time.time()
         mode = self.mode(context)
         utime_seen, wall_seen = context.get_discrete_state(self._seen).value()
-        previous_tick = context.get_discrete_state(self._tick).value()[0]
-        discrete_state.get_mutable_vector(self._tick).SetFromVector([now])
+        previous_tick, previous_held_up = context.get_discrete_state(self._tick).value()
+        held_up = previous_tick > 0 and now - previous_tick > 0.5 * self._timeout
+        discrete_state.get_mutable_vector(self._tick).SetFromVector([now, float(held_up)])
         if mode in (STATUS_FAULT, STOPPED):
             return
         msg = self._status.Eval(context)
@@ -148,8 +152,8 @@ class SafePandaCommandSender(LeafSystem):
                 discrete_state.get_mutable_vector(self._q_cmd).SetFromVector(q)
                 discrete_state.get_mutable_vector(self._mode).SetFromVector([COMMANDING])
             return
-        held_up = previous_tick > 0 and now - previous_tick > 0.5 * self._timeout
-        if not fresh and not held_up and now - wall_seen > self._timeout:
+        grace = held_up and previous_held_up < 0.5
+        if not fresh and not grace and now - wall_seen > self._timeout:
             discrete_state.get_mutable_vector(self._mode).SetFromVector([STATUS_FAULT])
             return
         q_cmd = context.get_discrete_state(self._q_cmd).value()
