@@ -172,12 +172,15 @@ def main(argv: list[str]) -> int:
               "backends": {}}
     settings = _osqp_settings(args)
     report["settings"] = {"osqp": dataclasses.asdict(settings), "reuse_max": args.reuse_max,
-                          "sqp_iterations": args.sqp_iterations}
+                          "sqp_iterations": args.sqp_iterations,
+                          "nlp_tolerance": args.nlp_tolerance}
     for be in backends:
         nlp = be in ("snopt", "ipopt")
         steps = args.nlp_steps if nlp else args.steps
         print(f"{be}: {steps} steps", flush=True)
-        opts = {} if nlp else {"sqp_iterations": args.sqp_iterations}
+        opts = {"sqp_iterations": args.sqp_iterations}
+        if nlp:
+            opts = {} if args.nlp_tolerance is None else {"tolerance": args.nlp_tolerance}
         if be == "rti":
             opts.update(osqp_settings=settings)
             if args.reuse_max is not None:
@@ -205,6 +208,8 @@ def _parser() -> argparse.ArgumentParser:
                         help="controller cycles per backend (default 600 = 6 s)")
     parser.add_argument("--nlp-steps", type=int, default=20,
                         help="cycles for snopt/ipopt, which need seconds per solve (default 20)")
+    parser.add_argument("--nlp-tolerance", type=float, default=None,
+                        help="optimality tolerance of snopt/ipopt (default: NlpOptions)")
     parser.add_argument("--check-every", type=int, default=25,
                         help="compare with the converged solution every N steps (0: never)")
     parser.add_argument("--json", help="write the figures to this file")

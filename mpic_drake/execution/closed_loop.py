@@ -478,7 +478,10 @@ class _ProgressBar:
         s = min(max(float(s), 0.0), 1.0)
         n = int(round(self.WIDTH * s))
         wall = time.perf_counter() - self._wall0
-        rate = f"{solves / wall:4.0f} solves/s" if wall > 0 else ""
+        rate = ""
+        if wall > 0:  # the NLP backends solve a few times per second, the QPs ~100 times
+            per_s = solves / wall
+            rate = f"{per_s:4.0f} solves/s" if per_s >= 10 else f"{per_s:4.1f} solves/s"
         line = (f"[{'#' * n}{'.' * (self.WIDTH - n)}] s={s:5.3f} t={t:5.1f}s {rate} "
                 f"MP {status.active_mp} {status.active_mp_name:<18.18} {status.state.value:<9}")
         if self._tty:

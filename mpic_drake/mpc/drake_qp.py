@@ -14,8 +14,11 @@ from pydrake.solvers import (
     SolverOptions,
 )
 
+from mpic_drake.mpc.ocp import IQD
 from mpic_drake.mpc.osqp_workspace import OsqpSettings, QpResult
 from mpic_drake.mpc.qp import MultipleShootingQp, inf_bounds
+
+COLD_EPS = 1e-5  # OSQP's tolerance without a dual warm start, polished (see DrakeQpSolver)
 
 
 class DrakeQpSolver:
@@ -30,18 +33,23 @@ class DrakeQpSolver:
     Drake's solvers re-run their setup on every ``Solve`` (OSQP: factorisation from scratch, no
     workspace reuse), which is why this is not the default.
 
-    Drake's solvers take no dual warm start, so every OSQP solve runs with the cold iteration
-    cap of the workspace (``cold_max_iter``), and an iterate that stops there is used when it
-    nearly satisfies the constraints, the rule of the OSQP workspace. Before, the warm cap of
-    200 iterations left most solves of the force-controlled slide of ``bench mpc`` at
-    ``kIterationLimit``; each was a failed solve, and the controller held at s = 0.60
-    (docs/architecture.md §8.6).
+    Drake's solvers take no dual warm start, so every OSQP solve starts its ADMM from zero
+    duals. At the real-time path's tolerance (1e-4, fine for the warm-started workspace) it then
+    stops on a plan that makes too little progress along the flat progress direction near an
+    active elbow bound: on ``bench mpc`` the run was at s = 0.60 after 600 cycles where ``rti``
+    had finished. The default here is 1e-5 with OSQP's polishing (s = 1.0 after 600 cycles, the
+    slide's force RMSE 2.7 N against ``rti``'s 3.2 N; polishing also puts the active bounds
+    exactly where ADMM leaves them 1e-3 off; docs/architecture.md §8.6), with the cold
+    iteration cap of the workspace
+    (``max_iter``), and an iterate that stops at the cap is used when it nearly satisfies the
+    constraints, the workspace's rule.
 
     Args:
         qp: the multiple-shooting QP (its ``Px``, ``qvec``, ``Ax``, ``l``, ``u`` are read on
             every solve).
         which: ``"osqp"`` or ``"clarabel"``.
-        settings: OSQP tolerances (also used for Clarabel's tolerances).
+        settings: OSQP tolerances (also used for Clarabel's tolerances); default
+            :data:`COLD_EPS`.
         max_iter: OSQP's iteration cap (the workspace's cold cap).
         max_primal_residual: the largest constraint violation of a usable unconverged iterate.
     """
@@ -53,7 +61,8 @@ class DrakeQpSolver:
             raise ValueError(f"DrakeQpSolver: which must be 'osqp' or 'clarabel', got '{which}'")
         self.qp = qp
         self.which = which
-        self.settings = settings or OsqpSettings()
+        self.settings = settings or OsqpSettings(eps_abs=COLD_EPS, eps_rel=COLD_EPS,
+                                                 polish=True)
         self.max_primal_residual = float(max_primal_residual)
         self._solver = OsqpSolver() if which == "osqp" else ClarabelSolver()
         self.options = SolverOptions()
@@ -104,6 +113,18 @@ class DrakeQpSolver:
         Q = Px[self._pos]
         return Q, self.qp.qvec[self._blocks]
 
+    def _into_boxes(self, x: np.ndarray) -> np.ndarray:
+        """``x`` with the variables of the hard boxes (``q_d``, the inputs) clipped into them.
+        ADMM meets a bound only to its tolerance (a 0.05 rad/s joint-speed bound came back
+        5e-5 over at 1e-5 when the polish did not take), and a plan outside the MP's limits is
+        not to be commanded; the shift is within the solver's own accuracy."""
+        qp = self.qp
+        x = x.copy()
+        for name, cols in (("qd_box", qp.z_cols[1:, IQD]), ("w_box", qp.w_cols)):
+            rows = qp.rows[name]
+            x[cols] = np.clip(x[cols], qp.l[rows], qp.u[rows])
+        return x
+
     def solve(self, x0: np.ndarray, y0: np.ndarray | None, state=None) -> QpResult:
         """Solves the QP in its current data from ``x0`` (``y0`` and ``state`` unused: Drake
         sets its solver up anew on every ``Solve``)."""
@@ -116,6 +137,8 @@ class DrakeQpSolver:
         result = self._solver.Solve(self.prog, x0, self.options)
         x = result.GetSolution(self.x)
         details = result.get_solver_details()
+        if self.which == "osqp" and np.all(np.isfinite(x)):
+            x = self._into_boxes(x)
         iters = int(details.iter if self.which == "osqp" else details.iterations)
         converged = bool(result.is_success()) and bool(np.all(np.isfinite(x)))
         ok = converged
