@@ -82,9 +82,9 @@ LINEAR_GROUPS = (GROUP_Q, GROUP_PROGRESS, GROUP_FORCE)
 # Feasibility (max violation of any row, in the rows' own units) under which a plan that the
 # solver stopped on at its iteration or time cap is still used.
 FEASIBLE_TOL = 1e-5
-# SNOPT's INFO codes of a solve stopped at a cap: iteration limit, major iteration limit,
-# time limit (SNOPT 7 user's guide, §8.6).
-SNOPT_CAPPED = (31, 32, 34)
+# SNOPT's INFO codes of a solve stopped at a cap: iteration limit, major iteration limit
+# (SNOPT 7 user's guide, "EXIT 30 -- resource limit error").
+SNOPT_CAPPED = (31, 32)
 
 
 @dataclass
@@ -95,7 +95,9 @@ class NlpOptions:
         tolerance: optimality tolerance (SNOPT ``Major optimality tolerance``, IPOPT ``tol``).
         feasibility: SNOPT ``Major feasibility tolerance`` (IPOPT: ``constr_viol_tol``).
         max_iterations: SNOPT major iterations / IPOPT iterations per solve (the cycle's cap).
-        time_limit_s: SNOPT ``Time limit`` / IPOPT ``max_wall_time`` per solve (None: none).
+        time_limit_s: IPOPT ``max_wall_time`` per solve (None: none). Drake's SNOPT (7.4) has
+            no time limit option (its ``Time limit`` came with SNOPT 7.6), so SNOPT's cycle is
+            bounded by ``max_iterations`` alone.
         knots_per_block: knots per Python evaluator (1: one evaluator per knot).
         hessian: SNOPT ``Hessian limited memory`` (``"limited"``) or ``full memory``.
         scaling: scale each variable by ``1 / sqrt(H_ii)`` of the Gauss-Newton Hessian at the
@@ -161,8 +163,6 @@ class NlpSolver:
                 opts.SetOption(sid, name, value)
             opts.SetOption(sid, "Hessian full memory" if o.hessian == "full"
                            else "Hessian limited memory", 1)
-            if o.time_limit_s is not None:
-                opts.SetOption(sid, "Time limit", float(o.time_limit_s))
         else:
             # IPOPT's own warm-start option (warm_start_init_point) needs initial multipliers,
             # which Drake does not pass; a smaller mu_init and bound_push measured worse
@@ -297,10 +297,10 @@ class StructuredNlp:
             start = r
             for k in range(self.N):
                 z1 = qp.z_cols[k + 1]
-                cq = (z1[IQ] if g == GROUP_Q else z1[IS:ISD + 1] if g == GROUP_PROGRESS
-                      else z1[IF])
+                bounded = (z1[IQ] if g == GROUP_Q else z1[IS:ISD + 1] if g == GROUP_PROGRESS
+                           else z1[IF])  # the columns of the bounded quantity
                 sp_, sm = self.slack_of[g][0][k], self.slack_of[g][1][k]
-                for c in np.arange(z1.shape[0])[cq] if isinstance(cq, slice) else cq:
+                for c in bounded:
                     rows += [r, r, r]
                     cols += [int(c), int(sp_), int(sm)]
                     vals += [1.0, -1.0, 1.0]
