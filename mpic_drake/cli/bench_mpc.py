@@ -8,6 +8,9 @@ MPC's own §4.3 model (:class:`~mpic_drake.mpc.model_plant.ModelPlant`, contact 
 real :class:`~mpic_drake.mpc.controller.MpicPfController` in a Drake Diagram; ``solve_ms`` is the
 controller's own measurement of its solve (linearisation, QP data, solver), per 10 ms step.
 
+``--horizon N`` (repeatable) times the same problem with N shooting intervals over
+T = N x 12.5 ms (the default N = 40, T = 0.5 s), to see how a backend's cost grows with N.
+
 Every ``--check-every`` steps the cycle's problem is also solved to convergence (Gauss-Newton
 SQP with a tight OSQP, ``psi`` frozen as in the cycle) and the backend's plan cost is compared
 with the converged one: ``cost_gap`` = (cost - cost_converged) / cost_converged.
@@ -31,7 +34,7 @@ from mpic_drake.mpc.controller import MpicPfController
 from mpic_drake.mpc.cost import plan_cost
 from mpic_drake.mpc.linearize import MpcProblem
 from mpic_drake.mpc.model_plant import ModelPlant, PlaneContact, fixed_reference_loop
-from mpic_drake.mpc.ocp import IS
+from mpic_drake.mpc.ocp import IS, OcpConfig
 from mpic_drake.mpc.osqp_workspace import OsqpQpSolver, OsqpSettings
 from mpic_drake.mpc.problems import standard_sequence, tcp_pose
 from mpic_drake.mpc.sqp import SqpSolver
@@ -44,6 +47,7 @@ X_FT[2, 3] = 0.10
 Q_START = np.array([0.0, 0.3, 0.0, -2.0, 0.0, 2.3, np.pi / 4])
 Z_PLANE_BELOW = 0.08  # the plane lies this far below the start TCP
 ELBOW_Z_MAX = 0.63  # the free path lifts the elbow from 0.61 m to 0.637 m (measured)
+KNOT_INTERVAL = 0.0125  # s: the default horizon's T / N (0.5 s / 40), kept for --horizon
 
 
 def standard_loop(backend: str = "rti", **solver_options):
@@ -165,38 +169,52 @@ def main(argv: list[str]) -> int:
     if args.steps < 1:
         parser.error(f"--steps must be >= 1, got {args.steps}")
     backends = args.backend or ["rti", "drake-osqp"]
+    horizons = args.horizon or [40]
+    for n in horizons:
+        if n < 2:
+            parser.error(f"--horizon must be >= 2, got {n}")
     report = {"machine": {"platform": platform.platform(), "python": sys.version.split()[0],
                           "processor": platform.processor() or platform.machine()},
               "problem": "free motion 10 cm, approach, hybrid slide at -5 N, elbow z <= "
-                         f"{ELBOW_Z_MAX} m; N = 40, T = 0.5 s, 10 ms cycle; plant: §4.3 model",
+                         f"{ELBOW_Z_MAX} m; N = {', '.join(map(str, horizons))}, "
+                         f"T = N x {1e3 * KNOT_INTERVAL:g} ms, 10 ms cycle; plant: §4.3 model",
               "backends": {}}
     settings = _osqp_settings(args)
     report["settings"] = {"osqp": dataclasses.asdict(settings), "reuse_max": args.reuse_max,
                           "sqp_iterations": args.sqp_iterations,
                           "nlp_tolerance": args.nlp_tolerance}
-    for be in backends:
-        nlp = be in ("snopt", "ipopt")
-        steps = args.nlp_steps if nlp else args.steps
-        print(f"{be}: {steps} steps", flush=True)
-        opts = {"sqp_iterations": args.sqp_iterations}
-        if nlp:
-            opts = {} if args.nlp_tolerance is None else {"tolerance": args.nlp_tolerance}
-        if be == "rti":
-            opts.update(osqp_settings=settings)
-            if args.reuse_max is not None:
-                opts["reuse_max"] = args.reuse_max
-            if args.reuse_rtol is not None:
-                opts["reuse_rtol"] = args.reuse_rtol
-        # An NLP cycle costs far more than the converged check: check every one of them.
-        res = run_backend(be, steps, min(args.check_every, 1) if nlp else args.check_every,
-                          **opts)
-        report["backends"][be] = res
-        _print_figures(be, res)
+    for n in horizons:
+        for be in backends:
+            name = be if horizons == [40] else f"{be} N={n}"
+            res = _run_one(be, n, args, settings)
+            report["backends"][name] = res
+            _print_figures(name, res)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(report, f, indent=2)
         print(f"wrote {args.json}")
     return 0
+
+
+def _run_one(be: str, horizon: int, args, settings: OsqpSettings) -> dict:
+    """The figures of backend ``be`` on the standard problem with ``horizon`` knots."""
+    nlp = be in ("snopt", "ipopt")
+    steps = args.nlp_steps if nlp else args.steps
+    print(f"{be}: {steps} steps, N = {horizon}", flush=True)
+    opts = {"sqp_iterations": args.sqp_iterations}
+    if nlp:
+        opts = {} if args.nlp_tolerance is None else {"tolerance": args.nlp_tolerance}
+    if be == "rti":
+        opts.update(osqp_settings=settings)
+        if args.reuse_max is not None:
+            opts["reuse_max"] = args.reuse_max
+        if args.reuse_rtol is not None:
+            opts["reuse_rtol"] = args.reuse_rtol
+    if horizon != 40:
+        opts["config"] = OcpConfig(N=horizon, T=horizon * KNOT_INTERVAL)
+    # An NLP cycle costs far more than the converged check: check every one of them.
+    return run_backend(be, steps, min(args.check_every, 1) if nlp else args.check_every,
+                       **opts)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -208,6 +226,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="controller cycles per backend (default 600 = 6 s)")
     parser.add_argument("--nlp-steps", type=int, default=20,
                         help="cycles for snopt/ipopt, which need seconds per solve (default 20)")
+    parser.add_argument("--horizon", type=int, action="append",
+                        help="shooting intervals N of the horizon, T = N x 12.5 ms (repeatable, "
+                             "e.g. 20, 40, 80, 160; default 40)")
     parser.add_argument("--nlp-tolerance", type=float, default=None,
                         help="optimality tolerance of snopt/ipopt (default: NlpOptions)")
     parser.add_argument("--check-every", type=int, default=25,
