@@ -38,11 +38,10 @@ class DrakeQpSolver:
     stops on a plan that makes too little progress along the flat progress direction near an
     active elbow bound: on ``bench mpc`` the run was at s = 0.60 after 600 cycles where ``rti``
     had finished. The default here is 1e-5 with OSQP's polishing (s = 1.0 after 600 cycles, the
-    slide's force RMSE 2.7 N against ``rti``'s 3.2 N; polishing also puts the active bounds
-    exactly where ADMM leaves them 1e-3 off; docs/architecture.md §8.6), with the cold
-    iteration cap of the workspace
-    (``max_iter``), and an iterate that stops at the cap is used when it nearly satisfies the
-    constraints, the workspace's rule.
+    slide's force RMSE 2.7 N against ``rti``'s 3.2 N; docs/architecture.md §8.6), with the cold
+    iteration cap of the workspace (``max_iter``). An iterate that stops at the cap is used
+    when it nearly satisfies the constraints, the workspace's rule, and the plan's ``q_d`` and
+    inputs are clipped into their hard boxes (:meth:`_into_boxes`).
 
     Args:
         qp: the multiple-shooting QP (its ``Px``, ``qvec``, ``Ax``, ``l``, ``u`` are read on
