@@ -1,7 +1,8 @@
 """The wheel ships every package of the source tree (CI installs the project non-editable)."""
 
-import tomllib
 from pathlib import Path
+
+import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -29,6 +29,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from mpic_drake.execution.run_log import percentile_summary
+from mpic_drake.mpc import peer
 from mpic_drake.mpc.backends import BACKENDS
 from mpic_drake.mpc.controller import MpicPfController
 from mpic_drake.mpc.cost import plan_cost
@@ -36,6 +37,7 @@ from mpic_drake.mpc.linearize import MpcProblem
 from mpic_drake.mpc.model_plant import ModelPlant, PlaneContact, fixed_reference_loop
 from mpic_drake.mpc.ocp import IS, OcpConfig
 from mpic_drake.mpc.osqp_workspace import OsqpQpSolver, OsqpSettings
+from mpic_drake.mpc.peer import NoisyModelPlant, PeerProblem
 from mpic_drake.mpc.problems import standard_sequence, tcp_pose
 from mpic_drake.mpc.sqp import SqpSolver
 from mpic_drake.robot.kinematics import PandaKinematics
@@ -70,6 +72,69 @@ def standard_loop(backend: str = "rti", **solver_options):
         ModelPlant(kin, q0, PlaneContact(z_plane, 1e4)),
         MpicPfController(kin, backend=backend, **solver_options), ref, win)
     return diagram, plant, ctrl, ref, win
+
+
+def peer_loop(backend: str = "rti", **solver_options):
+    """The peer problem's closed loop (docs/peer_problem.md): the MPC on the noisy model plant.
+
+    Returns:
+        (diagram, plant, controller, problem).
+    """
+    problem = PeerProblem()
+    options = {"config": problem.config, **solver_options}
+    diagram, plant, ctrl = fixed_reference_loop(
+        NoisyModelPlant(problem.kin, peer.Q0),
+        MpicPfController(problem.kin, backend=backend, **options), problem.reference,
+        problem.window)
+    return diagram, plant, ctrl, problem
+
+
+def run_peer(backend: str, cycles: int = peer.CYCLES, verbose: bool = True,
+             **solver_options) -> dict:
+    """Runs the peer problem for ``cycles`` controller cycles with ``backend``.
+
+    Returns:
+        Solve time per cycle (all cycles, the cold first one included, as the peers count
+        it), the RMS of ``|p(q) - p_d(s)|`` over the sampling instants (mm), the time at which
+        ``s`` first reaches 0.99 and the largest violation of each bound.
+    """
+    diagram, plant, ctrl, problem = peer_loop(backend, **solver_options)
+    sim = Simulator(diagram)
+    sim.Initialize()
+    ctx = sim.get_mutable_context()
+    cc = ctrl.GetMyContextFromRoot(ctx)
+    pc = plant.GetMyContextFromRoot(ctx)
+    solve_ms, statuses, q, prog, qdot_d = [], [], [], [], []
+    t_wall = time.perf_counter()
+    for k in range(cycles):
+        # The sampling instant k * period: the state the cycle's solve starts from.
+        q.append(np.asarray(plant.GetOutputPort("robot_state").Eval(pc))[:7].copy())
+        prog.append(np.asarray(ctrl.get_progress_output_port().Eval(cc)).copy())
+        sim.AdvanceTo(k * ctrl.period + 1e-9)  # runs cycle k's controller update
+        st = ctrl.get_solver_stats_output_port().Eval(cc)
+        solve_ms.append(st.solve_time_ms)
+        statuses.append(st.status.value)
+        qdot_d.append(np.asarray(ctrl.get_desired_state_output_port().Eval(cc))[7:].copy())
+        if verbose and k % 100 == 99:
+            print(f"  [{backend}] cycle {k + 1}/{cycles}  s = {prog[-1][0]:.3f}", flush=True)
+        sim.AdvanceTo((k + 1) * ctrl.period)
+    q, prog, qdot_d = np.array(q), np.array(prog), np.array(qdot_d)
+    err = problem.tracking_error(q, prog[:, 0])
+    reached = np.flatnonzero(prog[:, 0] >= 0.99)
+    kin = problem.kin.evaluate(q)
+    violation = {
+        "q_box_rad": float(np.max(np.maximum(q - peer.Q_MAX, 0) + np.maximum(peer.Q_MIN - q, 0))),
+        "elbow_z_m": float(max(np.max(kin.p_elbow[:, 2]) - problem.elbow_z_max, 0.0)),
+        "s_above_1": float(max(np.max(prog[:, 0]) - 1.0, 0.0)),
+        "sdot": float(max(np.max(np.abs(prog[:, 1])) - peer.SDOT_MAX, 0.0)),
+        "qdot_d": float(max(np.max(np.abs(qdot_d)) - peer.QDOT_D_MAX, 0.0)),
+    }
+    return {"backend": backend, "cycles": cycles, "solve_ms": percentile_summary(solve_ms),
+            "status_counts": {s: statuses.count(s) for s in sorted(set(statuses))},
+            "rms_tracking_mm": float(1e3 * np.sqrt(np.mean(err ** 2))),
+            "t_s_reaches_0_99": float(reached[0] * ctrl.period) if len(reached) else None,
+            "final_s": float(prog[-1, 0]), "max_violation": violation,
+            "wall_s": time.perf_counter() - t_wall}
 
 
 def run_backend(backend: str, steps: int, check_every: int = 25, verbose: bool = True,
@@ -169,6 +234,8 @@ def main(argv: list[str]) -> int:
     if args.steps < 1:
         parser.error(f"--steps must be >= 1, got {args.steps}")
     backends = args.backend or ["rti", "drake-osqp"]
+    if args.problem == "peer":
+        return _main_peer(args, backends)
     horizons = args.horizon or [40]
     for n in horizons:
         if n < 2:
@@ -189,6 +256,36 @@ def main(argv: list[str]) -> int:
             res = _run_one(be, n, args, settings)
             report["backends"][name] = res
             _print_figures(name, res)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(report, f, indent=2)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _main_peer(args, backends: list[str]) -> int:
+    """``--problem peer``: each backend on the peer problem, 400 cycles."""
+    if args.horizon:
+        raise SystemExit("bench mpc: --horizon applies to the standard problem only")
+    report = {"machine": {"platform": platform.platform(), "python": sys.version.split()[0],
+                          "processor": platform.processor() or platform.machine()},
+              "problem": "peer (docs/peer_problem.md)", "backends": {}}
+    settings = _osqp_settings(args)
+    for be in backends:
+        print(f"{be}: peer problem, {peer.CYCLES} cycles", flush=True)
+        opts = {}
+        if be == "rti":
+            opts = {"osqp_settings": settings}
+        elif be in ("snopt", "ipopt") and args.nlp_tolerance is not None:
+            opts = {"tolerance": args.nlp_tolerance}
+        res = run_peer(be, **opts)
+        report["backends"][be] = res
+        sm = res["solve_ms"]
+        print(f"{be}: solve_ms median {sm['median']:.2f}  p95 {sm['p95']:.2f}  p99 "
+              f"{sm['p99']:.2f}  max {sm['max']:.2f}  | status {res['status_counts']}")
+        print(f"{be}: RMS tracking {res['rms_tracking_mm']:.3f} mm  t(s >= 0.99) "
+              f"{res['t_s_reaches_0_99']} s  final s {res['final_s']:.4f}  largest "
+              f"violations {res['max_violation']}  wall {res['wall_s']:.1f} s", flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(report, f, indent=2)
@@ -226,6 +323,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="controller cycles per backend (default 600 = 6 s)")
     parser.add_argument("--nlp-steps", type=int, default=20,
                         help="cycles for snopt/ipopt, which need seconds per solve (default 20)")
+    parser.add_argument("--problem", choices=("standard", "peer"), default="standard",
+                        help="standard: the module docstring's problem; peer: the peer "
+                             "problem of docs/peer_problem.md (400 cycles)")
     parser.add_argument("--horizon", type=int, action="append",
                         help="shooting intervals N of the horizon, T = N x 12.5 ms (repeatable, "
                              "e.g. 20, 40, 80, 160; default 40)")
