@@ -95,9 +95,9 @@ class NlpOptions:
         tolerance: optimality tolerance (SNOPT ``Major optimality tolerance``, IPOPT ``tol``).
         feasibility: SNOPT ``Major feasibility tolerance`` (IPOPT: ``constr_viol_tol``).
         max_iterations: SNOPT major iterations / IPOPT iterations per solve (the cycle's cap).
-        time_limit_s: IPOPT ``max_wall_time`` per solve (None: none). Drake's SNOPT (7.4) has
-            no time limit option (its ``Time limit`` came with SNOPT 7.6), so SNOPT's cycle is
-            bounded by ``max_iterations`` alone.
+        time_limit_s: IPOPT ``max_wall_time`` per solve (None: none). Drake's SNOPT (7.4)
+            ignores a ``Time limit`` (0.05 s did not shorten a 1.4 s solve), so SNOPT's cycle
+            is bounded by ``max_iterations`` alone.
         knots_per_block: knots per Python evaluator (1: one evaluator per knot).
         hessian: SNOPT ``Hessian limited memory`` (``"limited"``) or ``full memory``.
         scaling: scale each variable by ``1 / sqrt(H_ii)`` of the Gauss-Newton Hessian at the
