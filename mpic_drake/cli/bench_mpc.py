@@ -235,13 +235,14 @@ def main(argv: list[str]) -> int:
         parser.error(f"--steps must be >= 1, got {args.steps}")
     backends = args.backend or ["rti", "drake-osqp"]
     if args.problem == "peer":
+        if args.horizon:
+            parser.error("--horizon applies to the standard problem only")
         return _main_peer(args, backends)
     horizons = args.horizon or [40]
     for n in horizons:
         if n < 2:
             parser.error(f"--horizon must be >= 2, got {n}")
-    report = {"machine": {"platform": platform.platform(), "python": sys.version.split()[0],
-                          "processor": platform.processor() or platform.machine()},
+    report = {"machine": _machine(),
               "problem": "free motion 10 cm, approach, hybrid slide at -5 N, elbow z <= "
                          f"{ELBOW_Z_MAX} m; N = {', '.join(map(str, horizons))}, "
                          f"T = N x {1e3 * KNOT_INTERVAL:g} ms, 10 ms cycle; plant: §4.3 model",
@@ -256,29 +257,18 @@ def main(argv: list[str]) -> int:
             res = _run_one(be, n, args, settings)
             report["backends"][name] = res
             _print_figures(name, res)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(report, f, indent=2)
-        print(f"wrote {args.json}")
+    _write_json(args.json, report)
     return 0
 
 
 def _main_peer(args, backends: list[str]) -> int:
     """``--problem peer``: each backend on the peer problem, 400 cycles."""
-    if args.horizon:
-        raise SystemExit("bench mpc: --horizon applies to the standard problem only")
-    report = {"machine": {"platform": platform.platform(), "python": sys.version.split()[0],
-                          "processor": platform.processor() or platform.machine()},
+    report = {"machine": _machine(),
               "problem": "peer (docs/peer_problem.md)", "backends": {}}
     settings = _osqp_settings(args)
     for be in backends:
         print(f"{be}: peer problem, {peer.CYCLES} cycles", flush=True)
-        opts = {}
-        if be == "rti":
-            opts = {"osqp_settings": settings}
-        elif be in ("snopt", "ipopt") and args.nlp_tolerance is not None:
-            opts = {"tolerance": args.nlp_tolerance}
-        res = run_peer(be, **opts)
+        res = run_peer(be, **_backend_options(be, args, settings))
         report["backends"][be] = res
         sm = res["solve_ms"]
         print(f"{be}: solve_ms median {sm['median']:.2f}  p95 {sm['p95']:.2f}  p99 "
@@ -286,11 +276,34 @@ def _main_peer(args, backends: list[str]) -> int:
         print(f"{be}: RMS tracking {res['rms_tracking_mm']:.3f} mm  t(s >= 0.99) "
               f"{res['t_s_reaches_0_99']} s  final s {res['final_s']:.4f}  largest "
               f"violations {res['max_violation']}  wall {res['wall_s']:.1f} s", flush=True)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(report, f, indent=2)
-        print(f"wrote {args.json}")
+    _write_json(args.json, report)
     return 0
+
+
+def _machine() -> dict:
+    return {"platform": platform.platform(), "python": sys.version.split()[0],
+            "processor": platform.processor() or platform.machine()}
+
+
+def _write_json(path: str | None, report: dict) -> None:
+    if path:
+        with open(path, "w") as f:
+            json.dump(report, f, indent=2)
+        print(f"wrote {path}")
+
+
+def _backend_options(be: str, args, settings: OsqpSettings) -> dict:
+    """The controller's options for backend ``be`` from the command line."""
+    if be in ("snopt", "ipopt"):
+        return {} if args.nlp_tolerance is None else {"tolerance": args.nlp_tolerance}
+    opts = {"sqp_iterations": args.sqp_iterations}
+    if be == "rti":
+        opts["osqp_settings"] = settings
+        if args.reuse_max is not None:
+            opts["reuse_max"] = args.reuse_max
+        if args.reuse_rtol is not None:
+            opts["reuse_rtol"] = args.reuse_rtol
+    return opts
 
 
 def _run_one(be: str, horizon: int, args, settings: OsqpSettings) -> dict:
@@ -298,15 +311,7 @@ def _run_one(be: str, horizon: int, args, settings: OsqpSettings) -> dict:
     nlp = be in ("snopt", "ipopt")
     steps = args.nlp_steps if nlp else args.steps
     print(f"{be}: {steps} steps, N = {horizon}", flush=True)
-    opts = {"sqp_iterations": args.sqp_iterations}
-    if nlp:
-        opts = {} if args.nlp_tolerance is None else {"tolerance": args.nlp_tolerance}
-    if be == "rti":
-        opts.update(osqp_settings=settings)
-        if args.reuse_max is not None:
-            opts["reuse_max"] = args.reuse_max
-        if args.reuse_rtol is not None:
-            opts["reuse_rtol"] = args.reuse_rtol
+    opts = _backend_options(be, args, settings)
     if horizon != 40:
         opts["config"] = OcpConfig(N=horizon, T=horizon * KNOT_INTERVAL)
     # An NLP cycle costs far more than the converged check: check every one of them.

@@ -56,6 +56,7 @@ from mpic_drake.mpc.ocp import (
     ISD,
     NF,
     NQ,
+    NX,
     KnotData,
     MpicModel,
     Trajectory,
@@ -74,6 +75,7 @@ from mpic_drake.mpc.qp import (
     MultipleShootingQp,
     constraint_groups,
     inf_bounds,
+    soft_bounds,
 )
 from mpic_drake.mpc.sqp import SolveResult
 
@@ -359,7 +361,7 @@ class StructuredNlp:
         if self._lin is not None:
             lo, up = np.empty(self._lin_m), np.empty(self._lin_m)
             for g in self._lin_groups:
-                lower, upper = _group_bounds(g, kd, N)
+                lower, upper = soft_bounds(g, kd, N)
                 lo[self._lin_rows[g]], up[self._lin_rows[g]] = lower, upper
             self._lin.evaluator().set_bounds(inf_bounds(np.maximum(lo, -BIG)),
                                              inf_bounds(np.minimum(up, BIG)))
@@ -406,7 +408,7 @@ class StructuredNlp:
         p = self.params
         for j, g in enumerate(self.groups):
             val = self._group_values(g, x)
-            lower, upper = _group_bounds(g, p.kd, self.N)
+            lower, upper = soft_bounds(g, p.kd, self.N)
             out[:, j] = np.max(np.maximum(val - upper, 0.0), axis=1)
             out[:, len(self.groups) + j] = np.max(np.maximum(lower - val, 0.0), axis=1)
         return out
@@ -441,7 +443,7 @@ class StructuredNlp:
         ng = len(self.groups)
         for j, g in enumerate(self.groups):
             val = self._group_values(g, x) - slack[:, j:j + 1] + slack[:, ng + j:ng + j + 1]
-            lower, upper = _group_bounds(g, p.kd, self.N)
+            lower, upper = soft_bounds(g, p.kd, self.N)
             worst.append(float(np.max(np.maximum(val - upper, 0.0) + np.maximum(lower - val,
                                                                                0.0))))
         return max(worst)
@@ -463,33 +465,19 @@ class _CycleParameters:
     kd1: KnotData
 
 
-def _group_bounds(g: int, kd: KnotData, N: int) -> tuple[np.ndarray, np.ndarray]:
-    """(N, rows) lower and upper bounds of a soft group's rows (knots 1..N; the speed rows'
-    bound is that of knot k = 0..N-1, as in the QP)."""
-    nxt, now = slice(1, None), slice(0, -1)
-    if g == GROUP_Q:
-        return kd.q_min[nxt], kd.q_max[nxt]
-    if g == GROUP_PROGRESS:
-        return (np.stack([np.zeros(N), kd.sdot_min[nxt]], axis=1),
-                np.stack([np.ones(N), kd.sdot_max[nxt]], axis=1))
-    if g == GROUP_FORCE:
-        return -kd.F_max[nxt], kd.F_max[nxt]
-    if g == GROUP_ELBOW:
-        return kd.elbow_lower[nxt], kd.elbow_upper[nxt]
-    if g == GROUP_TCP:
-        return kd.tcp_lower[nxt], kd.tcp_upper[nxt]
-    up = np.repeat(kd.tcp_speed_max[now][:, None], 3, axis=1)
-    return -up, up
-
-
 def _predicted_speed(model: MpicModel, J: np.ndarray, z: np.ndarray, qdot_d: np.ndarray,
                      active: np.ndarray) -> np.ndarray:
     """(K, 3) predicted TCP velocity ``J_v qdot`` with ``qdot`` of the model's joint equation
     (the QP's speed rows, :class:`~mpic_drake.mpc.qp.MultipleShootingQp`)."""
     JtF = np.einsum("kri,kr->ki", J, z[:, IF])
-    qdot = (qdot_d + model.K_D * (z[:, IQD] - z[:, IQ])
-            - np.asarray(active, dtype=float)[:, None] * model.D_inv * JtF)
+    qdot = _joint_rate(model, z[:, IQ], z[:, IQD], JtF, qdot_d, active)
     return np.einsum("kij,kj->ki", J[:, :3], qdot)
+
+
+def _joint_rate(model: MpicModel, q, q_d, JtF, qdot_d, active) -> np.ndarray:
+    """(K, 7) ``qdot = qdot_d + K_D (q_d - q) - a D^-1 J^T F`` of the §4.3 model."""
+    return (qdot_d + model.K_D * (q_d - q)
+            - np.asarray(active, dtype=float)[:, None] * model.D_inv * JtF)
 
 
 def _chain(J: np.ndarray, seed: np.ndarray) -> np.ndarray:
@@ -566,7 +554,7 @@ class _DynamicsBlock(_Evaluator):
         lo = np.zeros((self.B, self.nr))
         up = np.zeros((self.B, self.nr))
         for j, g in enumerate(self.kin_groups):
-            lower, upper = _group_bounds(g, kd, self.nlp.N)
+            lower, upper = soft_bounds(g, kd, self.nlp.N)
             sl = slice(13 + 3 * j, 16 + 3 * j)
             lo[:, sl] = lower[self.k0:self.k1]
             up[:, sl] = upper[self.k0:self.k1]
@@ -660,7 +648,7 @@ class _DynamicsBlock(_Evaluator):
                 Jac[b[:, None, None], r3[None, :, None], loc["q"][1:][:, None, :]] = Jp
             else:
                 Jv = J0[:, :3]
-                qdot = u + model.K_D * (qd - q0) - a[:, None] * model.D_inv * JtF
+                qdot = _joint_rate(model, q0, qd, JtF, u, a)
                 val[:, r3] = np.einsum("kij,kj->ki", Jv, qdot)
                 JvDinv = Jv * model.D_inv  # (B, 3, 7)
                 Jac[b[:, None, None], r3[None, :, None], loc["v"][:, None, :]] = Jv
@@ -695,7 +683,7 @@ class _CostBlock(_Evaluator):
     def value_and_jacobian(self, v: np.ndarray):
         p, cfg = self.nlp.params, self.model.cfg
         B = self.B
-        z = np.zeros((B, IS + 2))
+        z = np.zeros((B, NX))  # full states, q_d unused
         z[:, self.local] = v.reshape(B, -1)
         sl = slice(self.k0, self.k1)
         kin = self.model.kin.evaluate(z[:, IQ])

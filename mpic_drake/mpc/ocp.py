@@ -93,13 +93,19 @@ def force_gain(J: np.ndarray, kp: np.ndarray, K_e: np.ndarray, S: np.ndarray,
     Returns:
         (K, 6, 7) the matrix multiplying ``qdot_d`` in ``Fdot``.
     """
-    JJt = J @ np.swapaxes(J, 1, 2) + damping**2 * np.eye(6)
-    # J^{T+} = (J J^T + l^2)^-1 J  (6x7), so K_c = J^{T+} Kp J^{T+}^T.
-    Jtp = np.linalg.solve(JJt, J)
-    K_c = (Jtp * kp) @ np.swapaxes(Jtp, 1, 2)
-    M = K_c + K_e[:, :, None] * np.eye(6)
-    K_ges = np.linalg.solve(M, K_e[:, :, None] * K_c)
+    K_ges = _series_stiffness(J, kp, K_e, damping)[-1]
     return (S[:, :, None] * K_ges) @ J
+
+
+def _series_stiffness(J: np.ndarray, kp: np.ndarray, K_e: np.ndarray, damping: float):
+    """The parts of :func:`force_gain`: ``M = J J^T + l^2 I``, ``J^{T+} = M^-1 J`` (6x7),
+    ``K_c = J^{T+} K_p J^{T+ T}``, ``N = K_c + K_e`` and ``K_ges = N^-1 K_e K_c``."""
+    M = J @ np.swapaxes(J, 1, 2) + damping**2 * np.eye(6)
+    Jtp = np.linalg.solve(M, J)
+    K_c = (Jtp * kp) @ np.swapaxes(Jtp, 1, 2)
+    N = K_c + K_e[:, :, None] * np.eye(6)
+    K_ges = np.linalg.solve(N, K_e[:, :, None] * K_c)
+    return M, Jtp, K_c, N, K_ges
 
 
 def force_gain_derivative(J: np.ndarray, dJ: np.ndarray, kp: np.ndarray, K_e: np.ndarray,
@@ -121,18 +127,12 @@ def force_gain_derivative(J: np.ndarray, dJ: np.ndarray, kp: np.ndarray, K_e: np
     Returns:
         ``S K_ges J`` (K, 6, 7) and its derivative (K, 7, 6, 7), index 1 the joint.
     """
-    Jt = np.swapaxes(J, 1, 2)
-    M = J @ Jt + damping**2 * np.eye(6)
-    Jtp = np.linalg.solve(M, J)
-    K_c = (Jtp * kp) @ np.swapaxes(Jtp, 1, 2)
-    Ke = K_e[:, :, None] * np.eye(6)
-    N = K_c + Ke
-    K_ges = np.linalg.solve(N, Ke @ K_c)
-    dM = dJ @ Jt[:, None] + J[:, None] @ np.swapaxes(dJ, 2, 3)
+    M, Jtp, _, N, K_ges = _series_stiffness(J, kp, K_e, damping)
+    dM = dJ @ np.swapaxes(J, 1, 2)[:, None] + J[:, None] @ np.swapaxes(dJ, 2, 3)
     dJtp = np.linalg.solve(M[:, None], dJ - dM @ Jtp[:, None])
     A = (dJtp * kp) @ np.swapaxes(Jtp, 1, 2)[:, None]
     dK_c = A + np.swapaxes(A, 2, 3)
-    dK_ges = np.linalg.solve(N[:, None], Ke[:, None] @ dK_c - dK_c @ K_ges[:, None])
+    dK_ges = np.linalg.solve(N[:, None], K_e[:, None, :, None] * dK_c - dK_c @ K_ges[:, None])
     Sm = S[:, None, :, None]
     return (S[:, :, None] * K_ges) @ J, Sm * (dK_ges @ J[:, None] + K_ges[:, None] @ dJ)
 

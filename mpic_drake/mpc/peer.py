@@ -110,11 +110,10 @@ class NoisyModelPlant(ModelPlant):
     def __init__(self, kinematics: PandaKinematics, q0: np.ndarray, h: float = 1e-3):
         super().__init__(kinematics, q0, None, h)
         self._noise = np.random.default_rng(NOISE_SEED).normal(0.0, NOISE_STD, (20000, NQ))
-        self._h = h
 
     def _step(self, context, discrete_state):
         super()._step(context, discrete_state)
-        k = int(round(context.get_time() / self._h))
+        k = int(round(context.get_time() / self._stepper.h))
         x = discrete_state.get_mutable_vector(0)
         value = x.get_value().copy()
         value[:NQ] += self._noise[k % len(self._noise)]

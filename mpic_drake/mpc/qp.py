@@ -48,6 +48,29 @@ def constraint_groups(window: MpWindow) -> tuple[int, ...]:
     return tuple(groups)
 
 
+def soft_bounds(g: int, kd, N: int) -> tuple[np.ndarray, np.ndarray]:
+    """(N, rows) lower and upper bounds of soft group ``g``'s bounded quantity (knots 1..N;
+    the speed rows' bound is that of knot k = 0..N-1, whose velocity they bound).
+
+    Args:
+        g: the group. kd: the MP data (``KnotData``) of knots 0..N. N: shooting intervals.
+    """
+    nxt, now = slice(1, None), slice(0, -1)
+    if g == GROUP_Q:
+        return kd.q_min[nxt], kd.q_max[nxt]
+    if g == GROUP_PROGRESS:
+        return (np.stack([np.zeros(N), kd.sdot_min[nxt]], axis=1),
+                np.stack([np.ones(N), kd.sdot_max[nxt]], axis=1))
+    if g == GROUP_FORCE:
+        return -kd.F_max[nxt], kd.F_max[nxt]
+    if g == GROUP_ELBOW:
+        return kd.elbow_lower[nxt], kd.elbow_upper[nxt]
+    if g == GROUP_TCP:
+        return kd.tcp_lower[nxt], kd.tcp_upper[nxt]
+    up = np.repeat(kd.tcp_speed_max[now][:, None], 3, axis=1)
+    return -up, up
+
+
 # Index arrays of the parts of a state z and an input w.
 _Q = np.arange(NQ)
 _QD = np.arange(NX)[IQD]
@@ -315,27 +338,19 @@ class MultipleShootingQp:
         up[self.rows["w_box"]] = w_max
         for g in self.groups:
             name = GROUP_NAMES[g]
-            if g == GROUP_Q:
-                upper, lower = kd.q_max[nxt], kd.q_min[nxt]
-            elif g == GROUP_PROGRESS:
-                upper = np.stack([np.ones(self.N), kd.sdot_max[nxt]], axis=1)
-                lower = np.stack([np.zeros(self.N), kd.sdot_min[nxt]], axis=1)
-            elif g == GROUP_FORCE:
-                upper, lower = kd.F_max[nxt], -kd.F_max[nxt]
-            elif g == GROUP_ELBOW:
+            lower, upper = soft_bounds(g, kd, self.N)
+            if g == GROUP_ELBOW:
                 Ax[pos[name]] = qp.J_el
-                upper, lower = kd.elbow_upper[nxt] - qp.o_el, kd.elbow_lower[nxt] - qp.o_el
+                upper, lower = upper - qp.o_el, lower - qp.o_el
             elif g == GROUP_TCP:
                 Ax[pos[name]] = qp.J_tcp
-                upper, lower = kd.tcp_upper[nxt] - qp.o_tcp, kd.tcp_lower[nxt] - qp.o_tcp
-            else:
+                upper, lower = upper - qp.o_tcp, lower - qp.o_tcp
+            elif g == GROUP_SPEED:
                 JvKD = qp.J_v0 * self.model.K_D
                 Ax[pos[name]] = qp.J_v0
                 Ax[pos[name + "_q"]] = -JvKD
                 Ax[pos[name + "_qd"]] = JvKD
                 Ax[pos[name + "_F"]] = qp.J_vF0
-                upper = np.repeat(kd.tcp_speed_max[now][:, None], 3, axis=1)
-                lower = -upper
             up[self.soft_rows[g]] = np.minimum(upper, BIG)
             lo[self.soft_rows[g]] = np.maximum(lower, -BIG)
         P_pos, Px = self.P_pos, self.Px
