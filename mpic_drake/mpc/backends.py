@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from mpic_drake.mpc.ocp import MpicModel
 
-BACKENDS = ("rti", "drake-osqp", "drake-clarabel", "snopt", "ipopt")
+BACKENDS = ("rti", "rti-riccati", "drake-osqp", "drake-clarabel", "snopt", "ipopt")
 
 
 class RtiBackend:
@@ -59,6 +59,12 @@ def make_solver(backend: str, model: MpicModel, sqp_iterations: int = 1, **optio
         reuse = {k: options[k] for k in ("reuse_max", "reuse_rtol") if k in options}
         return RtiBackend(SqpSolver(model, lambda qp: OsqpQpSolver(qp, settings, **reuse), "rti"),
                           sqp_iterations)
+    if backend == "rti-riccati":
+        from mpic_drake.mpc.riccati import AdmmSettings, RiccatiAdmmSolver
+
+        settings = options.get("admm_settings") or AdmmSettings()
+        return RtiBackend(SqpSolver(model, lambda qp: RiccatiAdmmSolver(qp, settings),
+                                    "rti-riccati"), sqp_iterations)
     if backend in ("drake-osqp", "drake-clarabel"):
         from mpic_drake.mpc.drake_qp import DrakeQpSolver
 
