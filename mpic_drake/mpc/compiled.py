@@ -1,0 +1,707 @@
+"""The Gauss-Newton linearisation of :mod:`~mpic_drake.mpc.linearize` compiled with numba
+(issue 13: the hot path without interpreter overhead; docs/architecture.md §4.3).
+
+:class:`CompiledLinearizer` has the interface of
+:class:`~mpic_drake.mpc.linearize.HorizonLinearizer` and returns the same
+:class:`~mpic_drake.mpc.linearize.HorizonQp` to rounding (``tests/test_mpc_compiled.py``: every
+field within 1e-10 of the numpy one, relative to its scale). The numpy code stays the reference
+implementation; this module computes the same formulas knot by knot in one compiled pass:
+
+* the MP data of each knot (``psi`` of eq. (10), :meth:`KnotData.from_window`): one gather from
+  a per-window table of all :class:`~mpic_drake.messages.MpSpec` numbers;
+* the reference at each knot's ``s`` (eq. (12)) from the tables of a
+  :class:`~mpic_drake.dmp.tabulated.TabulatedPathReference` (also under a
+  :class:`~mpic_drake.sequencer.relocation.RelocatedPathReference`); any other
+  :class:`~mpic_drake.messages.PathReference` is evaluated in Python and its sample copied in;
+* kinematics (:mod:`mpic_drake.robot.compiled_kinematics`), the force blocks of the discrete
+  model with ``S K_ges J`` and its two 6 x 6 solves (:meth:`MpicModel.force_terms`), the
+  residuals of the stage cost (11) and their Jacobian (:func:`~mpic_drake.mpc.cost.
+  tracking_cost`, quaternion error and Huber term included), the Gauss-Newton products and the
+  speed rows (:func:`~mpic_drake.mpc.linearize.predicted_speed_terms`).
+
+Buffers: the linearizer owns its output arrays and reuses them on every call, so the arrays of
+the returned :class:`HorizonQp` (and of its ``kd``) are overwritten by the next
+:meth:`~CompiledLinearizer.linearize`. The QP fill (:meth:`MultipleShootingQp.fill`) copies them
+at once, which is all the SQP and the NLP backends do with them; pass ``reuse_buffers=False`` to
+get fresh copies instead.
+
+Compilation: every kernel is compiled with ``cache=True`` (a second process loads the machine
+code from numba's cache) and :func:`warm_up` runs them once on a small dummy problem; the
+constructor calls it, so no compilation happens inside a timed loop.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import OrderedDict
+
+import numba
+import numpy as np
+
+from mpic_drake.dmp.reference import DmpPathReference
+from mpic_drake.dmp.tabulated import TabulatedPathReference
+from mpic_drake.messages import MpWindow, PathReference
+from mpic_drake.mpc.cost import N_F, N_Q, NR, NY, YS
+from mpic_drake.mpc.linearize import HorizonQp, MpcProblem
+from mpic_drake.mpc.ocp import IF, IQ, IS, ISD, NF, NU, NX, KnotData, MpicModel, Trajectory
+from mpic_drake.robot.compiled_kinematics import chain_constants, knot_kinematics
+from mpic_drake.robot.kinematics import PandaKinematics
+
+# ------------------------------------------------------------------------------------------
+# Per-knot MP data: one table row per MP, the columns of KnotData
+# ------------------------------------------------------------------------------------------
+
+# KnotData's float fields (force_axes gives S) and their widths, in the order of its columns.
+_KNOT_FIELDS = (("Q_q", 7), ("Q_p", 6), ("Q_F", 6), ("R", 7), ("Q_s", 0), ("Q_sdot", 0),
+                ("R_s", 0), ("sdot_ref", 0), ("K_e", 6), ("S", 6), ("q_min", 7), ("q_max", 7),
+                ("tcp_lower", 3), ("tcp_upper", 3), ("elbow_lower", 3), ("elbow_upper", 3),
+                ("F_max", 6), ("tcp_speed_max", 0), ("sdot_min", 0), ("sdot_max", 0),
+                ("qdot_d_max", 7), ("sddot_max", 0))
+_KNOT_COLS: dict[str, int | slice] = {}
+_col = 0
+for _name, _n in _KNOT_FIELDS:
+    _KNOT_COLS[_name] = _col if _n == 0 else slice(_col, _col + _n)
+    _col += max(_n, 1)
+NKD = _col  # columns of the knot table
+# Columns the kernel reads (start of each block).
+_C_QQ, _C_QP, _C_QF, _C_R = (_KNOT_COLS[n].start for n in ("Q_q", "Q_p", "Q_F", "R"))
+_C_QS, _C_QSD, _C_RS, _C_SDREF = (_KNOT_COLS[n] for n in ("Q_s", "Q_sdot", "R_s", "sdot_ref"))
+_C_KE, _C_S = _KNOT_COLS["K_e"].start, _KNOT_COLS["S"].start
+_IF0 = IF.start  # first wrench entry of the state
+
+
+def window_table(window: MpWindow) -> np.ndarray:
+    """(M, NKD) the numbers of each MP of ``window`` in the column layout of the knot buffer."""
+    rows = []
+    for name, n in _KNOT_FIELDS:
+        a = window.stacked("force_axes" if name == "S" else name, np.arange(window.num_mps))
+        rows.append(np.asarray(a, dtype=float).reshape(window.num_mps, max(n, 1)))
+    return np.ascontiguousarray(np.concatenate(rows, axis=1))
+
+
+# ------------------------------------------------------------------------------------------
+# Reference tables: the 39 columns of one reference sample
+# ------------------------------------------------------------------------------------------
+
+# Column layout of a reference sample (values, then their slopes d/ds).
+_REF_FIELDS = (("q", 7), ("p", 3), ("quat", 4), ("wrench", 6),
+               ("dq_ds", 7), ("dp_ds", 3), ("omega_s", 3), ("dwrench_ds", 6))
+_REF_COLS: dict[str, slice] = {}
+_col = 0
+for _name, _n in _REF_FIELDS:
+    _REF_COLS[_name] = slice(_col, _col + _n)
+    _col += _n
+NREF = _col
+_R_Q, _R_P, _R_QUAT, _R_W = (_REF_COLS[n].start for n in ("q", "p", "quat", "wrench"))
+_R_DQ, _R_DP, _R_OM, _R_DW = (_REF_COLS[n].start for n in ("dq_ds", "dp_ds", "omega_s",
+                                                            "dwrench_ds"))
+_R_SLOPES = _R_DQ  # first slope column
+
+
+@dataclasses.dataclass(frozen=True)
+class _RefTables:
+    """A tabulated reference as the kernel reads it (see :func:`reference_tables`)."""
+
+    boundaries: np.ndarray  # (M + 1,)
+    rows: np.ndarray  # (M * G, NREF) table rows, MP-major
+    grid: int  # G
+    inv_span: np.ndarray  # (M,) 1 / (s_{i+1} - s_i)
+    has: np.ndarray  # (M, 3) has_q, has_pose, has_wrench as 0/1
+    offsets: np.ndarray  # (M, 3) translation of each MP's TCP position (a relocation)
+
+
+def reference_tables(reference: PathReference) -> _RefTables | None:
+    """The tables of ``reference`` for the compiled interpolation, or None if it has none.
+
+    A :class:`TabulatedPathReference` (or :class:`DmpPathReference`, same semantics) whose
+    ``evaluate`` is the base class's qualifies, and so does a :class:`RelocatedPathReference`
+    of one (its per-MP translations of the position, where the MP has a pose objective).
+    """
+    from mpic_drake.sequencer.relocation import RelocatedPathReference
+
+    offsets = None
+    while isinstance(reference, RelocatedPathReference) \
+            and type(reference).evaluate is RelocatedPathReference.evaluate:
+        o = np.asarray(reference.offsets, dtype=float)
+        offsets = o if offsets is None else offsets + o
+        reference = reference.base
+    if not isinstance(reference, TabulatedPathReference) or type(reference).evaluate not in (
+            TabulatedPathReference.evaluate, DmpPathReference.evaluate):
+        return None
+    r = reference
+    m, g = r._q.shape[0], r._grid
+    tab = np.concatenate([r._q, r._p, r._quat, r._w, r._dq, r._dp, r._omega, r._dw], axis=2)
+    has = np.stack([r._has_q, r._has_pose, r._has_wrench], axis=1).astype(float)
+    return _RefTables(boundaries=np.ascontiguousarray(r.boundaries, dtype=float),
+                      rows=np.ascontiguousarray(tab.reshape(m * g, NREF)), grid=int(g),
+                      inv_span=np.ascontiguousarray(1.0 / r._span),
+                      has=np.ascontiguousarray(has),
+                      offsets=np.zeros((m, 3)) if offsets is None else offsets.copy())
+
+
+def sample_into(reference: PathReference, s: np.ndarray, out: np.ndarray,
+                has: np.ndarray) -> None:
+    """Evaluates any ``reference`` at ``clip(s, 0, 1)`` in Python into the kernel's layout.
+
+    Args:
+        out: (K, NREF) the sample's columns (:data:`_REF_FIELDS`).
+        has: (K, 3) has_q, has_pose, has_wrench as 0/1.
+    """
+    ref = reference.evaluate(np.clip(s, 0.0, 1.0))
+    for name, _ in _REF_FIELDS:
+        out[:, _REF_COLS[name]] = getattr(ref, name)
+    has[:, 0] = ref.has_q
+    has[:, 1] = ref.has_pose
+    has[:, 2] = ref.has_wrench
+
+
+# ------------------------------------------------------------------------------------------
+# Kernels
+# ------------------------------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def _locate(b, s):
+    """MP index of the progress value ``s`` among boundaries ``b`` (eq. (12), as
+    :func:`mpic_drake.messages.locate`: clipped to [b_0, b_M], the last MP owns ``s_M``)."""
+    m = b.shape[0] - 1
+    if s != s:  # NaN: searchsorted puts it past the end
+        return m - 1
+    s = min(max(s, b[0]), b[m])
+    i = 0
+    while i < m + 1 and b[i] <= s:
+        i += 1
+    return min(max(i - 1, 0), m - 1)
+
+
+@numba.njit(cache=True)
+def _interpolate_reference(s, b, rows, grid, inv_span, has_tab, offsets, out, has):
+    """``TabulatedPathReference.evaluate(clip(s, 0, 1))`` for one ``s`` into ``out`` (NREF,).
+
+    Linear interpolation between the two grid rows around ``s_loc * (G - 1)``, slopes divided
+    by the MP's span (d/ds_loc -> d/ds, eq. (12)), the quaternion normalised; positions moved
+    by the MP's offset where it has a pose objective (a relocation).
+    """
+    s = min(max(s, 0.0), 1.0)
+    m = b.shape[0] - 1
+    s = min(max(s, b[0]), b[m])
+    i = _locate(b, s)
+    s_loc = (s - b[i]) / (b[i + 1] - b[i])
+    s_loc = min(max(s_loc, 0.0), 1.0)
+    x = s_loc * (grid - 1)
+    j = min(int(x), grid - 2)
+    a = x - j
+    r0, r1 = i * grid + j, i * grid + j + 1
+    for c in range(out.shape[0]):
+        out[c] = (1.0 - a) * rows[r0, c] + a * rows[r1, c]
+    for c in range(_R_SLOPES, out.shape[0]):
+        out[c] *= inv_span[i]
+    nq = np.sqrt(out[_R_QUAT] ** 2 + out[_R_QUAT + 1] ** 2 + out[_R_QUAT + 2] ** 2
+                 + out[_R_QUAT + 3] ** 2)
+    for c in range(4):
+        out[_R_QUAT + c] /= nq
+    for c in range(3):
+        has[c] = has_tab[i, c]
+    if has_tab[i, 1] != 0.0:
+        for c in range(3):
+            out[_R_P + c] += offsets[i, c]
+
+
+@numba.njit(cache=True)
+def _lu_solve(A, B, piv):
+    """Solves ``A X = B`` in place (``B`` becomes X, ``A`` its LU factors), partial pivoting."""
+    n = A.shape[0]
+    for c in range(n):
+        p = c
+        for r in range(c + 1, n):
+            if abs(A[r, c]) > abs(A[p, c]):
+                p = r
+        piv[c] = p
+        if p != c:
+            for j in range(n):
+                A[c, j], A[p, j] = A[p, j], A[c, j]
+            for j in range(B.shape[1]):
+                B[c, j], B[p, j] = B[p, j], B[c, j]
+        inv = 1.0 / A[c, c]
+        for r in range(c + 1, n):
+            f = A[r, c] * inv
+            A[r, c] = f
+            for j in range(c + 1, n):
+                A[r, j] -= f * A[c, j]
+            for j in range(B.shape[1]):
+                B[r, j] -= f * B[c, j]
+    for c in range(n - 1, -1, -1):
+        for j in range(B.shape[1]):
+            v = B[c, j]
+            for r in range(c + 1, n):
+                v -= A[c, r] * B[r, j]
+            B[c, j] = v / A[c, c]
+
+
+@numba.njit(cache=True)
+def _force_gain(J, kp, K_e, S, damping, h, KJ, M, Jtp, K_c, Nm, piv):
+    """``h S K_ges J`` of one knot into ``KJ`` (6, 7) (:func:`~mpic_drake.mpc.ocp.force_gain`).
+
+    ``M = J J^T + l^2 I``, ``J^{T+} = M^-1 J``, ``K_c = J^{T+} K_p J^{T+ T}``,
+    ``K_ges = (K_c + K_e)^-1 K_e K_c``.
+    """
+    for i in range(6):
+        for j in range(6):
+            v = 0.0
+            for c in range(7):
+                v += J[i, c] * J[j, c]
+            M[i, j] = v
+        M[i, i] += damping * damping
+        for c in range(7):
+            Jtp[i, c] = J[i, c]
+    _lu_solve(M, Jtp, piv)
+    for i in range(6):
+        for j in range(6):
+            v = 0.0
+            for c in range(7):
+                v += Jtp[i, c] * kp[c] * Jtp[j, c]
+            K_c[i, j] = v
+    for i in range(6):
+        for j in range(6):
+            Nm[i, j] = K_c[i, j]
+        Nm[i, i] += K_e[i]
+        for j in range(6):
+            K_c[i, j] *= K_e[i]  # right-hand side K_e K_c, becomes K_ges
+    _lu_solve(Nm, K_c, piv)
+    for i in range(6):
+        for c in range(7):
+            v = 0.0
+            for j in range(6):
+                v += (S[i] * K_c[i, j]) * J[j, c]
+            KJ[i, c] = h * v
+
+
+@numba.njit(cache=True)
+def _quat_error(R, quat, Rr, Re, qe):
+    """``rot_to_quat(R quat_to_rot(quat)^T)`` into ``qe`` (4,), scalar part >= 0 (Shepperd)."""
+    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
+    Rr[0, 0] = 1 - 2 * (y * y + z * z)
+    Rr[0, 1] = 2 * (x * y - w * z)
+    Rr[0, 2] = 2 * (x * z + w * y)
+    Rr[1, 0] = 2 * (x * y + w * z)
+    Rr[1, 1] = 1 - 2 * (x * x + z * z)
+    Rr[1, 2] = 2 * (y * z - w * x)
+    Rr[2, 0] = 2 * (x * z - w * y)
+    Rr[2, 1] = 2 * (y * z + w * x)
+    Rr[2, 2] = 1 - 2 * (x * x + y * y)
+    for i in range(3):
+        for j in range(3):
+            Re[i, j] = R[i, 0] * Rr[j, 0] + R[i, 1] * Rr[j, 1] + R[i, 2] * Rr[j, 2]
+    tr = Re[0, 0] + Re[1, 1] + Re[2, 2]
+    best, top = 0, tr
+    for b in range(3):
+        if Re[b, b] > top:
+            best, top = b + 1, Re[b, b]
+    if best == 0:
+        r = np.sqrt(1 + tr)
+        qe[0] = 0.5 * r
+        qe[1] = (Re[2, 1] - Re[1, 2]) / (2 * r)
+        qe[2] = (Re[0, 2] - Re[2, 0]) / (2 * r)
+        qe[3] = (Re[1, 0] - Re[0, 1]) / (2 * r)
+    else:
+        i = best - 1
+        j, k = (i + 1) % 3, (i + 2) % 3
+        r = np.sqrt(max(1 + Re[i, i] - Re[j, j] - Re[k, k], 1e-300))
+        qe[0] = (Re[k, j] - Re[j, k]) / (2 * r)
+        qe[1 + i] = 0.5 * r
+        qe[1 + j] = (Re[j, i] + Re[i, j]) / (2 * r)
+        qe[1 + k] = (Re[k, i] + Re[i, k]) / (2 * r)
+    if qe[0] < 0:
+        for c in range(4):
+            qe[c] = -qe[c]
+
+
+@numba.njit(cache=True)
+def _linearize_kernel(z, s_sel, wb, wtab, kd, mp_index, active, ref_mode, rb, rrows, rgrid,
+                      rinv_span, rhas, roffsets, ref, has, dh, X_WB, X_7T, par, vec,
+                      p_tcp, R_tcp, J_tcp, p_el, J_el,
+                      G, KJ, Hy, gy, g_sd, R_w, o_el, o_tcp, J_vF0):
+    """One linearisation of the OCP (the formulas of :class:`HorizonLinearizer`); returns
+    ``const``.
+
+    Args:
+        z: (K, NX) the guess, K = N + 1. s_sel: (K,) progress values choosing the MPs.
+        wb, wtab: the window's boundaries and :func:`window_table`.
+        kd, mp_index, active: (K, NKD), (K,), (K,) outputs: the knots' MP data.
+        ref_mode: 1 to interpolate the reference from ``rb``, ``rrows``, ``rgrid``,
+            ``rinv_span``, ``rhas``, ``roffsets`` (:func:`reference_tables`) into ``ref``
+            (N, NREF) and ``has`` (N, 3); 0 if they hold the sample already.
+        dh, X_WB, X_7T: :func:`~mpic_drake.robot.compiled_kinematics.chain_constants`.
+        par: [N_Q, N_F, s_final, huber_delta, sdot_brake, pinv_damping, h].
+        vec: (3, 7) rows kp, gamma, D_inv.
+        p_tcp ... J_el: (K, ...) kinematics outputs.
+        G ... J_vF0: the :class:`HorizonQp` arrays (N, ...) (``g_sd`` (N,), ``R_w`` (N, 8)).
+    """
+    K = z.shape[0]
+    N = K - 1
+    nq, nf, s_final, delta, brake, damping, h = par[0], par[1], par[2], par[3], par[4], \
+        par[5], par[6]
+    kp, gamma, D_inv = vec[0], vec[1], vec[2]
+    # Scratch, once per call.
+    links = np.empty((7, 3, 4))
+    Mj = np.empty((3, 4))
+    M6 = np.empty((6, 6))
+    Jtp = np.empty((6, 7))
+    K_c = np.empty((6, 6))
+    Nm = np.empty((6, 6))
+    piv = np.empty(6, dtype=np.int64)
+    Rr = np.empty((3, 3))
+    Re = np.empty((3, 3))
+    qe = np.empty(4)
+    r = np.empty(NR)
+    W = np.empty(NR)
+    Jr = np.zeros((NR, NY))
+    y = np.empty(NY)
+    dres = np.empty(NR)
+    nzc = np.empty(NY, dtype=np.int64)
+    A = np.empty((3, 3))
+    # MP data of all knots (eq. (10)).
+    any_force = False
+    for k in range(K):
+        i = _locate(wb, s_sel[k])
+        mp_index[k] = i
+        act = False
+        for c in range(wtab.shape[1]):
+            kd[k, c] = wtab[i, c]
+        for c in range(6):
+            if kd[k, _C_S + c] != 0.0:
+                act = True
+        active[k] = act
+        if k < N and act:
+            any_force = True
+    # Kinematics of knots 0..N.
+    for k in range(K):
+        knot_kinematics(z[k, 0:7], dh, X_WB, X_7T, links, Mj, p_tcp[k], R_tcp[k], J_tcp[k],
+                        p_el[k], J_el[k])
+    # Dynamics blocks and speed rows at knots 0..N-1 (eq. (8b), §4.3's discrete model).
+    for k in range(N):
+        a = 1.0 if active[k] else 0.0
+        J = J_tcp[k]
+        for i in range(7):
+            cg = -(gamma[i] * D_inv[i])
+            for j in range(6):
+                G[k, i, j] = J[j, i] * cg * a
+        if any_force and active[k]:
+            _force_gain(J, kp, kd[k, _C_KE:_C_KE + 6], kd[k, _C_S:_C_S + 6], damping, h, KJ[k],
+                        M6, Jtp, K_c, Nm, piv)
+        else:
+            KJ[k] = 0.0
+        for i in range(3):
+            for j in range(6):
+                v = 0.0
+                for c in range(7):
+                    v += J[i, c] * D_inv[c] * J[j, c]
+                J_vF0[k, i, j] = -v * a
+        for c in range(7):
+            R_w[k, c] = kd[k, _C_R + c]
+        R_w[k, 7] = kd[k, _C_RS]
+    # Stage cost (11) at knots 1..N, row n = k - 1.
+    const = 0.0
+    for n in range(N):
+        k = n + 1
+        zk = z[k]
+        s = zk[IS]
+        if ref_mode == 1:
+            _interpolate_reference(s, rb, rrows, rgrid, rinv_span, rhas, roffsets, ref[n],
+                                   has[n])
+        rf = ref[n]
+        inside = 1.0 if (s >= 0.0 and s <= 1.0) else 0.0
+        Jk = J_tcp[k]
+        # Joint objective.
+        for i in range(7):
+            r[i] = nq * (zk[i] - rf[_R_Q + i])
+            Jr[i, i] = nq
+            Jr[i, 13] = -nq * rf[_R_DQ + i] * inside
+            W[i] = kd[k, _C_QQ + i] * has[n, 0]
+        # Position objective.
+        for i in range(3):
+            r[7 + i] = p_tcp[k, i] - rf[_R_P + i]
+            for c in range(7):
+                Jr[7 + i, c] = Jk[i, c]
+            Jr[7 + i, 13] = -rf[_R_DP + i] * inside
+            W[7 + i] = kd[k, _C_QP + i] * has[n, 1]
+        # Orientation objective: vector part of quat(R) * conj(quat*), world axes.
+        _quat_error(R_tcp[k], rf[_R_QUAT:_R_QUAT + 4], Rr, Re, qe)
+        eta, ex, ey, ez = qe[0], qe[1], qe[2], qe[3]
+        # 0.5 (eta I - [eps]x) and (eta I + [eps]x).
+        A[0, 0], A[0, 1], A[0, 2] = eta, ez, -ey
+        A[1, 0], A[1, 1], A[1, 2] = -ez, eta, ex
+        A[2, 0], A[2, 1], A[2, 2] = ey, -ex, eta
+        om = rf[_R_OM:_R_OM + 3]
+        for i in range(3):
+            r[10 + i] = qe[1 + i]
+            for c in range(7):
+                Jr[10 + i, c] = (0.5 * A[i, 0]) * Jk[3, c] + (0.5 * A[i, 1]) * Jk[4, c] \
+                    + (0.5 * A[i, 2]) * Jk[5, c]
+            # (eta I + [eps]x) = 2 (eta I) - A, row i.
+            v = (eta if i == 0 else -A[i, 0]) * om[0] + (eta if i == 1 else -A[i, 1]) * om[1] \
+                + (eta if i == 2 else -A[i, 2]) * om[2]
+            Jr[10 + i, 13] = -0.5 * v * inside
+            W[10 + i] = kd[k, _C_QP + 3 + i] * has[n, 1]
+        # Wrench objective.
+        for i in range(6):
+            r[13 + i] = nf * (zk[_IF0 + i] - rf[_R_W + i])
+            Jr[13 + i, 7 + i] = nf
+            Jr[13 + i, 13] = -nf * rf[_R_DW + i] * inside
+            W[13 + i] = kd[k, _C_QF + i] * has[n, 2]
+        # Huber term on s - s_f and the path-speed term.
+        x = s - s_final
+        ax = abs(x)
+        if ax <= delta:
+            hv, hg, hc = 0.5 * x * x, x, 1.0
+        else:
+            hv, hg, hc = delta * (ax - 0.5 * delta), delta * np.sign(x), 0.0
+        Q_s, Q_sd = kd[k, _C_QS], kd[k, _C_QSD]
+        sd_ref = min(kd[k, _C_SDREF], np.sqrt(2.0 * brake * max(s_final - s_sel[k], 0.0)))
+        sd_err = zk[ISD] - sd_ref
+        wr2 = 0.0
+        for i in range(NR):
+            wr2 += W[i] * (r[i] * r[i])
+        value = 0.5 * wr2 + Q_s * hv + 0.5 * Q_sd * sd_err ** 2
+        s_grad, s_curv = Q_s * hg, Q_s * hc
+        # Gauss-Newton products over y = [q, F, s]: Hy = Jr' W Jr, gy = Jr' W (r - Jr y).
+        for i in range(7):
+            y[i] = zk[i]
+        for i in range(6):
+            y[7 + i] = zk[_IF0 + i]
+        y[YS] = s
+        for i in range(NY):
+            gy[n, i] = 0.0
+            for j in range(NY):
+                Hy[n, i, j] = 0.0
+        wd2 = 0.0
+        for q in range(NR):
+            m = 0
+            v = r[q]
+            for c in range(NY):
+                if Jr[q, c] != 0.0:
+                    nzc[m] = c
+                    m += 1
+                    v -= Jr[q, c] * y[c]
+            dres[q] = v
+            wq = W[q]
+            wd2 += wq * (v * v)
+            if wq == 0.0:
+                continue
+            for ii in range(m):
+                i = nzc[ii]
+                wj = Jr[q, i] * wq
+                gy[n, i] += wj * v
+                for jj in range(m):
+                    j = nzc[jj]
+                    Hy[n, i, j] += wj * Jr[q, j]
+        Hy[n, YS, YS] += s_curv
+        gy[n, YS] += s_grad - s_curv * s
+        hk = value - 0.5 * wr2 - 0.5 * Q_sd * (zk[ISD] - sd_ref) ** 2  # Huber value at s_bar
+        const += 0.5 * wd2 + (hk - s_grad * s + 0.5 * s_curv * s * s) + 0.5 * Q_sd * sd_ref ** 2
+        g_sd[n] = -Q_sd * sd_ref
+        # Affine offsets of the elbow and TCP bounds.
+        for i in range(3):
+            v1 = p_el[k, i]
+            v2 = p_tcp[k, i]
+            for c in range(7):
+                v1 -= J_el[k, i, c] * zk[c]
+                v2 -= Jk[i, c] * zk[c]
+            o_el[n, i] = v1
+            o_tcp[n, i] = v2
+    return const
+
+
+# ------------------------------------------------------------------------------------------
+# The linearizer
+# ------------------------------------------------------------------------------------------
+
+
+class _Buffers:
+    """The arrays one linearisation writes, for K = N + 1 knots (reused from call to call)."""
+
+    def __init__(self, K: int):
+        N = K - 1
+        self.K = K
+        self.kd = np.empty((K, NKD))
+        self.mp_index = np.empty(K, dtype=np.int64)
+        self.active = np.empty(K, dtype=np.bool_)
+        self.ref = np.empty((N, NREF))
+        self.has = np.empty((N, 3))
+        self.p_tcp, self.R_tcp = np.empty((K, 3)), np.empty((K, 3, 3))
+        self.J_tcp = np.empty((K, 6, 7))
+        self.p_el, self.J_el = np.empty((K, 3)), np.empty((K, 3, 7))
+        self.G, self.KJ = np.empty((N, 7, NF)), np.empty((N, NF, 7))
+        self.Hy, self.gy = np.empty((N, NY, NY)), np.empty((N, NY))
+        self.g_sd, self.R_w = np.empty(N), np.empty((N, NU))
+        self.o_el, self.o_tcp = np.empty((N, 3)), np.empty((N, 3))
+        self.J_vF0 = np.empty((N, 3, NF))
+
+    def knot_data(self) -> KnotData:
+        """The :class:`KnotData` of the last call, as views of the buffers."""
+        fields = {name: self.kd[:, col] for name, col in _KNOT_COLS.items()}
+        return KnotData(mp_index=self.mp_index, active=self.active, **fields)
+
+
+_NO_TABLE = None  # dummy reference tables for a sample evaluated in Python (set on first use)
+
+
+def _dummy_tables() -> _RefTables:
+    global _NO_TABLE
+    if _NO_TABLE is None:
+        _NO_TABLE = _RefTables(boundaries=np.array([0.0, 1.0]), rows=np.zeros((2, NREF)),
+                               grid=2, inv_span=np.ones(1), has=np.zeros((1, 3)),
+                               offsets=np.zeros((1, 3)))
+    return _NO_TABLE
+
+
+class _IdentityCache:
+    """A few values computed from immutable objects, keyed by the objects' identity."""
+
+    def __init__(self, size: int = 8):
+        self._items: OrderedDict[int, tuple[object, object]] = OrderedDict()
+        self._size = size
+
+    def get(self, obj, build):
+        item = self._items.get(id(obj))
+        if item is not None and item[0] is obj:
+            return item[1]
+        value = build(obj)
+        self._items[id(obj)] = (obj, value)  # keeps obj alive, so its id stays unique
+        while len(self._items) > self._size:
+            self._items.popitem(last=False)
+        return value
+
+
+class CompiledLinearizer:
+    """:class:`~mpic_drake.mpc.linearize.HorizonLinearizer` compiled with numba (module doc).
+
+    Args:
+        model: the §4.3 model; its kinematics must be a
+            :class:`~mpic_drake.robot.kinematics.PandaKinematics` (the compiled chain). Its
+            step (``h``, ``gamma``) is read on every call, like the numpy linearizer does.
+        reuse_buffers: True (default): the returned arrays are the linearizer's own buffers,
+            overwritten by the next call; False: each call returns fresh copies.
+        warm: compile (or load from numba's cache) now, see :func:`warm_up`.
+    """
+
+    def __init__(self, model: MpicModel, reuse_buffers: bool = True, warm: bool = True):
+        if not isinstance(model.kin, PandaKinematics):
+            raise TypeError(f"CompiledLinearizer needs PandaKinematics, got "
+                            f"{type(model.kin).__name__}")
+        self.model = model
+        self.cfg = model.cfg
+        self.reuse_buffers = reuse_buffers
+        self._buf: _Buffers | None = None
+        self._windows = _IdentityCache()
+        self._references = _IdentityCache()
+        self._chain_key = self._vec_key = None
+        if warm:
+            warm_up()
+
+    def linearize(self, problem: MpcProblem, guess: Trajectory) -> HorizonQp:
+        """Builds the Gauss-Newton QP blocks around ``guess`` (whose z_0 is the measured state)."""
+        cfg, model = self.cfg, self.model
+        z = _writable(guess.z)
+        K = z.shape[0]
+        if self._buf is None or self._buf.K != K:
+            self._buf = _Buffers(K)
+        b = self._buf
+        s_sel = z[:, IS] if problem.mp_index_s is None else problem.mp_index_s
+        s_sel = _writable(s_sel)
+        window = problem.window
+        wb, wtab = self._windows.get(window, _window_arrays)
+        tables = self._references.get(problem.reference, reference_tables)
+        if tables is None:
+            sample_into(problem.reference, z[1:, IS], b.ref, b.has)
+            tables, mode = _dummy_tables(), 0
+        else:
+            mode = 1
+        dh, X_WB, X_7T = self._chain()
+        par = np.array([N_Q, N_F, cfg.s_final, cfg.huber_delta, cfg.sdot_brake,
+                        cfg.pinv_damping, model.h])
+        vec = self._model_vectors()
+        const = _linearize_kernel(
+            z, s_sel, wb, wtab, b.kd, b.mp_index, b.active, mode,
+            tables.boundaries, tables.rows, tables.grid, tables.inv_span, tables.has,
+            tables.offsets, b.ref, b.has, dh, X_WB, X_7T, par, vec,
+            b.p_tcp, b.R_tcp, b.J_tcp, b.p_el, b.J_el,
+            b.G, b.KJ, b.Hy, b.gy, b.g_sd, b.R_w, b.o_el, b.o_tcp, b.J_vF0)
+        kd = b.knot_data()
+        hq = HorizonQp(kd=kd, G=b.G, KJ=b.KJ, Hy=b.Hy, gy=b.gy, H_sd=kd.Q_sdot[1:],
+                       g_sd=b.g_sd, R_w=b.R_w, const=float(const), J_el=b.J_el[1:],
+                       o_el=b.o_el, J_tcp=b.J_tcp[1:, :3], o_tcp=b.o_tcp,
+                       J_v0=b.J_tcp[:-1, :3], J_vF0=b.J_vF0)
+        return hq if self.reuse_buffers else copy_horizon_qp(hq)
+
+    def _chain(self):
+        """:func:`chain_constants` of the model's kinematics (rebuilt if its ``X_WB`` object
+        changes; ``X_7T`` is fixed at its construction, as for the numpy chain)."""
+        kin = self.model.kin
+        key = (kin.X_WB, kin._X_7T)
+        if self._chain_key is None or any(a is not b for a, b in zip(key, self._chain_key)):
+            self._chain_key, self._chain_value = key, chain_constants(kin)
+        return self._chain_value
+
+    def _model_vectors(self) -> np.ndarray:
+        """(3, 7) rows ``kp``, ``gamma``, ``D_inv`` (rebuilt when one of them is replaced, e.g.
+        by :meth:`MpicModel.set_step`)."""
+        key = (self.cfg.kp, self.model.gamma, self.model.D_inv)
+        if self._vec_key is None or any(a is not b for a, b in zip(key, self._vec_key)):
+            self._vec_key = key
+            self._vec_value = np.stack([np.asarray(a, dtype=float) for a in key])
+        return self._vec_value
+
+
+def _writable(a) -> np.ndarray:
+    """``a`` as a writable C-contiguous float array (copied only if it is not one already), so
+    that read-only inputs (frozen message arrays) do not compile a second kernel signature."""
+    a = np.asarray(a)
+    if a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return np.array(a, dtype=float, order="C")
+
+
+def _window_arrays(window: MpWindow) -> tuple[np.ndarray, np.ndarray]:
+    """The window's boundaries (writable copy) and :func:`window_table`."""
+    return np.array(window.boundaries, dtype=float), window_table(window)
+
+
+def copy_horizon_qp(hq: HorizonQp) -> HorizonQp:
+    """A :class:`HorizonQp` whose arrays (and ``kd``'s) are copies (keeps a result past the
+    next call of a :class:`CompiledLinearizer`)."""
+    kd = KnotData(**{k: np.array(v) for k, v in hq.kd.__dict__.items()})
+    return dataclasses.replace(hq, kd=kd, **{
+        f.name: np.array(getattr(hq, f.name)) for f in dataclasses.fields(hq)
+        if f.name not in ("kd", "const")})
+
+
+_WARM = False
+
+
+def warm_up() -> float:
+    """Compiles the kernels (or loads them from numba's cache) on a tiny dummy problem.
+
+    Returns:
+        The seconds it took (0 if already done in this process).
+    """
+    global _WARM
+    if _WARM:
+        return 0.0
+    import time
+
+    from mpic_drake.dmp.tabulated import MpTable
+    from mpic_drake.messages import MpSpec
+    from mpic_drake.mpc.ocp import OcpConfig
+
+    t0 = time.perf_counter()
+    model = MpicModel(PandaKinematics(), OcpConfig(N=2))
+    ref = TabulatedPathReference([0.0, 1.0], [MpTable(
+        p=np.zeros((2, 3)), dp=np.zeros((2, 3)), quat=np.tile([1.0, 0, 0, 0], (2, 1)),
+        omega=np.zeros((2, 3)))])
+    win = MpWindow([0.0, 1.0], [MpSpec("warm-up", 0.0, 1.0, force_axes=[0, 0, 1, 0, 0, 0])])
+    z = np.zeros((3, NX))
+    lin = CompiledLinearizer(model, warm=False)
+    lin.linearize(MpcProblem(z[0], ref, win), Trajectory(z, np.zeros((2, NU))))
+    _WARM = True
+    return time.perf_counter() - t0
