@@ -96,12 +96,17 @@ class SqpSolver:
         qp_factory: ``callable(MultipleShootingQp) -> QP solver`` with
             ``solve(x0, y0, state) -> QpResult`` (default: the OSQP workspace).
         name: backend name reported in the statistics.
+        linearizer: what builds each iteration's :class:`~mpic_drake.mpc.linearize.HorizonQp`,
+            ``linearize(problem, guess)`` (default: the numpy
+            :class:`~mpic_drake.mpc.linearize.HorizonLinearizer`; the compiled one of issue 13 is
+            :class:`~mpic_drake.mpc.compiled.CompiledLinearizer`, whose result is only valid
+            until its next call, which suits the solve: each QP is filled at once).
     """
 
-    def __init__(self, model: MpicModel, qp_factory=None, name: str = "rti"):
+    def __init__(self, model: MpicModel, qp_factory=None, name: str = "rti", linearizer=None):
         self.model = model
         self.cfg = model.cfg
-        self.linearizer = HorizonLinearizer(model)
+        self.linearizer = linearizer if linearizer is not None else HorizonLinearizer(model)
         self._factory = qp_factory or (lambda qp: OsqpQpSolver(qp))
         self.name = name
         self._patterns: dict[tuple[int, ...], tuple[MultipleShootingQp, object]] = {}
