@@ -208,71 +208,78 @@ def _interpolate_reference(s, b, rows, grid, inv_span, has_tab, offsets, out, ha
 
 
 @numba.njit(cache=True)
-def _lu_solve(A, B, piv):
-    """Solves ``A X = B`` in place (``B`` becomes X, ``A`` its LU factors), partial pivoting."""
-    n = A.shape[0]
-    for c in range(n):
-        p = c
-        for r in range(c + 1, n):
-            if abs(A[r, c]) > abs(A[p, c]):
-                p = r
-        piv[c] = p
+def _lu_solve6(A, B):
+    """Solves ``A X = B`` for a 6 x 6 ``A`` in place (``B`` (6, m) becomes X, ``A`` its LU
+    factors), with partial pivoting (as LAPACK's ``gesv`` behind ``np.linalg.solve``)."""
+    m = B.shape[1]
+    for c in range(6):
+        p, amax = c, abs(A[c, c])
+        for r in range(c + 1, 6):
+            if abs(A[r, c]) > amax:
+                p, amax = r, abs(A[r, c])
         if p != c:
-            for j in range(n):
+            for j in range(6):
                 A[c, j], A[p, j] = A[p, j], A[c, j]
-            for j in range(B.shape[1]):
+            for j in range(m):
                 B[c, j], B[p, j] = B[p, j], B[c, j]
         inv = 1.0 / A[c, c]
-        for r in range(c + 1, n):
+        for r in range(c + 1, 6):
             f = A[r, c] * inv
             A[r, c] = f
-            for j in range(c + 1, n):
+            for j in range(c + 1, 6):
                 A[r, j] -= f * A[c, j]
-            for j in range(B.shape[1]):
+            for j in range(m):
                 B[r, j] -= f * B[c, j]
-    for c in range(n - 1, -1, -1):
-        for j in range(B.shape[1]):
+    for c in range(5, -1, -1):
+        d = A[c, c]
+        for j in range(m):
             v = B[c, j]
-            for r in range(c + 1, n):
+            for r in range(c + 1, 6):
                 v -= A[c, r] * B[r, j]
-            B[c, j] = v / A[c, c]
+            B[c, j] = v / d
 
 
 @numba.njit(cache=True)
-def _force_gain(J, kp, K_e, S, damping, h, KJ, M, Jtp, K_c, Nm, piv):
+def _force_gain(J, kp, K_e, S, damping, h, KJ, M, Jtp, K_c, Nm):
     """``h S K_ges J`` of one knot into ``KJ`` (6, 7) (:func:`~mpic_drake.mpc.ocp.force_gain`).
 
     ``M = J J^T + l^2 I``, ``J^{T+} = M^-1 J``, ``K_c = J^{T+} K_p J^{T+ T}``,
-    ``K_ges = (K_c + K_e)^-1 K_e K_c``.
+    ``K_ges = (K_c + K_e)^-1 K_e K_c``; rows of unselected axes (``S_i = 0``) are zero.
     """
     for i in range(6):
-        for j in range(6):
+        for j in range(i, 6):
             v = 0.0
             for c in range(7):
                 v += J[i, c] * J[j, c]
             M[i, j] = v
+            M[j, i] = v
         M[i, i] += damping * damping
         for c in range(7):
             Jtp[i, c] = J[i, c]
-    _lu_solve(M, Jtp, piv)
+    _lu_solve6(M, Jtp)
     for i in range(6):
-        for j in range(6):
+        for j in range(i, 6):
             v = 0.0
             for c in range(7):
                 v += Jtp[i, c] * kp[c] * Jtp[j, c]
             K_c[i, j] = v
+            K_c[j, i] = v
     for i in range(6):
         for j in range(6):
             Nm[i, j] = K_c[i, j]
         Nm[i, i] += K_e[i]
         for j in range(6):
             K_c[i, j] *= K_e[i]  # right-hand side K_e K_c, becomes K_ges
-    _lu_solve(Nm, K_c, piv)
+    _lu_solve6(Nm, K_c)
     for i in range(6):
+        si = S[i]
         for c in range(7):
+            if si == 0.0:
+                KJ[i, c] = 0.0
+                continue
             v = 0.0
             for j in range(6):
-                v += (S[i] * K_c[i, j]) * J[j, c]
+                v += (si * K_c[i, j]) * J[j, c]
             KJ[i, c] = h * v
 
 
@@ -349,7 +356,6 @@ def _linearize_kernel(z, s_sel, wb, wtab, kd, mp_index, active, ref_mode, rb, rr
     Jtp = np.empty((6, 7))
     K_c = np.empty((6, 6))
     Nm = np.empty((6, 6))
-    piv = np.empty(6, dtype=np.int64)
     Rr = np.empty((3, 3))
     Re = np.empty((3, 3))
     qe = np.empty(4)
@@ -357,8 +363,6 @@ def _linearize_kernel(z, s_sel, wb, wtab, kd, mp_index, active, ref_mode, rb, rr
     W = np.empty(NR)
     Jr = np.zeros((NR, NY))
     y = np.empty(NY)
-    dres = np.empty(NR)
-    nzc = np.empty(NY, dtype=np.int64)
     A = np.empty((3, 3))
     # MP data of all knots (eq. (10)).
     any_force = False
@@ -388,7 +392,7 @@ def _linearize_kernel(z, s_sel, wb, wtab, kd, mp_index, active, ref_mode, rb, rr
                 G[k, i, j] = J[j, i] * cg * a
         if any_force and active[k]:
             _force_gain(J, kp, kd[k, _C_KE:_C_KE + 6], kd[k, _C_S:_C_S + 6], damping, h, KJ[k],
-                        M6, Jtp, K_c, Nm, piv)
+                        M6, Jtp, K_c, Nm)
         else:
             KJ[k] = 0.0
         for i in range(3):
@@ -476,25 +480,38 @@ def _linearize_kernel(z, s_sel, wb, wtab, kd, mp_index, active, ref_mode, rb, rr
                 Hy[n, i, j] = 0.0
         wd2 = 0.0
         for q in range(NR):
-            m = 0
-            v = r[q]
-            for c in range(NY):
-                if Jr[q, c] != 0.0:
-                    nzc[m] = c
-                    m += 1
-                    v -= Jr[q, c] * y[c]
-            dres[q] = v
             wq = W[q]
-            wd2 += wq * (v * v)
-            if wq == 0.0:
-                continue
-            for ii in range(m):
-                i = nzc[ii]
-                wj = Jr[q, i] * wq
-                gy[n, i] += wj * v
-                for jj in range(m):
-                    j = nzc[jj]
-                    Hy[n, i, j] += wj * Jr[q, j]
+            if q < 7 or q >= 13:
+                # Joint and wrench rows: their own variable (q_i or F_i) and s.
+                c0 = q if q < 7 else q - 6
+                a0, a_s = Jr[q, c0], Jr[q, YS]
+                v = r[q] - (a0 * y[c0] + a_s * y[YS])
+                wd2 += wq * (v * v)
+                if wq == 0.0:
+                    continue
+                w0, w_s = a0 * wq, a_s * wq
+                gy[n, c0] += w0 * v
+                gy[n, YS] += w_s * v
+                Hy[n, c0, c0] += w0 * a0
+                Hy[n, c0, YS] += w0 * a_s
+                Hy[n, YS, c0] += w_s * a0
+                Hy[n, YS, YS] += w_s * a_s
+            else:
+                # Pose rows: the seven joints and s.
+                v = r[q]
+                for c in range(7):
+                    v -= Jr[q, c] * y[c]
+                v -= Jr[q, YS] * y[YS]
+                wd2 += wq * (v * v)
+                if wq == 0.0:
+                    continue
+                for ii in range(8):
+                    i = ii if ii < 7 else YS
+                    wi = Jr[q, i] * wq
+                    gy[n, i] += wi * v
+                    for jj in range(8):
+                        j = jj if jj < 7 else YS
+                        Hy[n, i, j] += wi * Jr[q, j]
         Hy[n, YS, YS] += s_curv
         gy[n, YS] += s_grad - s_curv * s
         hk = value - 0.5 * wr2 - 0.5 * Q_sd * (zk[ISD] - sd_ref) ** 2  # Huber value at s_bar
@@ -537,10 +554,15 @@ class _Buffers:
         self.o_el, self.o_tcp = np.empty((N, 3)), np.empty((N, 3))
         self.J_vF0 = np.empty((N, 3, NF))
 
+        # The views the results are made of (built once: a view of a buffer stays valid).
+        self._kd_fields = {name: self.kd[:, col] for name, col in _KNOT_COLS.items()}
+        self.H_sd = self._kd_fields["Q_sdot"][1:]
+        self.J_el1, self.J_tcp1 = self.J_el[1:], self.J_tcp[1:, :3]
+        self.J_v0 = self.J_tcp[:-1, :3]
+
     def knot_data(self) -> KnotData:
         """The :class:`KnotData` of the last call, as views of the buffers."""
-        fields = {name: self.kd[:, col] for name, col in _KNOT_COLS.items()}
-        return KnotData(mp_index=self.mp_index, active=self.active, **fields)
+        return KnotData(mp_index=self.mp_index, active=self.active, **self._kd_fields)
 
 
 _NO_TABLE = None  # dummy reference tables for a sample evaluated in Python (set on first use)
@@ -628,10 +650,9 @@ class CompiledLinearizer:
             b.p_tcp, b.R_tcp, b.J_tcp, b.p_el, b.J_el,
             b.G, b.KJ, b.Hy, b.gy, b.g_sd, b.R_w, b.o_el, b.o_tcp, b.J_vF0)
         kd = b.knot_data()
-        hq = HorizonQp(kd=kd, G=b.G, KJ=b.KJ, Hy=b.Hy, gy=b.gy, H_sd=kd.Q_sdot[1:],
-                       g_sd=b.g_sd, R_w=b.R_w, const=float(const), J_el=b.J_el[1:],
-                       o_el=b.o_el, J_tcp=b.J_tcp[1:, :3], o_tcp=b.o_tcp,
-                       J_v0=b.J_tcp[:-1, :3], J_vF0=b.J_vF0)
+        hq = HorizonQp(kd=kd, G=b.G, KJ=b.KJ, Hy=b.Hy, gy=b.gy, H_sd=b.H_sd, g_sd=b.g_sd,
+                       R_w=b.R_w, const=float(const), J_el=b.J_el1, o_el=b.o_el,
+                       J_tcp=b.J_tcp1, o_tcp=b.o_tcp, J_v0=b.J_v0, J_vF0=b.J_vF0)
         return hq if self.reuse_buffers else copy_horizon_qp(hq)
 
     def _chain(self):
