@@ -26,7 +26,7 @@ from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.compiled_kinematics import chain_constants, chain_kinematics_into
 from mpic_drake.robot.kinematics import PandaKinematics
 from mpic_drake.sequencer.relocation import RelocatedPathReference
-from mpic_drake.so3 import exp_so3, rot_to_quat
+from mpic_drake.so3 import exp_so3
 
 RTOL = 1e-10
 
@@ -238,7 +238,7 @@ def test_consecutive_calls_give_independent_results():
         kept.append(copy_horizon_qp(hc))
         kept_fresh.append(fresh.linearize(problem, guess))
     assert kept[-1].Hy is not lin.linearize(*problems[0]).Hy  # a copy, not the buffer
-    for (problem, guess), hk, hf in zip(problems, kept, kept_fresh):
+    for (problem, guess), hk, hf in zip(problems, kept, kept_fresh, strict=True):
         hn = numpy_lin.linearize(problem, guess)
         assert_same(hk, hn)
         assert_same(hf, hn)
@@ -272,7 +272,8 @@ def test_compiled_kinematics_matches_the_numpy_chain():
                np.empty((K, 3, 7))]
         chain_kinematics_into(q, *chain_constants(kin), *out)
         ref = kin.evaluate(q)
-        for a, b in zip(out, (ref.p_tcp, ref.R_tcp, ref.J_tcp, ref.p_elbow, ref.J_elbow)):
+        expected = (ref.p_tcp, ref.R_tcp, ref.J_tcp, ref.p_elbow, ref.J_elbow)
+        for a, b in zip(out, expected, strict=True):
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-14)
 
 

@@ -43,9 +43,10 @@ from mpic_drake.dmp.tabulated import TabulatedPathReference
 from mpic_drake.messages import MpWindow, PathReference
 from mpic_drake.mpc.cost import N_F, N_Q, NR, NY, YS
 from mpic_drake.mpc.linearize import HorizonQp, MpcProblem
-from mpic_drake.mpc.ocp import IF, IQ, IS, ISD, NF, NU, NX, KnotData, MpicModel, Trajectory
+from mpic_drake.mpc.ocp import IF, IS, ISD, NF, NU, NX, KnotData, MpicModel, Trajectory
 from mpic_drake.robot.compiled_kinematics import chain_constants, knot_kinematics
 from mpic_drake.robot.kinematics import PandaKinematics
+from mpic_drake.sequencer.relocation import RelocatedPathReference
 
 # ------------------------------------------------------------------------------------------
 # Per-knot MP data: one table row per MP, the columns of KnotData
@@ -117,8 +118,6 @@ def reference_tables(reference: PathReference) -> _RefTables | None:
     ``evaluate`` is the base class's qualifies, and so does a :class:`RelocatedPathReference`
     of one (its per-MP translations of the position, where the MP has a pose objective).
     """
-    from mpic_drake.sequencer.relocation import RelocatedPathReference
-
     offsets = None
     while isinstance(reference, RelocatedPathReference) \
             and type(reference).evaluate is RelocatedPathReference.evaluate:
@@ -365,7 +364,6 @@ def _linearize_kernel(z, s_sel, wb, wtab, kd, mp_index, active, ref_mode, rb, rr
     y = np.empty(NY)
     A = np.empty((3, 3))
     # MP data of all knots (eq. (10)).
-    any_force = False
     for k in range(K):
         i = _locate(wb, s_sel[k])
         mp_index[k] = i
@@ -376,8 +374,6 @@ def _linearize_kernel(z, s_sel, wb, wtab, kd, mp_index, active, ref_mode, rb, rr
             if kd[k, _C_S + c] != 0.0:
                 act = True
         active[k] = act
-        if k < N and act:
-            any_force = True
     # Kinematics of knots 0..N.
     for k in range(K):
         knot_kinematics(z[k, 0:7], dh, X_WB, X_7T, links, Mj, p_tcp[k], R_tcp[k], J_tcp[k],
@@ -390,7 +386,7 @@ def _linearize_kernel(z, s_sel, wb, wtab, kd, mp_index, active, ref_mode, rb, rr
             cg = -(gamma[i] * D_inv[i])
             for j in range(6):
                 G[k, i, j] = J[j, i] * cg * a
-        if any_force and active[k]:
+        if active[k]:  # else S = 0: no force dynamics
             _force_gain(J, kp, kd[k, _C_KE:_C_KE + 6], kd[k, _C_S:_C_S + 6], damping, h, KJ[k],
                         M6, Jtp, K_c, Nm)
         else:
@@ -565,22 +561,15 @@ class _Buffers:
         return KnotData(mp_index=self.mp_index, active=self.active, **self._kd_fields)
 
 
-_NO_TABLE = None  # dummy reference tables for a sample evaluated in Python (set on first use)
-
-
-def _dummy_tables() -> _RefTables:
-    global _NO_TABLE
-    if _NO_TABLE is None:
-        _NO_TABLE = _RefTables(boundaries=np.array([0.0, 1.0]), rows=np.zeros((2, NREF)),
-                               grid=2, inv_span=np.ones(1), has=np.zeros((1, 3)),
-                               offsets=np.zeros((1, 3)))
-    return _NO_TABLE
+# Placeholder tables of the kernel's reference arguments when the sample is evaluated in Python.
+_NO_TABLES = _RefTables(boundaries=np.array([0.0, 1.0]), rows=np.zeros((2, NREF)), grid=2,
+                        inv_span=np.ones(1), has=np.zeros((1, 3)), offsets=np.zeros((1, 3)))
 
 
 class _IdentityCache:
     """A few values computed from immutable objects, keyed by the objects' identity."""
 
-    def __init__(self, size: int = 8):
+    def __init__(self, size: int = 4):
         self._items: OrderedDict[int, tuple[object, object]] = OrderedDict()
         self._size = size
 
@@ -636,7 +625,7 @@ class CompiledLinearizer:
         tables = self._references.get(problem.reference, reference_tables)
         if tables is None:
             sample_into(problem.reference, z[1:, IS], b.ref, b.has)
-            tables, mode = _dummy_tables(), 0
+            tables, mode = _NO_TABLES, 0
         else:
             mode = 1
         dh, X_WB, X_7T = self._chain()
@@ -660,7 +649,7 @@ class CompiledLinearizer:
         changes; ``X_7T`` is fixed at its construction, as for the numpy chain)."""
         kin = self.model.kin
         key = (kin.X_WB, kin._X_7T)
-        if self._chain_key is None or any(a is not b for a, b in zip(key, self._chain_key)):
+        if not _same_objects(key, self._chain_key):
             self._chain_key, self._chain_value = key, chain_constants(kin)
         return self._chain_value
 
@@ -668,10 +657,15 @@ class CompiledLinearizer:
         """(3, 7) rows ``kp``, ``gamma``, ``D_inv`` (rebuilt when one of them is replaced, e.g.
         by :meth:`MpicModel.set_step`)."""
         key = (self.cfg.kp, self.model.gamma, self.model.D_inv)
-        if self._vec_key is None or any(a is not b for a, b in zip(key, self._vec_key)):
+        if not _same_objects(key, self._vec_key):
             self._vec_key = key
             self._vec_value = np.stack([np.asarray(a, dtype=float) for a in key])
         return self._vec_value
+
+
+def _same_objects(a: tuple, b: tuple | None) -> bool:
+    """Whether ``b`` holds the very objects of ``a`` (not merely equal ones)."""
+    return b is not None and all(x is y for x, y in zip(a, b, strict=True))
 
 
 def _writable(a) -> np.ndarray:
