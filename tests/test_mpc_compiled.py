@@ -13,6 +13,8 @@ from mpic_drake.dmp.tabulated import MpTable, TabulatedPathReference
 from mpic_drake.messages import INF, MpSpec, MpWindow, PathReference
 from mpic_drake.mpc.compiled import (
     CompiledLinearizer,
+    chain_constants,
+    chain_kinematics_into,
     copy_horizon_qp,
     reference_tables,
     warm_up,
@@ -23,7 +25,6 @@ from mpic_drake.mpc.peer import PeerProblem
 from mpic_drake.mpc.problems import single_line, standard_sequence, tcp_pose
 from mpic_drake.mpc.sqp import SqpSolver
 from mpic_drake.robot import panda_params as pp
-from mpic_drake.robot.compiled_kinematics import chain_constants, chain_kinematics_into
 from mpic_drake.robot.kinematics import PandaKinematics
 from mpic_drake.sequencer.relocation import RelocatedPathReference
 from mpic_drake.so3 import exp_so3
