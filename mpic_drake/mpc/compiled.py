@@ -14,11 +14,11 @@ implementation; this module computes the same formulas knot by knot in one compi
   :class:`~mpic_drake.sequencer.relocation.RelocatedPathReference`); any other
   :class:`~mpic_drake.messages.PathReference` is evaluated in Python and its sample copied in;
 * kinematics (the chain of :class:`~mpic_drake.robot.kinematics.PandaKinematics`), the force
-  blocks of the discrete
-  model with ``S K_ges J`` and its two 6 x 6 solves (:meth:`MpicModel.force_terms`), the
-  residuals of the stage cost (11) and their Jacobian (:func:`~mpic_drake.mpc.cost.
-  tracking_cost`, quaternion error and Huber term included), the Gauss-Newton products and the
-  speed rows (:func:`~mpic_drake.mpc.linearize.predicted_speed_terms`).
+  blocks of the discrete model with ``S K_ges J`` and its two 6 x 6 solves
+  (:meth:`MpicModel.force_terms`), the residuals of the stage cost (11) and their Jacobian
+  (:func:`~mpic_drake.mpc.cost.tracking_cost`, quaternion error and Huber term included), the
+  Gauss-Newton products and the speed rows of eq. (8b)
+  (:func:`~mpic_drake.mpc.linearize.predicted_speed_terms`).
 
 Buffers: the linearizer owns its output arrays and reuses them on every call, so the arrays of
 the returned :class:`HorizonQp` (and of its ``kd``) are overwritten by the next
@@ -37,17 +37,29 @@ could run stale code after an edit.
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections import OrderedDict
 
 import numba
 import numpy as np
 
 from mpic_drake.dmp.reference import DmpPathReference
-from mpic_drake.dmp.tabulated import TabulatedPathReference
-from mpic_drake.messages import MpWindow, PathReference
+from mpic_drake.dmp.tabulated import MpTable, TabulatedPathReference
+from mpic_drake.messages import MpSpec, MpWindow, PathReference
 from mpic_drake.mpc.cost import N_F, N_Q, NR, NY, YS
 from mpic_drake.mpc.linearize import HorizonQp, MpcProblem
-from mpic_drake.mpc.ocp import IF, IS, ISD, NF, NU, NX, KnotData, MpicModel, Trajectory
+from mpic_drake.mpc.ocp import (
+    IF,
+    IS,
+    ISD,
+    NF,
+    NU,
+    NX,
+    KnotData,
+    MpicModel,
+    OcpConfig,
+    Trajectory,
+)
 from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.kinematics import PandaKinematics
 from mpic_drake.sequencer.relocation import RelocatedPathReference
@@ -650,7 +662,6 @@ class _Buffers:
         self.g_sd, self.R_w = np.empty(N), np.empty((N, NU))
         self.o_el, self.o_tcp = np.empty((N, 3)), np.empty((N, 3))
         self.J_vF0 = np.empty((N, 3, NF))
-
         # The views the results are made of (built once: a view of a buffer stays valid).
         self._kd_fields = {name: self.kd[:, col] for name, col in _KNOT_COLS.items()}
         self.H_sd = self._kd_fields["Q_sdot"][1:]
@@ -804,12 +815,6 @@ def warm_up() -> float:
     global _WARM
     if _WARM:
         return 0.0
-    import time
-
-    from mpic_drake.dmp.tabulated import MpTable
-    from mpic_drake.messages import MpSpec
-    from mpic_drake.mpc.ocp import OcpConfig
-
     t0 = time.perf_counter()
     model = MpicModel(PandaKinematics(), OcpConfig(N=2))
     ref = TabulatedPathReference([0.0, 1.0], [MpTable(
