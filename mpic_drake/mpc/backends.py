@@ -6,6 +6,9 @@ keeps it in its Context):
 
 * ``rti`` (default): one Gauss-Newton SQP step per cycle on the OSQP workspace
   (:mod:`mpic_drake.mpc.sqp`).
+* ``rti-riccati`` (experimental, issue 13): the same real-time iteration with the compiled
+  linearisation (:mod:`mpic_drake.mpc.compiled`) and OSQP's ADMM iteration solved stage by
+  stage by a compiled Riccati recursion (:mod:`mpic_drake.mpc.riccati`).
 * ``drake-osqp``, ``drake-clarabel``: the same QP as a Drake ``MathematicalProgram``, updated in
   place and solved by Drake's OsqpSolver / ClarabelSolver (:mod:`mpic_drake.mpc.drake_qp`).
 * ``snopt``, ``ipopt``: the full multiple-shooting NLP through Drake (:mod:`mpic_drake.mpc.nlp`),
@@ -60,11 +63,13 @@ def make_solver(backend: str, model: MpicModel, sqp_iterations: int = 1, **optio
         return RtiBackend(SqpSolver(model, lambda qp: OsqpQpSolver(qp, settings, **reuse), "rti"),
                           sqp_iterations)
     if backend == "rti-riccati":
+        from mpic_drake.mpc.compiled import CompiledLinearizer
         from mpic_drake.mpc.riccati import AdmmSettings, RiccatiAdmmSolver
 
         settings = options.get("admm_settings") or AdmmSettings()
         return RtiBackend(SqpSolver(model, lambda qp: RiccatiAdmmSolver(qp, settings),
-                                    "rti-riccati"), sqp_iterations)
+                                    "rti-riccati", linearizer=CompiledLinearizer(model)),
+                          sqp_iterations)
     if backend in ("drake-osqp", "drake-clarabel"):
         from mpic_drake.mpc.drake_qp import DrakeQpSolver
 

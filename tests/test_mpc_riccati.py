@@ -1,0 +1,136 @@
+"""The Riccati-based ADMM (mpc/riccati.py) solves the multiple-shooting QP that the OSQP
+workspace solves: the same optimum on cycles of the standard problem (free motion, the elbow
+bound active, the approach, the force-controlled slide, a soft bound that cannot hold), duals
+that satisfy the QP's KKT conditions in the QP's own layout, and the standard problem in closed
+loop."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from mpic_drake.cli.bench_mpc import ELBOW_Z_MAX, X_FT, run_backend, standard_loop
+from mpic_drake.mpc.linearize import HorizonLinearizer
+from mpic_drake.mpc.ocp import IF, IS, MpicModel
+from mpic_drake.mpc.osqp_workspace import OsqpQpSolver, OsqpSettings
+from mpic_drake.mpc.qp import GROUP_ELBOW, GROUP_FORCE, MultipleShootingQp, constraint_groups
+from mpic_drake.mpc.riccati import AdmmSettings, RiccatiAdmmSolver
+from mpic_drake.robot.kinematics import PandaKinematics
+
+# Cycles of the standard problem's run with `rti`: free motion, the elbow bound active, the
+# approach, the force-controlled slide.
+CYCLES = (5, 200, 350, 500)
+
+
+@pytest.fixture(scope="module")
+def cycles():
+    diagram, _, ctrl, _, _ = standard_loop("rti")
+    sim = Simulator(diagram)
+    sim.Initialize()
+    cc = ctrl.GetMyContextFromRoot(sim.get_mutable_context())
+    out = {}
+    for k in range(max(CYCLES) + 1):
+        sim.AdvanceTo((k + 1) * ctrl.period)
+        if k in CYCLES:
+            problem, guess, _ = ctrl.last_solve(cc)
+            out[k] = (problem, guess.copy())
+    return out
+
+
+@pytest.fixture(scope="module")
+def model():
+    return MpicModel(PandaKinematics(X_FT))
+
+
+def _filled_qp(model, problem, guess):
+    qp = MultipleShootingQp(model, constraint_groups(problem.window))
+    traj = guess.copy()
+    traj.z[0] = problem.z_init
+    hq = HorizonLinearizer(model).linearize(problem, traj)
+    qp.fill(hq, problem.z_init)
+    return qp, hq, qp.pack(traj)
+
+
+def _violation(qp, x):
+    Ax = qp.A @ x
+    return float(np.max(np.maximum(Ax - qp.u, 0.0) + np.maximum(qp.l - Ax, 0.0)))
+
+
+def _reference(qp, x0):
+    """OSQP's workspace solved tightly and polished: the QP's optimum."""
+    tight = OsqpSettings(eps_abs=1e-9, eps_rel=1e-9, max_iter=100000, polish=True)
+    res = OsqpQpSolver(qp, tight, cold_max_iter=100000, retry_max_iter=0,
+                       reuse_max=0).solve(x0, None, None)
+    assert res.converged, res.status
+    return res
+
+
+def _tight():
+    return AdmmSettings(eps_abs=1e-8, eps_rel=1e-8, cold_max_iter=40000, max_iter=40000,
+                        max_refactorisations=100)
+
+
+def _compare(qp, hq, x0):
+    ref = _reference(qp, x0)
+    res = RiccatiAdmmSolver(qp, _tight()).solve(x0, None, None)
+    assert res.ok and res.converged, res.status
+    f_ref, f = qp.objective(ref.x, hq.const), qp.objective(res.x, hq.const)
+    assert abs(f - f_ref) <= 1e-5 * abs(f_ref), (f, f_ref)
+    assert _violation(qp, res.x) <= 1e-6
+    return ref, res
+
+
+@pytest.mark.parametrize("k", CYCLES)
+def test_the_riccati_admm_reaches_the_qp_optimum_of_osqp(cycles, model, k):
+    qp, hq, x0 = _filled_qp(model, *cycles[k])
+    _, res = _compare(qp, hq, x0)
+    # The dynamics hold exactly in every iterate, not only to a tolerance.
+    dyn = qp.rows["dyn"].ravel()
+    assert np.max(np.abs((qp.A @ res.x)[dyn])) <= 1e-12
+    if k == 200:  # the elbow bound is active there
+        assert GROUP_ELBOW in qp.groups
+        rows = qp.soft_rows[GROUP_ELBOW].ravel()
+        assert np.max((qp.A @ res.x)[rows] - qp.u[rows]) >= -1e-6
+
+
+def test_a_soft_bound_that_cannot_hold_is_relaxed_as_osqp_does(cycles, model):
+    problem, guess = cycles[500]
+    assert GROUP_FORCE in constraint_groups(problem.window)
+    z = problem.z_init.copy()
+    z[IF.start + 2] = -80.0  # pressing with 80 N against the slide's 50 N bound
+    problem = type(problem)(z, problem.reference, problem.window, problem.mp_index_s)
+    qp, hq, x0 = _filled_qp(model, problem, guess)
+    ref, res = _compare(qp, hq, x0)
+    assert np.max(qp.slacks(res.x)) > 1.0  # the force slack carries the excess
+    assert np.max(qp.slacks(ref.x)) == pytest.approx(np.max(qp.slacks(res.x)), rel=1e-3)
+
+
+def test_the_duals_satisfy_the_kkt_conditions_in_the_qps_layout(cycles, model):
+    qp, hq, x0 = _filled_qp(model, *cycles[350])
+    res = RiccatiAdmmSolver(qp, _tight()).solve(x0, None, None)
+    P = qp.P + qp.P.T - np.diag(qp.P.diagonal())
+    grad = P @ res.x + qp.qvec + qp.A.T @ res.y
+    assert np.max(np.abs(grad)) <= 1e-5 * max(1.0, np.max(np.abs(qp.qvec)))
+    # Complementarity: a row's dual pushes only against a bound the row sits on.
+    Ax = qp.A @ res.x
+    free = (Ax > qp.l + 1e-5) & (Ax < qp.u - 1e-5)
+    assert np.max(np.abs(res.y[free])) <= 1e-4
+
+
+def test_a_warm_start_from_the_solution_converges_at_once(cycles, model):
+    qp, hq, x0 = _filled_qp(model, *cycles[200])
+    solver = RiccatiAdmmSolver(qp, _tight())
+    first = solver.solve(x0, None, None)
+    again = solver.solve(first.x, first.y, first.state)
+    # The split variable restarts at C x (as OSQP's warm start): a few checks, not thousands.
+    assert first.iterations > 500
+    assert again.converged and again.iterations <= 10 * solver.settings.check_every
+    assert np.max(np.abs(again.x - first.x)) <= 1e-4
+
+
+def test_the_standard_problem_in_closed_loop_with_rti_riccati():
+    """As with `rti`: the task completes, the elbow bound holds, the slide presses -5 N."""
+    fig = run_backend("rti-riccati", 600, check_every=0, verbose=False)
+    assert fig["final_s"] >= 0.999
+    assert set(fig["status_counts"]) <= {"solved", "max_iter"}, fig["status_counts"]
+    assert fig["elbow_z_max_m"] <= ELBOW_Z_MAX + 1e-4
+    assert fig["force_rmse_N_in_slide"] <= 3.5  # rti: 3.18 N
