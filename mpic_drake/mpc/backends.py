@@ -64,8 +64,9 @@ def make_solver(backend: str, model: MpicModel, sqp_iterations: int = 1, **optio
                           sqp_iterations)
     if backend == "rti-riccati":
         from mpic_drake.mpc.compiled import CompiledLinearizer
-        from mpic_drake.mpc.riccati import AdmmSettings, RiccatiAdmmSolver
+        from mpic_drake.mpc.riccati import AdmmSettings, RiccatiAdmmSolver, warm_up
 
+        warm_up(model)
         settings = options.get("admm_settings") or AdmmSettings()
         return RtiBackend(SqpSolver(model, lambda qp: RiccatiAdmmSolver(qp, settings),
                                     "rti-riccati", linearizer=CompiledLinearizer(model)),

@@ -337,6 +337,19 @@ class RiccatiAdmmSolver:
         return x, bool(viol <= self.settings.max_primal_residual)
 
 
+def warm_up(model) -> None:
+    """Compiles the kernels (or loads them from numba's cache) on a two-knot QP, so that no
+    compilation happens inside a controller's timed cycle."""
+    from mpic_drake.mpc.ocp import MpicModel, OcpConfig
+    from mpic_drake.mpc.qp import GROUP_PROGRESS, GROUP_Q
+
+    tiny = MpicModel(model.kin, OcpConfig(N=2, T=0.025))
+    qp = MultipleShootingQp(tiny, (GROUP_Q, GROUP_PROGRESS))
+    qp.Px[qp.P_pos["Hw"]] = 1.0
+    RiccatiAdmmSolver(qp, AdmmSettings(max_iter=5, cold_max_iter=5)).solve(
+        np.zeros(qp.n), None, None)
+
+
 def ruiz_scaling(qp: MultipleShootingQp, iterations: int = 10) -> tuple[np.ndarray, np.ndarray]:
     """The variable and row scalings ``(D, E)`` of a modified Ruiz equilibration of the QP's KKT matrix
     ``[[P, A'], [A, 0]]`` (OSQP's data scaling, Stellato et al. 2020, §5.1): each pass divides
