@@ -10,7 +10,7 @@ from pydrake.systems.analysis import Simulator
 
 from mpic_drake.cli.bench_mpc import ELBOW_Z_MAX, X_FT, run_backend, standard_loop
 from mpic_drake.mpc.linearize import HorizonLinearizer
-from mpic_drake.mpc.ocp import IF, IS, MpicModel
+from mpic_drake.mpc.ocp import IF, MpicModel
 from mpic_drake.mpc.osqp_workspace import OsqpQpSolver, OsqpSettings
 from mpic_drake.mpc.qp import GROUP_ELBOW, GROUP_FORCE, MultipleShootingQp, constraint_groups
 from mpic_drake.mpc.riccati import AdmmSettings, RiccatiAdmmSolver
@@ -83,9 +83,10 @@ def _compare(qp, hq, x0):
 def test_the_riccati_admm_reaches_the_qp_optimum_of_osqp(cycles, model, k):
     qp, hq, x0 = _filled_qp(model, *cycles[k])
     _, res = _compare(qp, hq, x0)
-    # The dynamics hold exactly in every iterate, not only to a tolerance.
+    # The iterates keep the dynamics exactly; the clip into the hard boxes moves the inputs
+    # by less than the tolerance.
     dyn = qp.rows["dyn"].ravel()
-    assert np.max(np.abs((qp.A @ res.x)[dyn])) <= 1e-12
+    assert np.max(np.abs((qp.A @ res.x)[dyn])) <= 1e-9
     if k == 200:  # the elbow bound is active there
         assert GROUP_ELBOW in qp.groups
         rows = qp.soft_rows[GROUP_ELBOW].ravel()

@@ -14,7 +14,6 @@ from pydrake.solvers import (
     SolverOptions,
 )
 
-from mpic_drake.mpc.ocp import IQD
 from mpic_drake.mpc.osqp_workspace import OsqpSettings, QpResult
 from mpic_drake.mpc.qp import MultipleShootingQp, inf_bounds
 
@@ -113,16 +112,10 @@ class DrakeQpSolver:
         return Q, self.qp.qvec[self._blocks]
 
     def _into_boxes(self, x: np.ndarray) -> np.ndarray:
-        """``x`` with the variables of the hard boxes (``q_d``, the inputs) clipped into them.
-        ADMM meets a bound only to its tolerance (a 0.05 rad/s joint-speed bound came back
-        5e-5 over at 1e-5 when the polish did not take), and a plan outside the MP's limits is
-        not to be commanded; the shift is within the solver's own accuracy."""
-        qp = self.qp
-        x = x.copy()
-        for name, cols in (("qd_box", qp.z_cols[1:, IQD]), ("w_box", qp.w_cols)):
-            rows = qp.rows[name]
-            x[cols] = np.clip(x[cols], qp.l[rows], qp.u[rows])
-        return x
+        """``x`` clipped into the hard boxes (:meth:`~mpic_drake.mpc.qp.MultipleShootingQp.
+        into_hard_boxes`; a 0.05 rad/s joint-speed bound came back 5e-5 over at 1e-5 when the
+        polish did not take)."""
+        return self.qp.into_hard_boxes(x)
 
     def solve(self, x0: np.ndarray, y0: np.ndarray | None, state=None) -> QpResult:
         """Solves the QP in its current data from ``x0`` (``y0`` and ``state`` unused: Drake

@@ -372,6 +372,16 @@ class MultipleShootingQp:
         return Trajectory(x[: self.nz].reshape(self.N + 1, NX).copy(),
                           x[self.nz: self.nz + self.nw].reshape(self.N, NU).copy())
 
+    def into_hard_boxes(self, x: np.ndarray) -> np.ndarray:
+        """``x`` with the variables of the hard boxes (``q_d``, the inputs) clipped into them.
+        ADMM meets a bound only to its tolerance, and a plan outside the MP's limits is not to
+        be commanded; the shift is within the solver's own accuracy."""
+        x = x.copy()
+        for name, cols in (("qd_box", self.z_cols[1:, IQD]), ("w_box", self.w_cols)):
+            rows = self.rows[name]
+            x[cols] = np.clip(x[cols], self.l[rows], self.u[rows])
+        return x
+
     def slacks(self, x: np.ndarray) -> np.ndarray:
         """(N, n_g) slacks of a primal vector."""
         return x[self.nz + self.nw:].reshape(self.N, self.ng)

@@ -324,10 +324,11 @@ class RiccatiAdmmSolver:
         return int(info[0]), int(info[1]), float(info[2])
 
     def _usable(self, code: int) -> tuple[np.ndarray, bool]:
-        """The primal solution in the QP's layout and whether it may be used: converged, or
+        """The primal solution in the QP's layout, clipped into the hard boxes (which ADMM
+        meets to its tolerance only), and whether it may be used: converged, or
         iteration-capped while no row is violated by more than ``max_primal_residual``."""
         qp = self.qp
-        x = self.layout.from_stages(self._xi)
+        x = qp.into_hard_boxes(self.layout.from_stages(self._xi))
         if not np.all(np.isfinite(x)) or code == NON_FINITE:
             return x, False
         if code == SOLVED:
@@ -351,9 +352,9 @@ def warm_up(model) -> None:
 
 
 def ruiz_scaling(qp: MultipleShootingQp, iterations: int = 10) -> tuple[np.ndarray, np.ndarray]:
-    """The variable and row scalings ``(D, E)`` of a modified Ruiz equilibration of the QP's KKT matrix
-    ``[[P, A'], [A, 0]]`` (OSQP's data scaling, Stellato et al. 2020, §5.1): each pass divides
-    every row and column by the square root of its infinity norm."""
+    """The variable and row scalings ``(D, E)`` of a modified Ruiz equilibration of the QP's
+    KKT matrix ``[[P, A'], [A, 0]]`` (OSQP's data scaling, Stellato et al. 2020, §5.1): each
+    pass divides every row and column by the square root of its infinity norm."""
     import scipy.sparse as sp
 
     P = sp.csc_matrix((qp.Px, qp.P.indices, qp.P.indptr), shape=qp.P.shape)
@@ -381,7 +382,7 @@ def ruiz_scaling(qp: MultipleShootingQp, iterations: int = 10) -> tuple[np.ndarr
 
 
 @numba.njit(cache=True)
-def _gather(Px, qvec, Ax, l, u, p_stage, p_a, p_b, col_stage, col_local, d_pos, d_knot, d_row,
+def _gather(Px, qvec, Ax, low, upp, p_stage, p_a, p_b, col_stage, col_local, d_pos, d_knot, d_row,
             d_col, e_pos, e_stage, e_slot_row, e_slot, r_rows, r_stage, r_slot, fix0_rows,
             dummy, P, q, AB, c_val, lo, up, z_init):
     """The QP's data vectors into the stage arrays (see :class:`_StageLayout`)."""
@@ -406,10 +407,10 @@ def _gather(Px, qvec, Ax, l, u, p_stage, p_a, p_b, col_stage, col_local, d_pos, 
     lo[:] = -BIG
     up[:] = BIG
     for i in range(len(r_rows)):
-        lo[r_stage[i], r_slot[i]] = l[r_rows[i]]
-        up[r_stage[i], r_slot[i]] = u[r_rows[i]]
+        lo[r_stage[i], r_slot[i]] = low[r_rows[i]]
+        up[r_stage[i], r_slot[i]] = upp[r_rows[i]]
     for a in range(len(fix0_rows)):
-        z_init[a] = l[fix0_rows[a]]
+        z_init[a] = low[fix0_rows[a]]
 
 
 @numba.njit(cache=True)
@@ -457,7 +458,7 @@ def _factor(P, AB, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, Hk, Ls, 
     feedback). Returns False if a block is not positive definite."""
     N1, nxi = P.shape[0], P.shape[1]
     ns = nxi - NV
-    m, nzmax = c_idx.shape[1], c_idx.shape[2]
+    m = c_idx.shape[1]
     Sbuf = np.empty((ns, ns))
     for k in range(N1):
         for a in range(nxi):
@@ -504,18 +505,18 @@ def _factor(P, AB, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, Hk, Ls, 
         # PAB = Pv [A B] and M = Hbar_k + [A B]' Pv [A B], over the nonzeros of [A B].
         PAB[:] = 0.0
         for e in range(n_ab):
-            l, j = ab_row[e], ab_col[e]
-            v = AB[k, l, j]
+            row, j = ab_row[e], ab_col[e]
+            v = AB[k, row, j]
             for a in range(NX):
-                PAB[a, j] += Pv[a, l] * v
+                PAB[a, j] += Pv[a, row] * v
         for i in range(NV):
             for j in range(NV):
                 M[i, j] = Hbar[k, i, j]
         for e in range(n_ab):
-            l, i = ab_row[e], ab_col[e]
-            v = AB[k, l, i]
+            row, i = ab_row[e], ab_col[e]
+            v = AB[k, row, i]
             for j in range(NV):
-                M[i, j] += v * PAB[l, j]
+                M[i, j] += v * PAB[row, j]
         for i in range(NU):
             for j in range(NU):
                 Ruu[i, j] = M[NX + i, NX + j]
@@ -572,11 +573,11 @@ def _linear_step(h, AB, ab_row, ab_col, W, Ls, Lr, K, Hbar, z_init, xi_out, p, r
         for i in range(NU):
             r_hat[i] = hbar[k, NX + i]
         for e in range(n_ab):
-            l, j = ab_row[e], ab_col[e]
+            row, j = ab_row[e], ab_col[e]
             if j < NX:
-                pn[j] += AB[k, l, j] * p[l]
+                pn[j] += AB[k, row, j] * p[row]
             else:
-                r_hat[j - NX] += AB[k, l, j] * p[l]
+                r_hat[j - NX] += AB[k, row, j] * p[row]
         for i in range(NU):
             kff[k, i] = -r_hat[i]
         _chol_solve(Lr[k], NU, kff[k])
@@ -703,7 +704,8 @@ def _set_rho(rho, row_scale, c_nnz, lo, up, rho_row):
 
 @numba.njit(cache=True)
 def _admm(P, Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, lo, up, z_init,
-          dummy, var_D, row_E, xi, ys, cs, lam, info, rho, sigma, alpha, eps_abs, eps_rel, max_iter, check_every, adapt_interval,
+          dummy, var_D, row_E, xi, ys, cs, lam, info, rho, sigma, alpha, eps_abs, eps_rel,
+          max_iter, check_every, adapt_interval,
           adapt_tol, max_refactor):
     """OSQP's ADMM iteration with the Riccati linear step (module docstring).
 
