@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder, EventStatus
+from pydrake.systems.framework import BasicVector, DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.primitives import ConstantValueSource
 
 from mpic_drake.dmp import TaskDmps
@@ -109,6 +109,16 @@ class RunOptions:
             simulated station; ``memq://`` serves the simulated driver in this process.
         lcm_config: the LCM link's settings (channels, timeouts; default
             :class:`~mpic_drake.hardware.config.PandaLcmConfig`), its URL replaced by ``lcm``.
+        command_delay_s: an experiment on the direct run: the station's PD receives the
+            controller's ``desired_state`` this late (s, a whole number of the plant's 1 ms
+            steps; 0: none), as a link to a robot delays its commands.
+        measurement_delay_s: an experiment on the direct run: the controller receives the
+            station's ``robot_state`` and ``wrench_estimate`` this late (s, whole 1 ms steps;
+            0: none), as a link delays a robot's status (docs/architecture.md §2.1).
+        delay_compensation_s: the measurement delay the controller compensates by predicting
+            its initial state over it (``MpicPfController(measurement_delay=...)``); None: the
+            run's own (over LCM ``PandaLcmConfig.status_delay_s``, else
+            ``measurement_delay_s``).
     """
 
     solver: str = "rti"
@@ -127,6 +137,9 @@ class RunOptions:
     board_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     lcm: str | None = None
     lcm_config: PandaLcmConfig | None = None
+    command_delay_s: float = 0.0
+    measurement_delay_s: float = 0.0
+    delay_compensation_s: float | None = None
 
 
 @dataclass
@@ -200,18 +213,85 @@ def _moved_station_config(config: StationConfig, options: RunOptions) -> Station
     return config
 
 
+#: The step (s) of the delays of ``RunOptions.command_delay_s`` / ``measurement_delay_s``: the
+#: plant's and the PD's 1 kHz tick.
+DELAY_TICK_S = 1e-3
+
+
+class TickDelay(LeafSystem):
+    """A vector signal delayed by a whole number of ticks: the output at tick ``k`` is the
+    input sampled at tick ``k - n`` (held in between). The buffer starts full of the input's
+    value at initialization, so the delayed signal starts where the signal does (never a
+    zero a PD would jump to).
+
+    Args:
+        size: the signal's length.
+        ticks: the delay in ticks (>= 1).
+        tick_s: the tick (s).
+    """
+
+    def __init__(self, size: int, ticks: int, tick_s: float = DELAY_TICK_S):
+        super().__init__()
+        if ticks < 1:
+            raise ValueError(f"TickDelay: ticks must be >= 1, got {ticks}")
+        self.size, self.ticks = int(size), int(ticks)
+        self._u = self.DeclareVectorInputPort("u", size)
+        self._buffer = self.DeclareDiscreteState(self.size * self.ticks)  # oldest first
+        self.DeclareInitializationDiscreteUpdateEvent(self._fill)
+        self.DeclarePeriodicDiscreteUpdateEvent(float(tick_s), 0.0, self._push)
+        self.DeclareVectorOutputPort("y", BasicVector(self.size), self._calc,
+                                     prerequisites_of_calc={self.xd_ticket()})
+
+    def _fill(self, context, discrete_state):
+        u = np.asarray(self._u.Eval(context), dtype=float)
+        discrete_state.get_mutable_vector(0).SetFromVector(np.tile(u, self.ticks))
+
+    def _push(self, context, discrete_state):
+        old = context.get_discrete_state(0).get_value()
+        u = np.asarray(self._u.Eval(context), dtype=float)
+        discrete_state.get_mutable_vector(0).SetFromVector(
+            np.concatenate([old[self.size:], u]))
+
+    def _calc(self, context, output):
+        output.SetFromVector(context.get_discrete_state(0).get_value()[:self.size])
+
+
+def delay_ticks(delay_s: float, tick_s: float = DELAY_TICK_S) -> int:
+    """``delay_s`` in whole ticks; ValueError for a negative delay or one off the tick grid."""
+    n = int(round(float(delay_s) / tick_s))
+    if delay_s < 0 or abs(n * tick_s - delay_s) > 1e-9:
+        raise ValueError(f"a delay must be a whole number of {tick_s * 1e3:g} ms ticks >= 0, "
+                         f"got {delay_s} s")
+    return n
+
+
+def _delayed(builder: DiagramBuilder, port, delay_s: float, name: str):
+    """``port``'s signal through a :class:`TickDelay` of ``delay_s`` (the port itself for 0)."""
+    n = delay_ticks(delay_s)
+    if n == 0:
+        return port
+    delay = builder.AddNamedSystem(name, TickDelay(port.size(), n))
+    builder.Connect(port, delay.get_input_port())
+    return delay.get_output_port()
+
+
 def _connect(builder: DiagramBuilder, st, goal_source, reference, sequencer, controller,
-             wrench) -> None:
+             wrench, options: RunOptions | None = None) -> None:
     """The wires of docs/architecture.md §2 between the station and the control systems;
-    ``wrench`` is the wrench estimate's source (the station's, or the faults')."""
+    ``wrench`` is the wrench estimate's source (the station's, or the faults'). The options'
+    command and measurement delays (experiments) sit on the controller's side of the wires."""
+    options = options or RunOptions()
     c = builder.Connect
     c(goal_source.get_output_port(), reference.GetInputPort(PORT_GOAL))
     c(reference.GetOutputPort(PORT_PATH_REFERENCE), controller.GetInputPort(PORT_PATH_REFERENCE))
     c(reference.GetOutputPort(PORT_PATH_REFERENCE), sequencer.GetInputPort(PORT_PATH_REFERENCE))
     c(sequencer.GetOutputPort(PORT_MP_WINDOW), controller.GetInputPort(PORT_MP_WINDOW))
-    c(st.GetOutputPort(PORT_ROBOT_STATE), controller.GetInputPort(PORT_ROBOT_STATE))
-    c(wrench, controller.GetInputPort(PORT_WRENCH_ESTIMATE))
-    c(controller.GetOutputPort(PORT_DESIRED_STATE), st.GetInputPort(PORT_DESIRED_STATE))
+    c(_delayed(builder, st.GetOutputPort(PORT_ROBOT_STATE), options.measurement_delay_s,
+               "robot_state_delay"), controller.GetInputPort(PORT_ROBOT_STATE))
+    c(_delayed(builder, wrench, options.measurement_delay_s, "wrench_delay"),
+      controller.GetInputPort(PORT_WRENCH_ESTIMATE))
+    c(_delayed(builder, controller.GetOutputPort(PORT_DESIRED_STATE), options.command_delay_s,
+               "command_delay"), st.GetInputPort(PORT_DESIRED_STATE))
     c(controller.GetOutputPort(PORT_PROGRESS), sequencer.GetInputPort(PORT_PROGRESS))
     c(wrench, sequencer.GetInputPort(PORT_WRENCH_ESTIMATE))
     c(st.GetOutputPort(PORT_TCP_POSE), sequencer.GetInputPort(PORT_TCP_POSE))
@@ -297,7 +377,7 @@ def build_closed_loop(task: Task, dmps: TaskDmps, station_config: StationConfig,
                                     stale_s=STALE_S))
     goal_source = builder.AddNamedSystem("goal", ConstantValueSource(AbstractValue.Make(goal)))
     wrench = _add_faults(builder, st, controller, options)
-    _connect(builder, st, goal_source, reference, sequencer, controller, wrench)
+    _connect(builder, st, goal_source, reference, sequencer, controller, wrench, options)
     truth = None if driver is None else driver.station_system.GetOutputPort("true_contact_wrench")
     logger = _add_logger(builder, st, sequencer, controller, wrench, truth)
     diagram = builder.Build()

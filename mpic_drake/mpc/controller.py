@@ -32,7 +32,18 @@ from mpic_drake.messages import (
 from mpic_drake.mpc.backends import make_solver
 from mpic_drake.mpc.linearize import MpcProblem
 from mpic_drake.mpc.measurements import MeasurementMonitor, MonitorState
-from mpic_drake.mpc.ocp import IA, IF, IS, IV, NU, MpicModel, OcpConfig, Trajectory
+from mpic_drake.mpc.ocp import (
+    IA,
+    IF,
+    IS,
+    IV,
+    NU,
+    KnotData,
+    MpicModel,
+    OcpConfig,
+    Trajectory,
+    force_gain,
+)
 from mpic_drake.robot import panda_params
 from mpic_drake.robot.kinematics import PandaKinematics
 
@@ -62,6 +73,9 @@ class _Memory:
         stats: the value of the ``solver_stats`` port.
         last_solve: ``(problem, guess, result)`` of the latest solve (see
             :meth:`MpicPfController.last_solve`).
+        commands: the joint-rate commands of the recent updates, ``((t_k, qdot_d_k), ...)``
+            oldest first, as long back as the delay compensation needs
+            (:func:`predict_over_delay`).
     """
 
     plan: Trajectory | None = None
@@ -76,6 +90,7 @@ class _Memory:
     solver_error: str = ""
     stats: SolverStats = SolverStats()
     last_solve: tuple | None = None
+    commands: tuple = ()
 
     def __deepcopy__(self, memo):
         # Drake deep-copies abstract state on every update. ``_update`` never mutates a stored
@@ -155,6 +170,16 @@ class MpicPfController(LeafSystem):
             ``F_0 = F_pred + L (F_meas - F_pred)`` (1: the raw measurement). The §4.3 model
             has no inertia and no ``K_d qdot_d`` feedthrough into the contact force, so
             re-initialising ``F`` from every raw sample over-reacts to a stiff contact.
+        measurement_delay: the age ``delta_q`` (s) of the robot state when it reaches the
+            controller, counted up to when the controller's command takes effect (the loop's
+            delay: a link's status delay plus its command delay). 0 (the default): none. With
+            a delay the OCP starts from the state predicted over it
+            (:func:`predict_over_delay`), a Smith predictor with the controller's own §4.3
+            model and the ``qdot_d`` it commanded meanwhile.
+        wrench_delay: how much older (s) the wrench estimate is than the robot state: the
+            group delay of the estimator's low-pass (``1 / K_O`` of the momentum observer,
+            ``1 / (2 pi f_c)`` of the filtered F/T sensor; docs/architecture.md §2.1). The
+            wrench is predicted over ``measurement_delay + wrench_delay``. 0: none.
         **backend_options: passed to :func:`~mpic_drake.mpc.backends.make_solver`.
     """
 
@@ -165,7 +190,8 @@ class MpicPfController(LeafSystem):
                  fault_injector: Callable[[int], bool] | None = None,
                  first_sqp_iterations: int = 5, force_gain: float = 0.3,
                  budget_ms: float | None = None, resume_s: float = 0.03,
-                 stale_s: float | None = None, **backend_options):
+                 stale_s: float | None = None, measurement_delay: float = 0.0,
+                 wrench_delay: float = 0.0, **backend_options):
         super().__init__()
         if not period > 0:
             raise ValueError(f"MpicPfController: period must be > 0, got {period}")
@@ -189,6 +215,12 @@ class MpicPfController(LeafSystem):
         if not 0.0 < force_gain <= 1.0:
             raise ValueError(f"MpicPfController: force_gain must be in (0, 1], got {force_gain}")
         self.force_gain = float(force_gain)
+        for name, value in (("measurement_delay", measurement_delay),
+                            ("wrench_delay", wrench_delay)):
+            if not (np.isfinite(value) and value >= 0.0):
+                raise ValueError(f"MpicPfController: {name} must be >= 0, got {value}")
+        self.measurement_delay = float(measurement_delay)
+        self.wrench_delay = float(wrench_delay)
         self._q_d0 = None if q_d0 is None else np.asarray(q_d0, dtype=float).reshape(NQ)
         self._s0 = float(s0)
 
@@ -285,7 +317,8 @@ class MpicPfController(LeafSystem):
             plan, status, solve_ms, iterations, cost = None, SolverStatus.FAULT, 0.0, 0, np.nan
             mem.fault_cycles += 1
         else:
-            z_init = self._initial_state(x[:NQ], F, q_d, s, sdot, plan)
+            q, F = self._compensated(x[:NQ], F, q_d, t, s, window, mem.commands)
+            z_init = self._initial_state(q, F, q_d, s, sdot, plan)
             plan, status, solve_ms, iterations, cost = self._plan(mem, plan, z_init, reference,
                                                                   window)
         overrun = solve_ms > self.budget_ms
@@ -304,6 +337,7 @@ class MpicPfController(LeafSystem):
         xd[_QMIN] = limits.q_min
         xd[_QMAX] = limits.q_max
         mem.plan = plan
+        mem.commands = self._recent_commands(mem.commands, t, xd[_QDD])
         mem.stats = SolverStats(solve_time_ms=solve_ms, iterations=int(iterations),
                                 status=status, cost=float(cost),
                                 consecutive_failures=mem.consecutive_failures,
@@ -326,6 +360,33 @@ class MpicPfController(LeafSystem):
                     plan.z[:, IS] += ds
             mem.epoch = window.epoch
         return s
+
+    def _compensated(self, q: np.ndarray, F: np.ndarray, q_d: np.ndarray, t: float, s: float,
+                     window: MpWindow, commands: tuple) -> tuple[np.ndarray, np.ndarray]:
+        """The measured ``q`` and ``F`` predicted over their delays (:func:`predict_over_delay`),
+        or as measured without a delay (or should a prediction not be finite)."""
+        if self.measurement_delay == 0.0 and self.wrench_delay == 0.0:
+            return q, F
+        knot = KnotData.from_window(window, np.array([s]))
+        q_hat, F_hat = predict_over_delay(self.model, q, F, q_d, t, commands,
+                                          self.measurement_delay,
+                                          self.measurement_delay + self.wrench_delay,
+                                          knot.S[0], knot.K_e[0], bool(knot.active[0]))
+        if not (np.all(np.isfinite(q_hat)) and np.all(np.isfinite(F_hat))):
+            return q, F
+        return q_hat, F_hat
+
+    def _recent_commands(self, commands: tuple, t: float, qdot_d: np.ndarray) -> tuple:
+        """``commands`` with the update at ``t`` appended, less those older than the longest
+        delay needs (the one in force at ``t - delay`` is kept)."""
+        if self.measurement_delay == 0.0 and self.wrench_delay == 0.0:
+            return ()
+        commands = commands + ((float(t), np.array(qdot_d, dtype=float)),)
+        horizon = t - self.measurement_delay - self.wrench_delay
+        first = 0
+        while first + 1 < len(commands) and commands[first + 1][0] <= horizon:
+            first += 1
+        return commands[first:]
 
     def _initial_state(self, q: np.ndarray, F: np.ndarray, q_d: np.ndarray, s: float,
                        sdot: float, plan: Trajectory | None) -> np.ndarray:
@@ -425,6 +486,83 @@ class MpicPfController(LeafSystem):
         and the :class:`~mpic_drake.mpc.sqp.SolveResult`, None if the solver raised), or None
         before the first."""
         return context.get_abstract_state(0).get_value().last_solve
+
+
+def predict_over_delay(model: MpicModel, q: np.ndarray, F: np.ndarray, q_d: np.ndarray,
+                       t: float, commands, delay_q: float, delay_F: float, S: np.ndarray,
+                       K_e: np.ndarray, active: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Predicts a delayed measurement to now with the §4.3 model and the commands sent since.
+
+    A measured ``q`` is ``delay_q`` old and a measured ``F`` is ``delay_F`` old; the controller
+    knows what it commanded meanwhile: ``q_d`` now and the piecewise constant ``qdot_d`` of
+    its updates (between updates ``q_d`` ramps at ``qdot_d``, docs/architecture.md §2). Over
+    each piece ``[t_a, t_b]`` of duration ``d`` with ``v = qdot_d`` the model's exact step
+    (``MpicModel``, with ``d`` in place of ``h``) is applied::
+
+        q+   = q_d + d v + phi_d (q - q_d) - gamma_d a D^-1 J^T F,   phi_d = exp(-K_D d),
+                                                                  gamma_d = (1 - phi_d) / K_D
+        q_d+ = q_d + d v
+        F+   = F + d S K_ges J v
+
+    from ``q_d(t - delay) = q_d - sum d v``: ``F`` over the pieces of ``[t - delay_F, t]``,
+    ``q`` over those of ``[t - delay_q, t]`` (``J`` at the measured ``q``, frozen as in the
+    model's step; ``F`` in the ``q`` step: the predicted ``F`` at the piece's start, the
+    measured one before ``t - delay_F``). Before the first command the arm was at rest.
+
+    Args:
+        model: the controller's model (its gains ``K_D``, ``D^-1``, ``K_p``, damping).
+        q: (7,) measured joint positions, ``delay_q`` old.
+        F: (6,) measured wrench, ``delay_F`` old.
+        q_d: (7,) the commanded ``q_d`` now.
+        t: now (s).
+        commands: ``((t_k, qdot_d_k), ...)`` oldest first: ``qdot_d_k`` was commanded from
+            ``t_k`` to the next ``t_k`` (the last until ``t``).
+        delay_q, delay_F: the delays (s, >= 0).
+        S, K_e: (6,) force selection and environment stiffness of the active MP.
+        active: whether force control is active (``a`` of the model).
+
+    Returns:
+        (q, F) predicted at ``t``.
+    """
+    if not 0.0 <= delay_q <= delay_F:
+        raise ValueError(f"predict_over_delay: need 0 <= delay_q <= delay_F, got {delay_q}, "
+                         f"{delay_F}")
+    q = np.array(q, dtype=float)
+    F = np.array(F, dtype=float)
+    if delay_F == 0.0:
+        return q, F
+    t_q = t - delay_q
+    pieces = _pieces(commands, t - delay_F, t, t_q)
+    q_d = np.array(q_d, dtype=float) - sum(d * v for _, d, v in pieces)  # at t - delay_F
+    J = model.kin.evaluate(q[None]).J_tcp
+    KJ = (force_gain(J, model.cfg.kp, K_e[None], S[None], model.cfg.pinv_damping)[0]
+          if np.any(S) else np.zeros((6, NQ)))
+    a_D_inv_JT = float(active) * model.D_inv[:, None] * J[0].T
+    for start, d, v in pieces:
+        if start >= t_q:  # q is known from t - delay_q on
+            phi = np.exp(-model.K_D * d)
+            gamma = (1.0 - phi) / model.K_D
+            q = q_d + d * v + phi * (q - q_d) - gamma * (a_D_inv_JT @ F)
+        F = F + d * (KJ @ v)
+        q_d = q_d + d * v
+    return q, F
+
+
+def _pieces(commands, t_a: float, t_b: float, t_split: float):
+    """``[(start, duration, qdot_d), ...]`` of ``commands`` (see :func:`predict_over_delay`)
+    covering ``[t_a, t_b]``, split also at ``t_split``; before the first command: at rest."""
+    starts = [c[0] for c in commands]
+    rates = [np.asarray(c[1], dtype=float) for c in commands]
+    if not starts or starts[0] > t_a:
+        starts, rates = [t_a] + starts, [np.zeros(NQ)] + rates
+    bounds = sorted({t_a, t_b, t_split, *(x for x in starts if t_a < x < t_b)})
+    bounds = [x for x in bounds if t_a <= x <= t_b]
+    out = []
+    for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
+        if hi > lo:
+            k = max(i for i, x in enumerate(starts) if x <= lo)
+            out.append((lo, hi - lo, rates[k]))
+    return out
 
 
 @dataclass(frozen=True)
