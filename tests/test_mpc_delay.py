@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
+from mpic_drake.messages import MpWindow
 from mpic_drake.mpc.controller import MpicPfController, predict_over_delay
 from mpic_drake.mpc.model_plant import ModelPlant, PlaneContact, fixed_reference_loop
 from mpic_drake.mpc.ocp import IF, IQ, IQD, IS, ISD, NX, MpicModel, OcpConfig
 from mpic_drake.mpc.problems import hybrid_mp, single_line
-from mpic_drake.messages import MpWindow
 from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.kinematics import PandaKinematics
 
@@ -141,7 +141,6 @@ def test_the_controller_starts_its_ocp_from_the_prediction(kin):
     sim, ctrl = _hybrid_loop(kin, measurement_delay=delay, wrench_delay=wrench_delay)
     context = sim.get_context()
     cc = ctrl.GetMyContextFromRoot(context)
-    commands = []
     for k in range(1, 6):
         t = 0.01 * k
         sim.AdvanceTo(t - 1e-4)  # just before the update at t: what it will read
@@ -177,3 +176,61 @@ def test_without_a_delay_the_controller_keeps_no_history(kin):
     assert cc.get_abstract_state(0).get_value().commands == ()
     problem, _, _ = ctrl.last_solve(cc)
     np.testing.assert_array_equal(problem.z_init[IQ], x[:7])
+
+
+def test_tick_delay_starts_at_the_signal_and_delays_it_by_whole_ticks():
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import LogVectorOutput, Sine
+
+    from mpic_drake.execution.closed_loop import TickDelay, delay_ticks
+
+    builder = DiagramBuilder()
+    source = builder.AddSystem(Sine(np.ones(2), np.full(2, 5.0), np.array([1.0, 2.0])))
+    delay = builder.AddSystem(TickDelay(2, delay_ticks(3e-3)))
+    builder.Connect(source.get_output_port(0), delay.get_input_port())
+    log_u = LogVectorOutput(source.get_output_port(0), builder, 1e-3)
+    log_y = LogVectorOutput(delay.get_output_port(), builder, 1e-3)
+    sim = Simulator(builder.Build())
+    sim.AdvanceTo(0.05)
+    u = log_u.FindLog(sim.get_context()).data().T
+    y = log_y.FindLog(sim.get_context()).data().T
+    np.testing.assert_allclose(y[:3], np.tile(u[0], (3, 1)))  # full of the initial value
+    np.testing.assert_allclose(y[3:], u[:-3], atol=1e-12)
+    with pytest.raises(ValueError):
+        delay_ticks(1.5e-3)
+    with pytest.raises(ValueError):
+        delay_ticks(-1e-3)
+
+
+def test_the_run_compensates_its_known_delays():
+    from types import SimpleNamespace
+
+    from mpic_drake.execution.closed_loop import (
+        RunOptions,
+        compensated_delays,
+        estimator_lag_s,
+    )
+    from mpic_drake.hardware.config import PandaLcmConfig
+    from mpic_drake.station.build import StationConfig
+
+    config = StationConfig()
+    assert estimator_lag_s(config, "momentum_observer") == pytest.approx(0.01)  # 1 / K_O
+    assert estimator_lag_s(config, "ft_sensor") == pytest.approx(
+        1e-3 / (1 - np.exp(-2 * np.pi * 50 * 1e-3)))
+    # Directly: nothing by default, the injected delays in an experiment.
+    assert compensated_delays(RunOptions(), None, config) == (0.0, 0.0)
+    assert compensated_delays(RunOptions(command_delay_s=3e-3), None, config) == (3e-3, 0.0)
+    assert compensated_delays(RunOptions(command_delay_s=3e-3, delay_compensation_s=0.0),
+                              None, config) == (0.0, 0.0)
+    # Over LCM: the link's delay and the lag of the estimator behind the wrench.
+    link = SimpleNamespace(config=PandaLcmConfig())
+    assert compensated_delays(RunOptions(lcm="memq://"), link, config) == pytest.approx(
+        (2e-3, 0.01))
+    link = SimpleNamespace(config=PandaLcmConfig(ft_channel="FT", wrench_delay_s=None,
+                                                 loop_delay_s=5e-3))
+    assert compensated_delays(RunOptions(lcm="memq://"), link, config) == pytest.approx(
+        (5e-3, estimator_lag_s(config, "ft_sensor")))
+    assert compensated_delays(RunOptions(lcm="memq://", wrench_delay_s=0.0), link,
+                              config) == pytest.approx((5e-3, 0.0))
+    with pytest.raises(ValueError):
+        PandaLcmConfig(loop_delay_s=-1e-3)

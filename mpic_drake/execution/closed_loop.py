@@ -115,10 +115,13 @@ class RunOptions:
         measurement_delay_s: an experiment on the direct run: the controller receives the
             station's ``robot_state`` and ``wrench_estimate`` this late (s, whole 1 ms steps;
             0: none), as a link delays a robot's status (docs/architecture.md §2.1).
-        delay_compensation_s: the measurement delay the controller compensates by predicting
-            its initial state over it (``MpicPfController(measurement_delay=...)``); None: the
-            run's own (over LCM ``PandaLcmConfig.status_delay_s``, else
-            ``measurement_delay_s``).
+        delay_compensation_s: the loop delay the controller compensates by predicting its
+            initial state over it (``MpicPfController(measurement_delay=...)``); None: the
+            run's known one (over LCM ``PandaLcmConfig.loop_delay_s``, else
+            ``command_delay_s + measurement_delay_s``: 0 by default).
+        wrench_delay_s: the estimator's lag the controller compensates on top, for the wrench
+            only (``MpicPfController(wrench_delay=...)``); None: over LCM
+            ``PandaLcmConfig.wrench_delay_s`` (by default the modelled estimator's), directly 0.
     """
 
     solver: str = "rti"
@@ -140,6 +143,7 @@ class RunOptions:
     command_delay_s: float = 0.0
     measurement_delay_s: float = 0.0
     delay_compensation_s: float | None = None
+    wrench_delay_s: float | None = None
 
 
 @dataclass
@@ -334,6 +338,43 @@ def _add_faults(builder: DiagramBuilder, st, controller: MpicPfController,
     return faults.GetOutputPort(PORT_WRENCH_ESTIMATE)
 
 
+def estimator_lag_s(config: StationConfig, kind: str | None = None) -> float:
+    """The group delay (s) at low frequencies of a station estimator's first-order filter
+    ``r+ = r + alpha (x - r)`` on the plant's step ``h`` (station/estimator.py): ``h / alpha``,
+    ``alpha = K_O h`` for the momentum observer, ``1 - exp(-2 pi f_c h)`` for the F/T low-pass.
+
+    Args:
+        config: the station (its estimator and time step).
+        kind: ``ft_sensor`` or ``momentum_observer`` (default the config's).
+    """
+    est = config.estimator
+    h = config.plant_config.time_step
+    kind = kind or est.kind
+    alpha = (min(est.observer_gain * h, 1.0) if kind == "momentum_observer"
+             else 1.0 - np.exp(-2.0 * np.pi * est.cutoff_hz * h))
+    return float(h / alpha)
+
+
+def compensated_delays(options: RunOptions, hardware, config: StationConfig):
+    """``(loop delay, wrench delay)`` (s) the run's controller compensates: the options' or,
+    where None, the run's known ones (see :class:`RunOptions`)."""
+    if hardware is None:
+        loop = options.command_delay_s + options.measurement_delay_s
+        wrench = 0.0
+    else:
+        link = hardware.config
+        loop = link.loop_delay_s
+        wrench = link.wrench_delay_s
+        if wrench is None:
+            wrench = estimator_lag_s(config, "ft_sensor" if link.ft_channel
+                                     else "momentum_observer")
+    if options.delay_compensation_s is not None:
+        loop = options.delay_compensation_s
+    if options.wrench_delay_s is not None:
+        wrench = options.wrench_delay_s
+    return float(loop), float(wrench)
+
+
 def build_closed_loop(task: Task, dmps: TaskDmps, station_config: StationConfig,
                       options: RunOptions | None = None, meshcat=None) -> ClosedLoop:
     """Builds the execution Diagram (docs/architecture.md §2) for a trained task.
@@ -372,9 +413,11 @@ def build_closed_loop(task: Task, dmps: TaskDmps, station_config: StationConfig,
 
     reference = builder.AddNamedSystem("dmp_reference", DmpReference(dmps))
     sequencer = builder.AddNamedSystem("task_sequencer", TaskSequencer(task))
+    loop_delay, wrench_delay = compensated_delays(options, hardware, config)
     controller = builder.AddNamedSystem(
         "mpic_pf", MpicPfController(station.kinematics(), backend=options.solver, q_d0=q0,
-                                    stale_s=STALE_S))
+                                    stale_s=STALE_S, measurement_delay=loop_delay,
+                                    wrench_delay=wrench_delay))
     goal_source = builder.AddNamedSystem("goal", ConstantValueSource(AbstractValue.Make(goal)))
     wrench = _add_faults(builder, st, controller, options)
     _connect(builder, st, goal_source, reference, sequencer, controller, wrench, options)

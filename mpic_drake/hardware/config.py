@@ -35,6 +35,19 @@ class PandaLcmConfig:
         first_status_timeout_s: how long to wait for the first status before giving up (s).
         hold_s: on a stop (Ctrl-C, the end of a run) the last command is sent this long, then
             commanding stops (s).
+        loop_delay_s: the link's delay the controller compensates (s;
+            ``MpicPfController(measurement_delay=...)``, docs/architecture.md §2.1): a status's
+            age when the controller reads it plus a command's delay to the robot. Default 2 ms,
+            one 1 kHz tick each way, as measured against the simulated driver in process
+            (``memq://``). On a robot add the driver's own delays (its 30 Hz low-pass of
+            position commands, the network) as measured there.
+        wrench_delay_s: how much older the wrench is than the status's joint state (s): the
+            group delay of the filter of the wrench's source (``MpicPfController(
+            wrench_delay=...)``). None: that of the cell model's estimator
+            (``StationConfig.estimator``: ``h / (K_O h)`` of the momentum observer that gives
+            the simulated driver's external torque, 10 ms by default; with ``ft_channel`` the
+            F/T low-pass's ``h / alpha``). On a robot, Franka's filter of
+            ``tau_ext_hat_filtered`` (or the F/T sensor's) as measured there.
     """
 
     lcm_url: str = DEFAULT_LCM_URL
@@ -47,6 +60,8 @@ class PandaLcmConfig:
     velocity_scale: float = 0.9
     first_status_timeout_s: float = 5.0
     hold_s: float = 0.2
+    loop_delay_s: float = 2e-3
+    wrench_delay_s: float | None = None
 
     def __post_init__(self):
         for name in ("status_timeout_s", "command_period_s", "first_status_timeout_s"):
@@ -55,5 +70,8 @@ class PandaLcmConfig:
         if not 0.0 < self.velocity_scale <= 1.0:
             raise ValueError(f"PandaLcmConfig: velocity_scale must be in (0, 1], got "
                              f"{self.velocity_scale}")
+        if not self.loop_delay_s >= 0 or not (self.wrench_delay_s is None
+                                              or self.wrench_delay_s >= 0):
+            raise ValueError("PandaLcmConfig: loop_delay_s and wrench_delay_s must be >= 0")
         if self.joint_limit_margin_rad < 0 or self.hold_s < 0:
             raise ValueError("PandaLcmConfig: joint_limit_margin_rad and hold_s must be >= 0")
