@@ -125,6 +125,11 @@ class MpicPfController(LeafSystem):
     always clipped to the active MP's joint box and ``qdot_d`` to its velocity bound, and no
     output is ever NaN.
 
+    A link to a robot delays the loop (docs/architecture.md §2.1): with ``measurement_delay``
+    (and ``wrench_delay`` for an estimator's lag) the measured ``q`` and ``F`` are predicted to
+    the update's time over their delays with the §4.3 model and the ``qdot_d`` the controller
+    commanded meanwhile (:func:`predict_over_delay`) before the OCP starts from them.
+
     The ``mp_window`` carries the sequencer's discrete events: on a new ``epoch`` with
     ``s_reset`` set, ``s`` jumps to ``s_reset`` (the plan's progress moves with it); a
     ``reference`` replaces the ``path_reference`` input while it is set; ``hold`` holds position
