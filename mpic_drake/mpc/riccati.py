@@ -450,12 +450,13 @@ def _chol_solve(L, n, b):
 
 
 @numba.njit(cache=True)
-def _factor(P, AB, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, Hk, Ls, W, Hbar,
-            Lr, K, Pv):
+def _factor(P, AB, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, Hk, Ls, W, cpl, ncpl,
+            Hbar, Lr, K, Pv):
     """Factorises the linear step: per stage the slack elimination (``Ls`` = chol of the slack
-    block, ``W`` = its inverse times the slack-to-[x, u] block, ``Hbar`` the Schur
-    complement), then the Riccati recursion (``Lr`` = chol of ``R + B'PB``, ``K`` the
-    feedback). Returns False if a block is not positive definite."""
+    block, ``W`` = its inverse times the slack-to-[x, u] block on the ``ncpl[k]`` variables
+    ``cpl[k]`` that some slack row touches, ``Hbar`` the Schur complement), then the Riccati
+    recursion (``Lr`` = chol of ``R + B'PB``, ``K`` the feedback). Returns False if a block is
+    not positive definite."""
     N1, nxi = P.shape[0], P.shape[1]
     ns = nxi - NV
     m = c_idx.shape[1]
@@ -478,8 +479,17 @@ def _factor(P, AB, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, Hk, Ls, 
                 Sbuf[a, b] = Hk[NV + a, NV + b]
         if not _cholesky(Sbuf, ns, Ls[k]):
             return False
-        col = np.empty(ns)
+        nc = 0
         for j in range(NV):
+            for a in range(ns):
+                if Hk[NV + a, j] != 0.0:
+                    cpl[k, nc] = j
+                    nc += 1
+                    break
+        ncpl[k] = nc
+        col = np.empty(ns)
+        for jj in range(nc):
+            j = cpl[k, jj]
             for a in range(ns):
                 col[a] = Hk[NV + a, j]
             _chol_solve(Ls[k], ns, col)
@@ -487,10 +497,15 @@ def _factor(P, AB, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, Hk, Ls, 
                 W[k, a, j] = col[a]
         for a in range(NV):
             for b in range(NV):
-                t = Hk[a, b]
+                Hbar[k, a, b] = Hk[a, b]
+        for aa in range(nc):
+            a = cpl[k, aa]
+            for bb in range(nc):
+                b = cpl[k, bb]
+                t = 0.0
                 for j in range(ns):
-                    t -= Hk[a, NV + j] * W[k, j, b]
-                Hbar[k, a, b] = t
+                    t += Hk[a, NV + j] * W[k, j, b]
+                Hbar[k, a, b] -= t
     # Riccati recursion on the reduced stages (stage N: its x block only).
     N = N1 - 1
     for a in range(NX):
@@ -548,7 +563,8 @@ def _rollout_step(AB, ab_row, ab_col, xi, k):
 
 
 @numba.njit(cache=True)
-def _linear_step(h, AB, ab_row, ab_col, W, Ls, Lr, K, Hbar, z_init, xi_out, p, r_hat, kff):
+def _linear_step(h, AB, ab_row, ab_col, W, cpl, ncpl, Ls, Lr, K, z_init, xi_out, p, r_hat,
+                 kff):
     """Solves the factorised linear step for the linear term ``h`` (N + 1, nxi) into
     ``xi_out``: slack elimination, Riccati backward pass, forward pass, slack recovery."""
     N1, nxi = h.shape[0], h.shape[1]
@@ -558,10 +574,13 @@ def _linear_step(h, AB, ab_row, ab_col, W, Ls, Lr, K, Hbar, z_init, xi_out, p, r
     hs = np.empty(ns)
     for k in range(N1):
         for j in range(NV):
-            t = h[k, j]
+            hbar[k, j] = h[k, j]
+        for jj in range(ncpl[k]):
+            j = cpl[k, jj]
+            t = 0.0
             for a in range(ns):
-                t -= W[k, a, j] * h[k, NV + a]
-            hbar[k, j] = t
+                t += W[k, a, j] * h[k, NV + a]
+            hbar[k, j] -= t
     for a in range(NX):
         p[a] = hbar[N, a]
     pn = np.empty(NX)
@@ -603,7 +622,8 @@ def _linear_step(h, AB, ab_row, ab_col, W, Ls, Lr, K, Hbar, z_init, xi_out, p, r
         _chol_solve(Ls[k], ns, hs)
         for a in range(ns):
             t = hs[a]
-            for j in range(NV):
+            for jj in range(ncpl[k]):
+                j = cpl[k, jj]
                 t -= W[k, a, j] * xi_out[k, j]
             xi_out[k, NV + a] = t
 
@@ -724,13 +744,15 @@ def _admm(P, Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, 
     Hk = np.empty((nxi, nxi))
     Ls = np.zeros((N1, ns, ns))
     W = np.empty((N1, ns, NV))
+    cpl = np.empty((N1, NV), dtype=np.int64)
+    ncpl = np.empty(N1, dtype=np.int64)
     Hbar = np.empty((N1, NV, NV))
     Lr = np.zeros((N, NU, NU))
     K = np.empty((N, NU, NX))
     Pv = np.empty((NX, NX))
     info[5] = 1
     if not _factor(P, AB, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, Hk, Ls, W,
-                   Hbar, Lr, K, Pv):
+                   cpl, ncpl, Hbar, Lr, K, Pv):
         info[0] = NON_FINITE
         return
     # A dynamically consistent start: the warm start's inputs rolled out from z_init.
@@ -764,7 +786,7 @@ def _admm(P, Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, 
                 t = rho_row[k, i] * cs[k, i] - ys[k, i]
                 for pp in range(c_nnz[k, i]):
                     h[k, c_idx[k, i, pp]] -= c_val[k, i, pp] * t
-        _linear_step(h, AB, ab_row, ab_col, W, Ls, Lr, K, Hbar, z_init, xt, p, r_hat, kff)
+        _linear_step(h, AB, ab_row, ab_col, W, cpl, ncpl, Ls, Lr, K, z_init, xt, p, r_hat, kff)
         _row_values(xt, c_idx, c_val, c_nnz, ct)
         # Relaxation, projection, dual update.
         for k in range(N1):
@@ -795,7 +817,7 @@ def _admm(P, Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, 
                     refactors += 1
                     info[5] += 1
                     if not _factor(P, AB, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma,
-                                   Hk, Ls, W, Hbar, Lr, K, Pv):
+                                   Hk, Ls, W, cpl, ncpl, Hbar, Lr, K, Pv):
                         status = NON_FINITE
                         break
     _residuals(Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, xi, ys, cs,
