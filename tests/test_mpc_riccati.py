@@ -135,3 +135,14 @@ def test_the_standard_problem_in_closed_loop_with_rti_riccati():
     assert set(fig["status_counts"]) <= {"solved", "max_iter"}, fig["status_counts"]
     assert fig["elbow_z_max_m"] <= ELBOW_Z_MAX + 1e-4
     assert fig["force_rmse_N_in_slide"] <= 3.5  # rti: 3.18 N
+
+
+def test_non_finite_qp_data_is_a_failed_solve_not_an_exception(cycles, model):
+    qp, hq, x0 = _filled_qp(model, *cycles[5])
+    qp.qvec[qp.y_cols[3, 0]] = np.nan  # a linearisation that went wrong
+    res = RiccatiAdmmSolver(qp).solve(x0, None, None)
+    assert not res.ok and not res.converged
+    qp, hq, x0 = _filled_qp(model, *cycles[5])
+    qp.Px[qp.P_pos["Hw"]] = -1.0  # an input Hessian that is not positive definite
+    res = RiccatiAdmmSolver(qp).solve(x0, None, None)
+    assert not res.ok and res.status == "linear step not positive definite"

@@ -51,8 +51,9 @@ NV = NX + NU  # state and input of a stage
 RHO_MIN, RHO_MAX = 1e-6, 1e6
 
 # Status codes of the compiled iteration.
-SOLVED, MAX_ITER, NON_FINITE = 1, 2, 3
-_STATUS = {SOLVED: "solved", MAX_ITER: "maximum iterations reached", NON_FINITE: "non-finite"}
+SOLVED, MAX_ITER, NON_FINITE, NOT_CONVEX = 1, 2, 3, 4
+_STATUS = {SOLVED: "solved", MAX_ITER: "maximum iterations reached", NON_FINITE: "non-finite",
+           NOT_CONVEX: "linear step not positive definite"}
 
 
 @dataclass
@@ -329,7 +330,7 @@ class RiccatiAdmmSolver:
         iteration-capped while no row is violated by more than ``max_primal_residual``."""
         qp = self.qp
         x = qp.into_hard_boxes(self.layout.from_stages(self._xi))
-        if not np.all(np.isfinite(x)) or code == NON_FINITE:
+        if not np.all(np.isfinite(x)) or code in (NON_FINITE, NOT_CONVEX):
             return x, False
         if code == SOLVED:
             return x, True
@@ -753,7 +754,7 @@ def _admm(P, Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, 
     info[5] = 1
     if not _factor(P, AB, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, Hk, Ls, W,
                    cpl, ncpl, Hbar, Lr, K, Pv):
-        info[0] = NON_FINITE
+        info[0] = NOT_CONVEX
         return
     # A dynamically consistent start: the warm start's inputs rolled out from z_init.
     for a in range(NX):
@@ -818,7 +819,7 @@ def _admm(P, Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, 
                     info[5] += 1
                     if not _factor(P, AB, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma,
                                    Hk, Ls, W, cpl, ncpl, Hbar, Lr, K, Pv):
-                        status = NON_FINITE
+                        status = NOT_CONVEX
                         break
     _residuals(Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, xi, ys, cs,
                dummy, var_D, row_E, lam, res)
