@@ -4,15 +4,24 @@ bound active, the approach, the force-controlled slide, a soft bound that cannot
 that satisfy the QP's KKT conditions in the QP's own layout, and the standard problem in closed
 loop."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
 from mpic_drake.cli.bench_mpc import ELBOW_Z_MAX, X_FT, run_backend, standard_loop
+from mpic_drake.messages import MpWindow
 from mpic_drake.mpc.linearize import HorizonLinearizer
 from mpic_drake.mpc.ocp import IF, MpicModel
 from mpic_drake.mpc.osqp_workspace import OsqpQpSolver, OsqpSettings
-from mpic_drake.mpc.qp import GROUP_ELBOW, GROUP_FORCE, MultipleShootingQp, constraint_groups
+from mpic_drake.mpc.qp import (
+    GROUP_ELBOW,
+    GROUP_FORCE,
+    GROUP_SPEED,
+    MultipleShootingQp,
+    constraint_groups,
+)
 from mpic_drake.mpc.riccati import AdmmSettings, RiccatiAdmmSolver
 from mpic_drake.robot.kinematics import PandaKinematics
 
@@ -146,3 +155,18 @@ def test_non_finite_qp_data_is_a_failed_solve_not_an_exception(cycles, model):
     qp.Px[qp.P_pos["Hw"]] = -1.0  # an input Hessian that is not positive definite
     res = RiccatiAdmmSolver(qp).solve(x0, None, None)
     assert not res.ok and res.status == "linear step not positive definite"
+
+
+def test_the_tcp_speed_rows_of_knot_k_with_the_slacks_of_knot_k_plus_1(cycles, model):
+    """The speed group's rows (knot k's state and input, knot k + 1's slacks) live in stage k
+    of the layout; with a bound that binds, the optimum is OSQP's."""
+    problem, guess = cycles[200]
+    win = problem.window
+    slow = MpWindow(win.boundaries, [dataclasses.replace(mp, tcp_speed_max=0.02)
+                                     for mp in win.mps], win.active, win.epoch)
+    problem = type(problem)(problem.z_init, problem.reference, slow, problem.mp_index_s)
+    assert GROUP_SPEED in constraint_groups(slow)
+    qp, hq, x0 = _filled_qp(model, problem, guess)
+    _, res = _compare(qp, hq, x0)
+    rows = qp.soft_rows[GROUP_SPEED].ravel()
+    assert np.max(np.abs(qp.A @ res.x)[rows]) >= 0.02 - 1e-6  # the bound is active
