@@ -217,6 +217,25 @@ def test_a_search_measures_its_drop_from_where_the_tool_settled():
     assert rig.status.reaction == "" and "found (TCP dropped 0.0015 m)" in rig.status.reason
 
 
+def test_a_tool_that_drops_while_pressing_at_the_centre_has_found_the_feature_there():
+    """A peg lifted at the slide's end, pressed down at the centre, falls into the hole during
+    the press: found then, not pressed sideways until the press ends; a tool that only comes
+    to rest on the surface (no press before) is not found."""
+    missed = ErrorCondition(kind="missed", reaction=_search(spiral_press_s=1.0))
+    rig = Rig(_relocating_task([missed]), reference=_goal_reference())
+    lifted = _at_z(0.106)  # 1 mm above the surface, no force: the slide's end
+    rig.run(s=0.5, pose=lifted, wrench=np.zeros(6))
+    assert rig.status.reaction == "spiral"
+    rig.run(0.1, s=0.0, pose=_at_z(0.105))  # comes to rest on the surface, not yet pressing
+    assert rig.status.reaction == "spiral"
+    rig.run(0.1, s=0.0, pose=_at_z(0.105), wrench=PRESS)  # pressing on the surface
+    rig.run(0.02, s=0.0, pose=_at_z(0.1012), wrench=np.zeros(6))  # falls 3.8 mm, 0.22 s in
+    assert rig.status.reaction == "spiral"
+    rig.run(0.04, s=0.0, pose=_at_z(0.1012), wrench=PRESS)  # in the hole for 0.04 s
+    assert rig.status.reaction == "" and "found (TCP dropped 0.0038 m)" in rig.status.reason
+    assert "MP 'b' starts" in rig.status.reason
+
+
 def _approach_task():
     """MP 'approach' on [0, 0.5] ends on contact (tool fz > 3 N) or probes for it; then 'b'."""
     probe = Reaction(kind="probe", distance=0.005, duration_s=2.5, timeout_s=4.0)

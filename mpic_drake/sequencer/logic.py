@@ -288,7 +288,7 @@ class SequencerLogic:
                         return self._fail(t, state, f"{label}: {why}")
             if spec.kind == "probe":
                 return self._step_probe(t, state, s, wrench, pose, reference, label)
-            return self._step_spiral(t, state, s, pose, reference, label)
+            return self._step_spiral(t, state, s, wrench, pose, reference, label)
         if spec.kind == "retreat_path":
             start = float(self._b[r.origin])
             if s <= start + self._end_tol:
@@ -324,17 +324,30 @@ class SequencerLogic:
                               "holding")
         return state
 
-    def _step_spiral(self, t, state, s, pose, reference, label: str) -> SequencerState:
+    def _step_spiral(self, t, state, s, wrench, pose, reference, label: str) -> SequencerState:
         """The spiral search: found when the TCP drops by ``spiral_depth``; the MP resumes at
         the ``s`` of the error, or the next MP starts if that was the MP's end (a ``missed``
         condition); with ``relocate`` the MPs from there on move by the search's offset.
-        Failed at the spiral's end."""
+        Failed at the spiral's end.
+
+        During the press at the centre the drop is measured from the highest z at which the
+        tool pressed on a surface (``ActiveReaction.z_contact``); before such a contact, and
+        without one, from where the tool is at the press's end."""
         r = state.reaction
         spec = r.reaction
         p = require_pose(pose, "the spiral search")[:3]
-        z = p[2]
+        z = float(p[2])
         if t - r.start_time < spec.spiral_press_s - DWELL_SLACK:  # pressing at the centre
-            return state.replace(reaction=dataclasses.replace(r, z_start=float(z)))
+            f_down = -float(wrench[2]) if np.all(np.isfinite(wrench)) else 0.0
+            if f_down >= 0.5 * spec.spiral_force and (
+                    r.z_contact is None or z > r.z_contact - spec.spiral_depth):
+                top = z if r.z_contact is None else max(r.z_contact, z)
+                r = dataclasses.replace(r, z_contact=top, z_start=top)
+            elif r.z_contact is None:
+                r = dataclasses.replace(r, z_start=z)
+            state = state.replace(reaction=r)
+            if r.z_contact is None:
+                return state
         dropped = z <= r.z_start - spec.spiral_depth
         since = (t if r.dropped_since is None else r.dropped_since) if dropped else None
         if since != r.dropped_since:

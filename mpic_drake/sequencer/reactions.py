@@ -33,6 +33,11 @@ class ActiveReaction:
             reaction started, or at the end of its press at the centre (``spiral_press_s``:
             the tool settled on the surface under the spiral's own force; one that was lifted
             or hopping when the reaction started is not "dropped" when it comes to rest).
+        z_contact: the highest TCP z at which the spiral pressed on a surface during its
+            press at the centre (world f_z at least half ``spiral_force`` downwards; None: no
+            such contact yet). A tool that then drops ``spiral_depth`` below it has found the
+            feature during the press: a peg that falls into the hole at the centre is found
+            there, not pressed sideways into the hole's wall until the press ends.
         dropped_since: since when the TCP has been ``spiral_depth`` below ``z_start`` without
             a break (None: not now); found after ``spiral_found_dwell_s``.
         p_start: the TCP's world position when it started (spiral, retreat_up; None for
@@ -46,6 +51,7 @@ class ActiveReaction:
     z_start: float
     p_start: tuple[float, float, float] | None = None
     dropped_since: float | None = None
+    z_contact: float | None = None
 
 
 def _pose_parts(pose) -> tuple[np.ndarray, np.ndarray]:
