@@ -61,12 +61,21 @@ class AdmmSettings:
     """Settings of :class:`RiccatiAdmmSolver` (names and meaning as OSQP's where shared).
 
     Attributes:
-        eps_abs, eps_rel: termination tolerances of the primal and dual residuals.
+        eps_abs, eps_rel: termination tolerances of the primal and dual residuals (in the
+            equilibrated problem's units with ``scaled_termination``).
         max_iter: iteration cap of a warm-started solve; ``cold_max_iter`` without duals.
         rho: initial ADMM step size (a run continues with its last one).
         sigma: proximal weight on the variables.
         alpha: over-relaxation.
         check_every: iterations between termination tests.
+        scaled_termination: test the residuals of the equilibrated problem (scaled by ``D``
+            and ``E``) instead of the QP's own. The QP's own residuals are dominated by the
+            position-tracking gradients (weights 1e5), so a relative test on them passes while
+            the weakly weighted progress directions have not converged. In the standard
+            problem a fixed large ``rho`` then "converged" in 30 iterations to plans that stalled
+            at s = 0.23. The scaled test at 3e-4 (`bench mpc`, one run) gave p99 6.6 ms with
+            at most 45 iterations, a cost gap of -0.02 % and peer tracking 1.04 mm. The
+            unscaled test at 1e-4 gave p99 19-36 ms, a 200-iteration cap hit, and 1.41 mm.
         adaptive_rho_interval: iterations between step-size adaptations (0: fixed ``rho``);
             ``rho`` changes (and the recursion is refactorised) only when the residual
             balance asks for a factor of more than ``adaptive_rho_tolerance``.
@@ -77,14 +86,15 @@ class AdmmSettings:
             by more than this.
     """
 
-    eps_abs: float = 1e-4
-    eps_rel: float = 1e-4
+    eps_abs: float = 3e-4
+    eps_rel: float = 3e-4
     max_iter: int = 200
     cold_max_iter: int = 4000
     rho: float = 0.1
     sigma: float = 1e-6
     alpha: float = 1.6
     check_every: int = 5
+    scaled_termination: bool = True
     adaptive_rho_interval: int = 25
     adaptive_rho_tolerance: float = 5.0
     max_refactorisations: int = 3
@@ -321,7 +331,8 @@ class RiccatiAdmmSolver:
               lay.ab_col, lay.c_idx, d["c_val"], lay.c_nnz, d["lo"], d["up"], d["z_init"],
               lay.dummy, *self._scaling(), self._xi, self._ys, self._cs, self._lam, info, rho,
               st.sigma, st.alpha, st.eps_abs, st.eps_rel, max_iter, st.check_every,
-              st.adaptive_rho_interval, st.adaptive_rho_tolerance, st.max_refactorisations)
+              st.scaled_termination, st.adaptive_rho_interval, st.adaptive_rho_tolerance,
+              st.max_refactorisations)
         return int(info[0]), int(info[1]), float(info[2])
 
     def _usable(self, code: int) -> tuple[np.ndarray, bool]:
@@ -726,7 +737,7 @@ def _set_rho(rho, row_scale, c_nnz, lo, up, rho_row):
 @numba.njit(cache=True)
 def _admm(P, Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, lo, up, z_init,
           dummy, var_D, row_E, xi, ys, cs, lam, info, rho, sigma, alpha, eps_abs, eps_rel,
-          max_iter, check_every, adapt_interval,
+          max_iter, check_every, scaled_termination, adapt_interval,
           adapt_tol, max_refactor):
     """OSQP's ADMM iteration with the Riccati linear step (module docstring).
 
@@ -802,7 +813,8 @@ def _admm(P, Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, 
         if it % check_every == 0 or it == max_iter:
             _residuals(Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, xi,
                        ys, cs, dummy, var_D, row_E, lam, res)
-            prim, dual, n_prim, n_dual = res[0], res[1], res[2], res[3]
+            o = 4 if scaled_termination else 0
+            prim, dual, n_prim, n_dual = res[o], res[o + 1], res[o + 2], res[o + 3]
             if not (np.isfinite(prim) and np.isfinite(dual)):
                 status = NON_FINITE
                 break
