@@ -76,7 +76,7 @@ def _reference(qp, x0):
 def _tight():
     """Tolerances on the QP's own residuals, as OSQP's reference solve has them."""
     return AdmmSettings(eps_abs=1e-8, eps_rel=1e-8, cold_max_iter=40000, max_iter=40000,
-                        max_refactorisations=100, scaled_termination=False)
+                        max_refactorisations=100, termination="own")
 
 
 def _compare(qp, hq, x0):

@@ -54,6 +54,7 @@ RHO_MIN, RHO_MAX = 1e-6, 1e6
 SOLVED, MAX_ITER, NON_FINITE, NOT_CONVEX = 1, 2, 3, 4
 _STATUS = {SOLVED: "solved", MAX_ITER: "maximum iterations reached", NON_FINITE: "non-finite",
            NOT_CONVEX: "linear step not positive definite"}
+_TERMINATION = {"own": 0, "scaled": 1, "both": 2}
 
 
 @dataclass
@@ -62,20 +63,21 @@ class AdmmSettings:
 
     Attributes:
         eps_abs, eps_rel: termination tolerances of the primal and dual residuals (in the
-            equilibrated problem's units with ``scaled_termination``).
+            equilibrated problem's units with ``termination="scaled"``).
         max_iter: iteration cap of a warm-started solve; ``cold_max_iter`` without duals.
         rho: initial ADMM step size (a run continues with its last one).
         sigma: proximal weight on the variables.
         alpha: over-relaxation.
         check_every: iterations between termination tests.
-        scaled_termination: test the residuals of the equilibrated problem (scaled by ``D``
-            and ``E``) instead of the QP's own. The QP's own residuals are dominated by the
+        termination: which residuals the termination test reads: ``"scaled"`` those of the
+            equilibrated problem (scaled by ``D`` and ``E``), ``"own"`` the QP's own (as OSQP
+            by default), ``"both"`` both. The QP's own residuals are dominated by the
             position-tracking gradients (weights 1e5), so a relative test on them passes while
-            the weakly weighted progress directions have not converged. In the standard
-            problem a fixed large ``rho`` then "converged" in 30 iterations to plans that stalled
-            at s = 0.23. The scaled test at 3e-4 (`bench mpc`, one run) gave p99 6.6 ms with
-            at most 45 iterations, a cost gap of -0.02 % and peer tracking 1.04 mm. The
-            unscaled test at 1e-4 gave p99 19-36 ms, a 200-iteration cap hit, and 1.41 mm.
+            the weakly weighted progress directions have not converged, or takes hundreds of
+            iterations. One `bench mpc` run: ``"scaled"`` at 3e-4 gave p99 5.4 ms, at most 45
+            iterations, cost gap -0.02 %, peer tracking 1.04 mm; ``"own"`` at 1e-4 gave p99
+            19-36 ms, the 200-iteration cap, 1.41 mm. In the snap-audio showcase ``"own"`` and
+            ``"both"`` at 1e-4 succeed where ``"scaled"`` presses the latch too hard (README).
         adaptive_rho_interval: iterations between step-size adaptations (0: fixed ``rho``);
             ``rho`` changes (and the recursion is refactorised) only when the residual
             balance asks for a factor of more than ``adaptive_rho_tolerance``.
@@ -94,7 +96,7 @@ class AdmmSettings:
     sigma: float = 1e-6
     alpha: float = 1.6
     check_every: int = 5
-    scaled_termination: bool = True
+    termination: str = "scaled"
     adaptive_rho_interval: int = 25
     adaptive_rho_tolerance: float = 5.0
     max_refactorisations: int = 3
@@ -262,6 +264,9 @@ class RiccatiAdmmSolver:
     def __init__(self, qp: MultipleShootingQp, settings: AdmmSettings | None = None):
         self.qp = qp
         self.settings = settings or AdmmSettings()
+        if self.settings.termination not in _TERMINATION:
+            raise ValueError(f"AdmmSettings.termination must be one of {sorted(_TERMINATION)}, "
+                             f"got {self.settings.termination!r}")
         self.layout = lay = _StageLayout(qp)
         N1, m, nz, nxi = qp.N + 1, lay.m, lay.nz, lay.nxi
         self._data = dict(P=np.zeros((N1, nxi, nxi)), q=np.zeros((N1, nxi)),
@@ -331,7 +336,7 @@ class RiccatiAdmmSolver:
               lay.ab_col, lay.c_idx, d["c_val"], lay.c_nnz, d["lo"], d["up"], d["z_init"],
               lay.dummy, *self._scaling(), self._xi, self._ys, self._cs, self._lam, info, rho,
               st.sigma, st.alpha, st.eps_abs, st.eps_rel, max_iter, st.check_every,
-              st.scaled_termination, st.adaptive_rho_interval, st.adaptive_rho_tolerance,
+              _TERMINATION[st.termination], st.adaptive_rho_interval, st.adaptive_rho_tolerance,
               st.max_refactorisations)
         return int(info[0]), int(info[1]), float(info[2])
 
@@ -737,12 +742,13 @@ def _set_rho(rho, row_scale, c_nnz, lo, up, rho_row):
 @numba.njit(cache=True)
 def _admm(P, Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, lo, up, z_init,
           dummy, var_D, row_E, xi, ys, cs, lam, info, rho, sigma, alpha, eps_abs, eps_rel,
-          max_iter, check_every, scaled_termination, adapt_interval,
+          max_iter, check_every, termination, adapt_interval,
           adapt_tol, max_refactor):
     """OSQP's ADMM iteration with the Riccati linear step (module docstring).
 
     In/out: ``xi`` (primal, stage layout; its inputs warm-start), ``ys`` (duals of the split
-    rows). Out: ``cs`` (split variable), ``lam`` (costates;
+    rows). ``termination``: 0 tests the QP's own residuals, 1 the equilibrated ones, 2 both.
+    Out: ``cs`` (split variable), ``lam`` (costates;
     ``lam[0]``: the multiplier of ``z_0 = z_init``), ``info = [status, iterations, rho,
     primal residual, dual residual, factorisations]``.
     """
@@ -813,12 +819,13 @@ def _admm(P, Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, 
         if it % check_every == 0 or it == max_iter:
             _residuals(Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, xi,
                        ys, cs, dummy, var_D, row_E, lam, res)
-            o = 4 if scaled_termination else 0
-            prim, dual, n_prim, n_dual = res[o], res[o + 1], res[o + 2], res[o + 3]
+            prim, dual = res[0], res[1]
             if not (np.isfinite(prim) and np.isfinite(dual)):
                 status = NON_FINITE
                 break
-            if prim <= eps_abs + eps_rel * n_prim and dual <= eps_abs + eps_rel * n_dual:
+            own = res[0] <= eps_abs + eps_rel * res[2] and res[1] <= eps_abs + eps_rel * res[3]
+            scaled = res[4] <= eps_abs + eps_rel * res[6] and res[5] <= eps_abs + eps_rel * res[7]
+            if (scaled or termination == 0) and (own or termination == 1):
                 status = SOLVED
                 break
             if adapt_interval > 0 and it % adapt_interval == 0 and refactors < max_refactor:
