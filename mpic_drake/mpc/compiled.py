@@ -126,29 +126,30 @@ def knot_kinematics(q, dh, X_WB, X_7T, links, M, p_tcp, R_tcp, J_tcp, p_el, J_el
             R_tcp[r, j] = X6[r, 0] * X_7T[0, j] + X6[r, 1] * X_7T[1, j] + X6[r, 2] * X_7T[2, j]
         p_tcp[r] = (X6[r, 0] * X_7T[0, 3] + X6[r, 1] * X_7T[1, 3] + X6[r, 2] * X_7T[2, 3]
                     + X6[r, 3])
-    # Columns z_j x (p - o_j) and z_j (axis z_j and origin o_j of joint j in W).
+    _position_jacobian_into(links, p_tcp, 7, J_tcp)
     for j in range(7):
-        zx, zy, zz = links[j, 0, 2], links[j, 1, 2], links[j, 2, 2]
-        bx = p_tcp[0] - links[j, 0, 3]
-        by = p_tcp[1] - links[j, 1, 3]
-        bz = p_tcp[2] - links[j, 2, 3]
-        J_tcp[0, j] = zy * bz - zz * by
-        J_tcp[1, j] = zz * bx - zx * bz
-        J_tcp[2, j] = zx * by - zy * bx
-        J_tcp[3, j], J_tcp[4, j], J_tcp[5, j] = zx, zy, zz
+        J_tcp[3, j], J_tcp[4, j], J_tcp[5, j] = links[j, 0, 2], links[j, 1, 2], links[j, 2, 2]
     for r in range(3):
         p_el[r] = links[_ELBOW, r, 3]
+    _position_jacobian_into(links, p_el, _ELBOW, J_el)
+
+
+@numba.njit(cache=True)
+def _position_jacobian_into(links, p, n, J):
+    """Rows 0..2 of the Jacobian of the point ``p`` carried by link ``n``: the columns
+    ``z_j x (p - o_j)`` (axis ``z_j`` and origin ``o_j`` of joint j in W) for the joints
+    j < n that move it, zero for the others."""
     for j in range(7):
-        if j < _ELBOW:
+        if j < n:
             zx, zy, zz = links[j, 0, 2], links[j, 1, 2], links[j, 2, 2]
-            bx = p_el[0] - links[j, 0, 3]
-            by = p_el[1] - links[j, 1, 3]
-            bz = p_el[2] - links[j, 2, 3]
-            J_el[0, j] = zy * bz - zz * by
-            J_el[1, j] = zz * bx - zx * bz
-            J_el[2, j] = zx * by - zy * bx
+            bx = p[0] - links[j, 0, 3]
+            by = p[1] - links[j, 1, 3]
+            bz = p[2] - links[j, 2, 3]
+            J[0, j] = zy * bz - zz * by
+            J[1, j] = zz * bx - zx * bz
+            J[2, j] = zx * by - zy * bx
         else:
-            J_el[0, j] = J_el[1, j] = J_el[2, j] = 0.0
+            J[0, j] = J[1, j] = J[2, j] = 0.0
 
 
 @numba.njit(cache=True)

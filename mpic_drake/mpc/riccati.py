@@ -120,7 +120,6 @@ class _StageLayout:
 
     def __init__(self, qp: MultipleShootingQp):
         N, ng = qp.N, qp.ng
-        self.N, self.ns = N, ng
         self.nxi = NV + ng
         n = qp.n
         col_stage = np.full(n, -1, dtype=np.int64)
@@ -152,8 +151,7 @@ class _StageLayout:
         dyn_rows = set(dyn.ravel().tolist())
         Acsc = qp.A
         a_col = np.repeat(np.arange(n), np.diff(Acsc.indptr))
-        a_row = Acsc.indices
-        pos = np.arange(len(a_row))
+        a_row = Acsc.indices  # entry e of A's data sits at row a_row[e], column a_col[e]
         row_knot = np.full(qp.m, -1, dtype=np.int64)
         row_knot[dyn] = np.arange(N)[:, None]
         row_local = np.full(qp.m, -1, dtype=np.int64)
@@ -164,10 +162,10 @@ class _StageLayout:
         nxt = is_dyn & (cs == k + 1) & (col_local[a_col] < NX)
         if not np.all(own | nxt | ~is_dyn):
             raise ValueError("RiccatiAdmmSolver: a dynamics row reaches beyond its knots")
-        vals = qp.Ax[pos[nxt]]
+        vals = qp.Ax[nxt]
         if not np.all((vals == -1.0) & (col_local[a_col[nxt]] == row_local[a_row[nxt]])):
             raise ValueError("RiccatiAdmmSolver: dynamics rows must read z_{k+1} = ...")
-        self.d_pos = pos[own]
+        self.d_pos = np.flatnonzero(own)
         self.d_knot = k[own]
         self.d_row = row_local[a_row[own]]
         self.d_col = col_local[a_col[own]]  # < NX: A_k, else B_k column NX + j
@@ -206,7 +204,7 @@ class _StageLayout:
         starts = np.searchsorted(e_rows_sorted, e_rows_sorted, side="left")
         e_slot = np.empty(len(order), dtype=np.int64)
         e_slot[order] = np.arange(len(order)) - starts
-        self.e_pos = pos[sel]
+        self.e_pos = np.flatnonzero(sel)
         self.e_stage = row_stage[e_rows]
         self.e_slot_row = row_slot[e_rows]
         self.e_slot = e_slot
@@ -478,6 +476,7 @@ def _factor(P, AB, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, Hk, Ls, 
     ns = nxi - NV
     m = c_idx.shape[1]
     Sbuf = np.empty((ns, ns))
+    col = np.empty(ns)
     for k in range(N1):
         for a in range(nxi):
             for b in range(nxi):
@@ -504,7 +503,6 @@ def _factor(P, AB, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, Hk, Ls, 
                     nc += 1
                     break
         ncpl[k] = nc
-        col = np.empty(ns)
         for jj in range(nc):
             j = cpl[k, jj]
             for a in range(ns):
@@ -531,7 +529,7 @@ def _factor(P, AB, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, Hk, Ls, 
     PAB = np.empty((NX, NV))
     M = np.empty((NV, NV))
     Ruu = np.empty((NU, NU))
-    col = np.empty(NU)
+    col_u = np.empty(NU)
     n_ab = len(ab_row)
     for k in range(N - 1, -1, -1):
         # PAB = Pv [A B] and M = Hbar_k + [A B]' Pv [A B], over the nonzeros of [A B].
@@ -556,10 +554,10 @@ def _factor(P, AB, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, Hk, Ls, 
             return False
         for j in range(NX):
             for i in range(NU):
-                col[i] = M[NX + i, j]
-            _chol_solve(Lr[k], NU, col)
+                col_u[i] = M[NX + i, j]
+            _chol_solve(Lr[k], NU, col_u)
             for i in range(NU):
-                K[k, i, j] = -col[i]
+                K[k, i, j] = -col_u[i]
         for a in range(NX):
             for b in range(a, NX):
                 t = 0.5 * (M[a, b] + M[b, a])
