@@ -26,7 +26,7 @@ from mpic_drake.mpc.problems import single_line, standard_sequence, tcp_pose
 from mpic_drake.mpc.sqp import SqpSolver
 from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.kinematics import PandaKinematics
-from mpic_drake.sequencer.relocation import RelocatedPathReference
+from mpic_drake.sequencer.relocation import EntryBlend, RelocatedPathReference
 from mpic_drake.so3 import exp_so3
 
 RTOL = 1e-10
@@ -208,10 +208,13 @@ def test_relocated_and_unknown_references_match_numpy():
     moved = RelocatedPathReference(base, rng.normal(0, 0.01, (3, 3)))
     twice = RelocatedPathReference(moved, rng.normal(0, 0.01, (3, 3)))
     opaque = OpaqueReference(moved)
+    entering = RelocatedPathReference(base, rng.normal(0, 0.01, (3, 3)),
+                                      EntryBlend(1, 0.4, 0.5, (0.0, 0.0, 0.002)))
     assert reference_tables(twice) is not None and reference_tables(opaque) is None
+    assert reference_tables(entering) is None  # an entry blend is evaluated in Python
     model = MpicModel(KIN_TOOL)
     win = rich_window(rng)
-    for ref in (moved, twice, opaque):
+    for ref in (moved, twice, opaque, entering):
         guess = random_guess(rng, model.cfg.N, q0)
         check(model, MpcProblem(guess.z[0], ref, win), guess)
 

@@ -7,7 +7,7 @@ import pytest
 
 from mpic_drake.messages import TaskState
 from mpic_drake.sequencer.reactions import spiral_reference
-from mpic_drake.sequencer.relocation import RelocatedPathReference
+from mpic_drake.sequencer.relocation import ENTRY_BLEND_S, EntryBlend, RelocatedPathReference
 from mpic_drake.task import skills
 from mpic_drake.task.schema import ErrorCondition, Reaction, Threshold
 from tests.test_sequencer import (
@@ -91,10 +91,15 @@ def test_a_threshold_end_relocates_the_next_mps_by_the_tcps_offset_from_the_goal
                                atol=1e-12)
     s = np.array([0.25, 0.5, 0.75])
     moved, plain = w.reference.evaluate(s), base.evaluate(s)
-    np.testing.assert_allclose(moved.p - plain.p, [[0, 0, 0], [0.003, -0.002, 0],
+    # 'b' starts at the TCP: relocated in x, y, and in z from the TCP 101 mm above its
+    # demonstrated start, which it joins over ENTRY_BLEND_S at its sdot_ref.
+    np.testing.assert_allclose(moved.p - plain.p, [[0, 0, 0], [0.003, -0.002, 0.101],
                                                    [0.003, -0.002, 0]], atol=1e-12)
+    np.testing.assert_allclose(moved.p[1], found[:3], atol=1e-12)
+    assert w.reference.entry.s1 == pytest.approx(0.5 + ENTRY_BLEND_S * 0.1)
     np.testing.assert_array_equal(moved.quat, plain.quat)
     assert "moved by (3.0, -2.0, 0.0) mm" in rig.status.reason
+    assert "MP 'b' starts at the TCP, (0.0, 0.0, 101.0) mm off its path" in rig.status.reason
     # Later windows of the task keep the relocation (here: the task's end).
     rig.run(s=1.0, pose=found)
     assert rig.status.state == TaskState.SUCCEEDED
@@ -286,3 +291,22 @@ def test_a_plug_not_seated_at_the_insertions_end_fails_the_snap_task():
         rig.run(s=s, wrench=PRESS)
     assert rig.status.state == TaskState.FAILED and rig.window.hold
     assert rig.status.reason == ("MP 'insert': span ended without a threshold met -> hold")
+
+
+def test_an_entry_blend_fades_smoothly_within_its_mp_only():
+    """EntryBlend: the full offset at s0, none from s1 on or in other MPs, continuous with a
+    slope that is the derivative of the position (finite differences)."""
+    base = _goal_reference()
+    entry = EntryBlend(1, 0.5, 0.6, (0.0, 0.001, 0.002))
+    ref = RelocatedPathReference(base, np.zeros((base.num_mps, 3)), entry)
+    s = np.array([0.3, 0.5, 0.55, 0.6, 0.8])
+    d = ref.evaluate(s).p - base.evaluate(s).p
+    np.testing.assert_allclose(d[[0, 3, 4]], 0.0, atol=1e-15)
+    np.testing.assert_allclose(d[1], [0.0, 0.001, 0.002], atol=1e-15)
+    np.testing.assert_allclose(d[2], [0.0, 0.0005, 0.001], atol=1e-15)  # half way: half
+    grid = np.linspace(0.501, 0.599, 50)
+    eps = 1e-7
+    fd = (ref.evaluate(grid + eps).p - ref.evaluate(grid - eps).p) / (2 * eps)
+    np.testing.assert_allclose(ref.evaluate(grid).dp_ds, fd, atol=1e-5)
+    with pytest.raises(ValueError, match="s1 > s0"):
+        EntryBlend(1, 0.5, 0.5, (0.0, 0.0, 0.0))

@@ -230,11 +230,13 @@ def reference_tables(reference: PathReference) -> _RefTables | None:
 
     A :class:`TabulatedPathReference` (or :class:`DmpPathReference`, same semantics) whose
     ``evaluate`` is the base class's qualifies, and so does a :class:`RelocatedPathReference`
-    of one (its per-MP translations of the position, where the MP has a pose objective).
+    of one (its per-MP translations of the position, where the MP has a pose objective)
+    without an entry blend (that one is evaluated in Python).
     """
     offsets = None
     while isinstance(reference, RelocatedPathReference) \
-            and type(reference).evaluate is RelocatedPathReference.evaluate:
+            and type(reference).evaluate is RelocatedPathReference.evaluate \
+            and reference.entry is None:
         o = np.asarray(reference.offsets, dtype=float)
         offsets = o if offsets is None else offsets + o
         reference = reference.base

@@ -29,7 +29,15 @@ from mpic_drake.sequencer.reactions import (
     gated_window,
     reaction_window,
 )
-from mpic_drake.sequencer.relocation import axes_mask, format_mm, rebased, relocate
+from mpic_drake.sequencer.relocation import (
+    ENTRY_BLEND_S,
+    EntryBlend,
+    axes_mask,
+    format_mm,
+    rebased,
+    relocate,
+    without_entry,
+)
 from mpic_drake.sequencer.state import Mode, SequencerState
 from mpic_drake.task.schema import ControlStrategy, ErrorCondition, Task
 from mpic_drake.task.to_spec import resolve_strategy, to_mp_specs, tool_map
@@ -224,18 +232,30 @@ class SequencerLogic:
         the task's reference at ``s`` (MP ``i`` goes on there) lies at the TCP: the feature
         is where the TCP found it (:mod:`~mpic_drake.sequencer.relocation`). Also the text
         that says so. None (and why) for an offset beyond MP ``origin``'s ``relocate_max``:
-        what was found is not the feature."""
-        current = self._task_reference(state, reference, i)
+        what was found is not the feature.
+
+        In the other axes MP ``i`` starts at the TCP too, joining its own path over
+        :data:`~mpic_drake.sequencer.relocation.ENTRY_BLEND_S` at its ``sdot_ref``
+        (:class:`~mpic_drake.sequencer.relocation.EntryBlend`)."""
+        current = without_entry(self._task_reference(state, reference, i))
         sample = current.evaluate(np.array([s]))
-        delta = mask * (require_pose(pose, "relocate")[:3] - sample.p[0])
+        tcp = require_pose(pose, "relocate")[:3]
+        delta = mask * (tcp - sample.p[0])
         limit = self._task.mps()[origin].conditions.relocate_max
         if np.linalg.norm(delta) > limit:
             return None, (f"not relocated: the TCP is {1e3 * np.linalg.norm(delta):.1f} mm from "
                           f"where MP '{self._names[i]}' goes on (relocate_max "
                           f"{1e3 * limit:g} mm) -> hold")
-        moved = relocate(reference, state.relocated, i, delta)
-        return state.replace(relocated=moved), (f", MPs from '{self._names[i]}' on moved by "
-                                                f"{format_mm(delta)}")
+        rest = (1.0 - mask) * (tcp - sample.p[0]) + 0.0  # + 0.0: no -0.0 in the text
+        entry = None
+        s1 = min(float(s) + ENTRY_BLEND_S * self._specs[i].sdot_ref, float(self._b[i + 1]))
+        if sample.has_pose[0] and np.any(rest != 0.0) and s1 > s:
+            entry = EntryBlend(i, float(s), s1, tuple(float(v) for v in rest))
+        moved = relocate(reference, state.relocated, i, delta, entry)
+        text = f", MPs from '{self._names[i]}' on moved by {format_mm(delta)}"
+        if entry is not None:
+            text += f", MP '{self._names[i]}' starts at the TCP, {format_mm(rest)} off its path"
+        return state.replace(relocated=moved), text
 
     def _goal(self, state, reference, i: int) -> tuple[SequencerState, np.ndarray | None]:
         """MP ``i``'s goal position, if a threshold of it needs one (else None), from the task's
