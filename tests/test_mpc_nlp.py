@@ -162,6 +162,27 @@ def test_structured_evaluators_derivatives_match_finite_differences(force_cycle)
     assert not np.any((J != 0) & ~declared)
 
 
+@pytest.mark.parametrize("knots_per_block", [1, 3])
+def test_compiled_evaluators_equal_the_numpy_ones(force_cycle, knots_per_block):
+    """The compiled evaluators (mpc/compiled.py) compute the numpy formulas of every block:
+    the dynamics rows with their exact q-derivatives (d(J^T F)/dq, d(S K_ges J)/dq) and the
+    tracking cost's gradient, with the force model active at every knot."""
+    from mpic_drake.mpc.nlp import StructuredNlp
+    from mpic_drake.mpc.qp import constraint_groups
+
+    model, problem, guess = force_cycle
+    nlp = StructuredNlp(model, constraint_groups(problem.window), knots_per_block)
+    x = nlp.qp.pack(guess)
+    x[nlp.qp.slack_cols] = np.random.default_rng(1).uniform(0, 0.1, nlp.qp.slack_cols.shape)
+    nlp.update(problem, guess)
+    for block in nlp.blocks + nlp.cost_blocks:
+        v = x[block.cols]
+        val, J = block.value_and_jacobian(v)
+        val_np, J_np = block.value_and_jacobian_numpy(v)
+        np.testing.assert_allclose(val, val_np, rtol=1e-10, atol=1e-10 * np.abs(val_np).max())
+        np.testing.assert_allclose(J, J_np, rtol=0, atol=1e-10 * max(1.0, np.abs(J_np).max()))
+
+
 def test_structured_nlp_values_are_the_models(force_cycle):
     """The dynamics rows vanish on a trajectory of the model itself; the violation measure
     sees a wrong knot."""

@@ -825,5 +825,473 @@ def warm_up() -> float:
     z = np.zeros((3, NX))
     lin = CompiledLinearizer(model, warm=False)
     lin.linearize(MpcProblem(z[0], ref, win), Trajectory(z, np.zeros((2, NU))))
+    _warm_up_nlp(model)
     _WARM = True
     return time.perf_counter() - t0
+
+
+# ------------------------------------------------------------------------------------------
+# The exact NLP's evaluators (mpc/nlp.py: _DynamicsBlock, _CostBlock)
+# ------------------------------------------------------------------------------------------
+#
+# Values and exact Jacobians of the NLP's nonlinear rows and of the tracking cost (11), the
+# formulas of the numpy evaluators in mpc/nlp.py knot by knot. Unlike the RTI's linearisation
+# above, the dynamics rows keep every q-derivative: d(J^T F)/dq in the joint rows and
+# d(S K_ges J)/dq qdot_d in the force rows (ocp.py drops both in the RTI).
+
+# Kinematic soft rows of a dynamics block, in the order of the program's groups.
+KIN_ELBOW, KIN_TCP, KIN_SPEED = 0, 1, 2
+
+
+@numba.njit(cache=True)
+def _jacobian_derivative_into(links, J, dJ):
+    """``dJ[i, :, j] = d J[:, j] / d q_i`` of the TCP Jacobian ``J`` (6, 7) of one
+    configuration (:meth:`PandaKinematics.jacobian_derivative`): ``z_i x J_v,j`` and
+    ``z_i x z_j`` for i < j, ``z_j x J_v,i`` and 0 for i >= j (joint axes ``z`` from
+    ``links`` of :func:`knot_kinematics`)."""
+    for i in range(7):
+        zi0, zi1, zi2 = links[i, 0, 2], links[i, 1, 2], links[i, 2, 2]
+        for j in range(7):
+            if i < j:
+                v0, v1, v2 = J[0, j], J[1, j], J[2, j]
+                dJ[i, 0, j] = zi1 * v2 - zi2 * v1
+                dJ[i, 1, j] = zi2 * v0 - zi0 * v2
+                dJ[i, 2, j] = zi0 * v1 - zi1 * v0
+                w0, w1, w2 = J[3, j], J[4, j], J[5, j]
+                dJ[i, 3, j] = zi1 * w2 - zi2 * w1
+                dJ[i, 4, j] = zi2 * w0 - zi0 * w2
+                dJ[i, 5, j] = zi0 * w1 - zi1 * w0
+            else:
+                zj0, zj1, zj2 = links[j, 0, 2], links[j, 1, 2], links[j, 2, 2]
+                v0, v1, v2 = J[0, i], J[1, i], J[2, i]
+                dJ[i, 0, j] = zj1 * v2 - zj2 * v1
+                dJ[i, 1, j] = zj2 * v0 - zj0 * v2
+                dJ[i, 2, j] = zj0 * v1 - zj1 * v0
+                dJ[i, 3, j] = dJ[i, 4, j] = dJ[i, 5, j] = 0.0
+
+
+@numba.njit(cache=True)
+def _lu6(A, piv):
+    """LU factors of a 6 x 6 ``A`` in place with partial pivoting (row swaps in ``piv``)."""
+    for c in range(6):
+        p, amax = c, abs(A[c, c])
+        for r in range(c + 1, 6):
+            if abs(A[r, c]) > amax:
+                p, amax = r, abs(A[r, c])
+        piv[c] = p
+        if p != c:
+            for j in range(6):
+                A[c, j], A[p, j] = A[p, j], A[c, j]
+        inv = 1.0 / A[c, c]
+        for r in range(c + 1, 6):
+            A[r, c] *= inv
+            f = A[r, c]
+            for j in range(c + 1, 6):
+                A[r, j] -= f * A[c, j]
+
+
+@numba.njit(cache=True)
+def _lu6_solve(LU, piv, B):
+    """Solves ``A X = B`` in place (``B`` (6, m)) with the factors of :func:`_lu6`."""
+    m = B.shape[1]
+    for c in range(6):  # B <- P B (the factors' rows were swapped whole)
+        p = piv[c]
+        if p != c:
+            for j in range(m):
+                B[c, j], B[p, j] = B[p, j], B[c, j]
+    for c in range(6):
+        for r in range(c + 1, 6):
+            f = LU[r, c]
+            if f != 0.0:
+                for j in range(m):
+                    B[r, j] -= f * B[c, j]
+    for c in range(5, -1, -1):
+        d = 1.0 / LU[c, c]
+        for j in range(m):
+            v = B[c, j]
+            for r in range(c + 1, 6):
+                v -= LU[c, r] * B[r, j]
+            B[c, j] = v * d
+
+
+@numba.njit(cache=True)
+def _force_gain_and_derivative(J, dJ, kp, K_e, S, damping, h, KJ, dKJ):
+    """``h S K_ges J`` (6, 7) into ``KJ`` and its derivative along each joint into ``dKJ``
+    (7, 6, 7), index 0 the joint (:func:`~mpic_drake.mpc.ocp.force_gain_derivative`)::
+
+        dM = dJ J^T + J dJ^T,  dJ^{T+} = M^-1 (dJ - dM J^{T+}),
+        dK_c = dJ^{T+} K_p J^{T+ T} + J^{T+} K_p dJ^{T+ T},
+        dK_ges = N^-1 (K_e dK_c - dK_c K_ges),  d(S K_ges J) = S (dK_ges J + K_ges dJ).
+    """
+    M = np.empty((6, 6))
+    Nm = np.empty((6, 6))
+    Jtp = np.empty((6, 7))
+    K_c = np.empty((6, 6))
+    K_g = np.empty((6, 6))
+    piv_m = np.empty(6, dtype=np.int64)
+    piv_n = np.empty(6, dtype=np.int64)
+    T = np.empty((6, 7))
+    Ad = np.empty((6, 6))
+    R = np.empty((6, 6))
+    for i in range(6):
+        for j in range(i, 6):
+            v = 0.0
+            for c in range(7):
+                v += J[i, c] * J[j, c]
+            M[i, j] = v
+            M[j, i] = v
+        M[i, i] += damping * damping
+        for c in range(7):
+            Jtp[i, c] = J[i, c]
+    _lu6(M, piv_m)
+    _lu6_solve(M, piv_m, Jtp)
+    for i in range(6):
+        for j in range(i, 6):
+            v = 0.0
+            for c in range(7):
+                v += Jtp[i, c] * kp[c] * Jtp[j, c]
+            K_c[i, j] = v
+            K_c[j, i] = v
+    for i in range(6):
+        for j in range(6):
+            Nm[i, j] = K_c[i, j]
+            K_g[i, j] = K_e[i] * K_c[i, j]
+        Nm[i, i] += K_e[i]
+    _lu6(Nm, piv_n)
+    _lu6_solve(Nm, piv_n, K_g)  # K_ges
+    for i in range(6):
+        for c in range(7):
+            v = 0.0
+            for j in range(6):
+                v += K_g[i, j] * J[j, c]
+            KJ[i, c] = h * S[i] * v
+    for d in range(7):
+        dJd = dJ[d]
+        # dM = dJ J^T + J dJ^T (symmetric), T = dJ - dM J^{T+}, dJ^{T+} = M^-1 T.
+        for i in range(6):
+            for j in range(i, 6):
+                v = 0.0
+                for c in range(7):
+                    v += dJd[i, c] * J[j, c] + J[i, c] * dJd[j, c]
+                Ad[i, j] = v
+                Ad[j, i] = v
+        for i in range(6):
+            for c in range(7):
+                v = dJd[i, c]
+                for j in range(6):
+                    v -= Ad[i, j] * Jtp[j, c]
+                T[i, c] = v
+        _lu6_solve(M, piv_m, T)
+        # dK_c = A + A^T with A = dJ^{T+} K_p J^{T+ T}; R = K_e dK_c - dK_c K_ges.
+        for i in range(6):
+            for j in range(6):
+                v = 0.0
+                for c in range(7):
+                    v += T[i, c] * kp[c] * Jtp[j, c]
+                Ad[i, j] = v
+        for i in range(6):
+            for j in range(i, 6):
+                v = Ad[i, j] + Ad[j, i]
+                Ad[i, j] = v
+                Ad[j, i] = v
+        for i in range(6):
+            for j in range(6):
+                v = K_e[i] * Ad[i, j]
+                for c in range(6):
+                    v -= Ad[i, c] * K_g[c, j]
+                R[i, j] = v
+        _lu6_solve(Nm, piv_n, R)  # dK_ges
+        for i in range(6):
+            si = h * S[i]
+            for c in range(7):
+                if si == 0.0:
+                    dKJ[d, i, c] = 0.0
+                    continue
+                v = 0.0
+                for j in range(6):
+                    v += R[i, j] * J[j, c] + K_g[i, j] * dJd[j, c]
+                dKJ[d, i, c] = si * v
+
+
+@numba.njit(cache=True)
+def nlp_dynamics_kernel(v, lq, lF, lqd, lv, lsp, lsm, kinds, S, K_e, act, dh, X_WB, X_7T,
+                        par, vec, val, Jac):
+    """Values and Jacobian of a dynamics block of the NLP (``nlp._DynamicsBlock``).
+
+    Per knot b of the block, rows ``[q (7), F (6), kinematic groups (3 each)]``::
+
+        q:     q_{b+1} - (q_d + h qdot_d + phi (q_b - q_d) - a gamma D^-1 J(q_b)^T F_b)
+        F:     F_{b+1} - (F_b + h S K_ges(q_b) J(q_b) qdot_d)
+        elbow: p_elbow(q_{b+1}) - sigma^+ + sigma^-        tcp: p_tcp(q_{b+1}) - ...
+        speed: J_v(q_b) (qdot_d + K_D (q_d - q_b) - a D^-1 J(q_b)^T F_b) - ...
+
+    Args:
+        v: (n,) the block's variables. lq, lF: (B + 1, 7), (B + 1, 6) positions of q, F of
+            knots k0..k1 in ``v``; lqd, lv: (B, 7) of q_d, qdot_d of knots k0..k1-1; lsp, lsm:
+            (B, G) of the kinematic groups' slacks. kinds: (G,) :data:`KIN_ELBOW`,
+            :data:`KIN_TCP` or :data:`KIN_SPEED` per group.
+        S, K_e: (B, 6); act: (B,) 1.0 where the force model is active.
+        par: [h, pinv_damping]; vec: (5, 7) rows kp, gamma, D_inv, K_D, phi.
+        val: (B, 13 + 3 G) output; Jac: (B, 13 + 3 G, n) output (fully written).
+    """
+    B = lqd.shape[0]
+    G = kinds.shape[0]
+    h, damping = par[0], par[1]
+    kp, gamma, D_inv, K_D, phi = vec[0], vec[1], vec[2], vec[3], vec[4]
+    links = np.empty((7, 3, 4))
+    Mj = np.empty((3, 4))
+    p0, R0, J0 = np.empty(3), np.empty((3, 3)), np.empty((6, 7))
+    pe0, Je0 = np.empty(3), np.empty((3, 7))
+    p1, R1, J1 = np.empty(3), np.empty((3, 3)), np.empty((6, 7))
+    pe1, Je1 = np.empty(3), np.empty((3, 7))
+    dJ = np.empty((7, 6, 7))
+    KJ = np.empty((6, 7))
+    dKJ = np.empty((7, 6, 7))
+    JtF = np.empty(7)
+    dJtF = np.empty((7, 7))  # [row i, joint d] = d (J^T F)_i / d q_d
+    qdot = np.empty(7)
+    Jac[:] = 0.0
+    for b in range(B):
+        a = act[b]
+        q0 = np.empty(7)
+        for i in range(7):
+            q0[i] = v[lq[b, i]]
+        knot_kinematics(q0, dh, X_WB, X_7T, links, Mj, p0, R0, J0, pe0, Je0)
+        _jacobian_derivative_into(links, J0, dJ)
+        for i in range(7):
+            s = 0.0
+            for r in range(6):
+                s += J0[r, i] * v[lF[b, r]]
+            JtF[i] = s
+            for d in range(7):
+                s = 0.0
+                for r in range(6):
+                    s += dJ[d, r, i] * v[lF[b, r]]
+                dJtF[i, d] = s
+        # Joint rows.
+        for i in range(7):
+            cg = a * gamma[i] * D_inv[i]
+            qd_i, u_i = v[lqd[b, i]], v[lv[b, i]]
+            val[b, i] = v[lq[b + 1, i]] - (qd_i + h * u_i + phi[i] * (q0[i] - qd_i)
+                                           - cg * JtF[i])
+            Jac[b, i, lq[b + 1, i]] = 1.0
+            for d in range(7):
+                Jac[b, i, lq[b, d]] = cg * dJtF[i, d]
+            Jac[b, i, lq[b, i]] -= phi[i]
+            Jac[b, i, lqd[b, i]] = -(1.0 - phi[i])
+            Jac[b, i, lv[b, i]] = -h
+            for r in range(6):
+                Jac[b, i, lF[b, r]] = cg * J0[r, i]
+        # Force rows.
+        forced = False
+        if a != 0.0:
+            for r in range(6):
+                if S[b, r] != 0.0:
+                    forced = True
+        if forced:
+            _force_gain_and_derivative(J0, dJ, kp, K_e[b], S[b], damping, h, KJ, dKJ)
+        for r in range(6):
+            row = 7 + r
+            s = v[lF[b + 1, r]] - v[lF[b, r]]
+            Jac[b, row, lF[b + 1, r]] = 1.0
+            Jac[b, row, lF[b, r]] = -1.0
+            if forced:
+                for c in range(7):
+                    s -= KJ[r, c] * v[lv[b, c]]
+                    Jac[b, row, lv[b, c]] = -KJ[r, c]
+                for d in range(7):
+                    t = 0.0
+                    for c in range(7):
+                        t += dKJ[d, r, c] * v[lv[b, c]]
+                    Jac[b, row, lq[b, d]] = -t
+            val[b, row] = s
+        # Kinematic soft rows.
+        have_next = False
+        for g in range(G):
+            if kinds[g] != KIN_SPEED:
+                have_next = True
+        if have_next:
+            q1 = np.empty(7)
+            for i in range(7):
+                q1[i] = v[lq[b + 1, i]]
+            knot_kinematics(q1, dh, X_WB, X_7T, links, Mj, p1, R1, J1, pe1, Je1)
+        for g in range(G):
+            r0 = 13 + 3 * g
+            if kinds[g] == KIN_ELBOW or kinds[g] == KIN_TCP:
+                for i in range(3):
+                    if kinds[g] == KIN_ELBOW:
+                        val[b, r0 + i] = pe1[i]
+                        for c in range(7):
+                            Jac[b, r0 + i, lq[b + 1, c]] = Je1[i, c]
+                    else:
+                        val[b, r0 + i] = p1[i]
+                        for c in range(7):
+                            Jac[b, r0 + i, lq[b + 1, c]] = J1[i, c]
+            else:
+                for c in range(7):
+                    qdot[c] = (v[lv[b, c]] + K_D[c] * (v[lqd[b, c]] - q0[c])
+                               - a * D_inv[c] * JtF[c])
+                for i in range(3):
+                    s = 0.0
+                    for c in range(7):
+                        s += J0[i, c] * qdot[c]
+                        Jac[b, r0 + i, lv[b, c]] = J0[i, c]
+                        Jac[b, r0 + i, lqd[b, c]] = J0[i, c] * K_D[c]
+                    val[b, r0 + i] = s
+                    for r in range(6):
+                        t = 0.0
+                        for c in range(7):
+                            t += J0[i, c] * D_inv[c] * J0[r, c]
+                        Jac[b, r0 + i, lF[b, r]] = -a * t
+                    for d in range(7):
+                        t = -J0[i, d] * K_D[d]
+                        for c in range(7):
+                            t += dJ[d, i, c] * qdot[c] - a * J0[i, c] * D_inv[c] * dJtF[c, d]
+                        Jac[b, r0 + i, lq[b, d]] = t
+            for i in range(3):
+                val[b, r0 + i] += -v[lsp[b, g]] + v[lsm[b, g]]
+                Jac[b, r0 + i, lsp[b, g]] = -1.0
+                Jac[b, r0 + i, lsm[b, g]] = 1.0
+
+
+@numba.njit(cache=True)
+def _stage_residuals(zk, s, rf, hs, kdk, p, R, Jk, nq, nf, Rr, Re, qe, A, r, Jr, W):
+    """The residuals ``r`` (NR,) of the stage cost (11) at one knot, their Jacobian ``Jr``
+    (NR, NY) over ``y = [q, F, s]`` (entries outside the pattern untouched) and weights ``W``
+    (:func:`~mpic_drake.mpc.cost.tracking_cost`; the reference sample ``rf`` taken at ``s``,
+    ``hs`` its has-flags, ``kdk`` the knot's table row, ``p``, ``R``, ``Jk`` its TCP pose and
+    Jacobian)."""
+    inside = 1.0 if (s >= 0.0 and s <= 1.0) else 0.0
+    for i in range(7):
+        r[i] = nq * (zk[i] - rf[_R_Q + i])
+        Jr[i, i] = nq
+        Jr[i, 13] = -nq * rf[_R_DQ + i] * inside
+        W[i] = kdk[_C_QQ + i] * hs[0]
+    for i in range(3):
+        r[7 + i] = p[i] - rf[_R_P + i]
+        for c in range(7):
+            Jr[7 + i, c] = Jk[i, c]
+        Jr[7 + i, 13] = -rf[_R_DP + i] * inside
+        W[7 + i] = kdk[_C_QP + i] * hs[1]
+    _quat_error(R, rf[_R_QUAT:_R_QUAT + 4], Rr, Re, qe)
+    eta, ex, ey, ez = qe[0], qe[1], qe[2], qe[3]
+    A[0, 0], A[0, 1], A[0, 2] = eta, ez, -ey
+    A[1, 0], A[1, 1], A[1, 2] = -ez, eta, ex
+    A[2, 0], A[2, 1], A[2, 2] = ey, -ex, eta
+    om = rf[_R_OM:_R_OM + 3]
+    for i in range(3):
+        r[10 + i] = qe[1 + i]
+        for c in range(7):
+            Jr[10 + i, c] = (0.5 * A[i, 0]) * Jk[3, c] + (0.5 * A[i, 1]) * Jk[4, c] \
+                + (0.5 * A[i, 2]) * Jk[5, c]
+        v = (eta if i == 0 else -A[i, 0]) * om[0] + (eta if i == 1 else -A[i, 1]) * om[1] \
+            + (eta if i == 2 else -A[i, 2]) * om[2]
+        Jr[10 + i, 13] = -0.5 * v * inside
+        W[10 + i] = kdk[_C_QP + 3 + i] * hs[1]
+    for i in range(6):
+        r[13 + i] = nf * (zk[_IF0 + i] - rf[_R_W + i])
+        Jr[13 + i, 7 + i] = nf
+        Jr[13 + i, 13] = -nf * rf[_R_DW + i] * inside
+        W[13 + i] = kdk[_C_QF + i] * hs[2]
+
+
+@numba.njit(cache=True)
+def nlp_cost_kernel(v, kd, s_sel, ref_mode, rb, rrows, rgrid, rinv_span, rhas, roffsets, ref,
+                    has, dh, X_WB, X_7T, par, grad):
+    """The tracking cost (11) of a block of knots and its exact gradient (``nlp._CostBlock``);
+    returns the value.
+
+    Args:
+        v: (B * 15,) per knot ``[q (7), F (6), s, sdot]``.
+        kd: (B, NKD) the knots' MP data (:func:`knot_table`); s_sel: (B,) the progress values
+            that chose them (the braking cap of the speed reference).
+        ref_mode, rb ... roffsets, ref, has: as in :func:`_linearize_kernel` (``ref`` (B, NREF),
+            ``has`` (B, 3)), the reference taken at each knot's ``s``.
+        par: [N_Q, N_F, s_final, huber_delta, sdot_brake].
+        grad: (B, 15) output.
+    """
+    B = kd.shape[0]
+    nq, nf, s_final, delta, brake = par[0], par[1], par[2], par[3], par[4]
+    links = np.empty((7, 3, 4))
+    Mj = np.empty((3, 4))
+    p, R, Jk = np.empty(3), np.empty((3, 3)), np.empty((6, 7))
+    pe, Je = np.empty(3), np.empty((3, 7))
+    Rr, Re, qe, A = np.empty((3, 3)), np.empty((3, 3)), np.empty(4), np.empty((3, 3))
+    r, W = np.empty(NR), np.empty(NR)
+    Jr = np.zeros((NR, NY))
+    zk = np.zeros(NX)
+    total = 0.0
+    for b in range(B):
+        o = 15 * b
+        for i in range(7):
+            zk[i] = v[o + i]
+        for i in range(6):
+            zk[_IF0 + i] = v[o + 7 + i]
+        s, sd = v[o + 13], v[o + 14]
+        zk[IS], zk[ISD] = s, sd
+        if ref_mode == 1:
+            _interpolate_reference(s, rb, rrows, rgrid, rinv_span, rhas, roffsets, ref[b],
+                                   has[b])
+        knot_kinematics(zk[0:7], dh, X_WB, X_7T, links, Mj, p, R, Jk, pe, Je)
+        _stage_residuals(zk, s, ref[b], has[b], kd[b], p, R, Jk, nq, nf, Rr, Re, qe, A, r, Jr,
+                         W)
+        x = s - s_final
+        ax = abs(x)
+        if ax <= delta:
+            hv, hg = 0.5 * x * x, x
+        else:
+            hv, hg = delta * (ax - 0.5 * delta), delta * np.sign(x)
+        Q_s, Q_sd = kd[b, _C_QS], kd[b, _C_QSD]
+        sd_ref = min(kd[b, _C_SDREF], np.sqrt(2.0 * brake * max(s_final - s_sel[b], 0.0)))
+        sd_err = sd - sd_ref
+        wr2 = 0.0
+        for i in range(15):
+            grad[b, i] = 0.0
+        for q in range(NR):
+            wr = W[q] * r[q]
+            wr2 += wr * r[q]
+            if wr == 0.0:
+                continue
+            if q < 7 or q >= 13:
+                c0 = q if q < 7 else q - 6
+                grad[b, c0] += Jr[q, c0] * wr
+            else:
+                for c in range(7):
+                    grad[b, c] += Jr[q, c] * wr
+            grad[b, 13] += Jr[q, YS] * wr
+        grad[b, 13] += Q_s * hg
+        grad[b, 14] = Q_sd * sd_err
+        total += 0.5 * wr2 + Q_s * hv + 0.5 * Q_sd * sd_err * sd_err
+    return total
+
+
+def knot_table(kd: KnotData) -> np.ndarray:
+    """(K, NKD) the columns of a :class:`KnotData` in the layout of :func:`window_table`."""
+    K = kd.Q_q.shape[0]
+    out = np.empty((K, NKD))
+    for name, n in _KNOT_FIELDS:
+        out[:, _KNOT_COLS[name]] = np.asarray(getattr(kd, name), dtype=float).reshape(
+            K, n) if n else np.asarray(getattr(kd, name), dtype=float)
+    return out
+
+
+def _warm_up_nlp(model: MpicModel) -> None:
+    """Runs the NLP's kernels once on dummy data of the types ``mpc/nlp.py`` passes."""
+    dh, X_WB, X_7T = chain_constants(model.kin)
+    lq, lF = np.arange(14).reshape(2, 7), 14 + np.arange(12).reshape(2, 6)
+    lqd, lv = 26 + np.arange(7).reshape(1, 7), 33 + np.arange(7).reshape(1, 7)
+    lsp, lsm = np.array([[40, 41, 42]]), np.array([[43, 44, 45]])
+    kinds = np.array([KIN_ELBOW, KIN_TCP, KIN_SPEED])
+    v = np.zeros(46)
+    v[:14] = np.tile(pp.Q_HOME, 2)
+    vec = np.ones((5, 7))
+    nlp_dynamics_kernel(v, lq, lF, lqd, lv, lsp, lsm, kinds, np.ones((1, 6)),
+                        np.full((1, 6), 1e4), np.ones(1), dh, X_WB, X_7T, np.array([0.01, 0.05]),
+                        vec, np.empty((1, 22)), np.empty((1, 22, 46)))
+    kd = np.zeros((1, NKD))
+    ref, has = np.zeros((1, NREF)), np.zeros((1, 3))
+    ref[0, _R_QUAT] = 1.0
+    t = _NO_TABLES
+    nlp_cost_kernel(np.concatenate([pp.Q_HOME, np.zeros(8)]), kd, np.zeros(1), 0,
+                    t.boundaries, t.rows, t.grid, t.inv_span, t.has, t.offsets, ref, has,
+                    dh, X_WB, X_7T, np.ones(5), np.empty((1, 15)))

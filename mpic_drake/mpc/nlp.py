@@ -46,7 +46,22 @@ from pydrake.solvers import (
     SolverOptions,
 )
 
-from mpic_drake.mpc.cost import tracking_cost
+from mpic_drake.mpc.compiled import (
+    _NO_TABLES,
+    KIN_ELBOW,
+    KIN_SPEED,
+    KIN_TCP,
+    NREF,
+    _IdentityCache,
+    chain_constants,
+    knot_table,
+    nlp_cost_kernel,
+    nlp_dynamics_kernel,
+    reference_tables,
+    sample_into,
+    warm_up,
+)
+from mpic_drake.mpc.cost import N_F, N_Q, tracking_cost
 from mpic_drake.mpc.linearize import HorizonLinearizer, MpcProblem
 from mpic_drake.mpc.ocp import (
     IF,
@@ -240,6 +255,8 @@ class StructuredNlp:
         self.params: _CycleParameters | None = None
         self.scaling_range = scaling_range
         self._linearizer = HorizonLinearizer(model)
+        self._ref_tables = _IdentityCache()
+        warm_up()
         self.scales = np.ones(qp.n)
         ng = len(self.groups)
         self.slack_of = {g: (qp.slack_cols[:, j], qp.slack_cols[:, ng + j])
@@ -342,9 +359,15 @@ class StructuredNlp:
         s_sel = (guess.z[:, IS].copy() if problem.mp_index_s is None
                  else np.asarray(problem.mp_index_s, dtype=float))
         kd = KnotData.from_window(problem.window, s_sel)
-        self.params = _CycleParameters(reference=problem.reference, kd=kd, s_sel=s_sel,
-                                       kd0=slice_knots(kd, slice(0, -1)),
-                                       kd1=slice_knots(kd, slice(1, None)))
+        kd0, kd1 = slice_knots(kd, slice(0, -1)), slice_knots(kd, slice(1, None))
+        self.params = _CycleParameters(
+            reference=problem.reference, kd=kd, s_sel=s_sel, kd0=kd0, kd1=kd1,
+            S0=np.ascontiguousarray(kd0.S, dtype=float),
+            K_e0=np.ascontiguousarray(kd0.K_e, dtype=float),
+            a0=np.ascontiguousarray(kd0.active, dtype=float),
+            kd1_table=knot_table(kd1), s_sel1=np.ascontiguousarray(s_sel[1:], dtype=float),
+            ref_tables=self._ref_tables.get(problem.reference, reference_tables))
+        self._set_model_constants()
         now, nxt = slice(0, -1), slice(1, None)
         # Bounding boxes.
         lb = np.full(qp.n, -np.inf)
@@ -382,6 +405,18 @@ class StructuredNlp:
         x0 = qp.pack(guess)
         x0[qp.slack_cols] = self._feasible_slacks(x0)
         return np.clip(x0, lb, ub)
+
+    def _set_model_constants(self) -> None:
+        """The numbers the compiled evaluators read from the model (read every cycle, as the
+        numpy evaluators do: :meth:`MpicModel.set_step` may change ``h``)."""
+        model, cfg = self.model, self.cfg
+        self.chain = chain_constants(model.kin)
+        self.dyn_par = np.array([model.h, cfg.pinv_damping], dtype=float)
+        self.dyn_vec = np.ascontiguousarray(np.stack([
+            np.broadcast_to(np.asarray(a, dtype=float), (NQ,))
+            for a in (cfg.kp, model.gamma, model.D_inv, model.K_D, model.phi)]))
+        self.cost_par = np.array([N_Q, N_F, cfg.s_final, cfg.huber_delta, cfg.sdot_brake],
+                                 dtype=float)
 
     def _set_scaling(self, problem: MpcProblem, guess: Trajectory, s_sel: np.ndarray) -> None:
         """Scales each variable by ``1 / sqrt(H_ii)`` of the Gauss-Newton Hessian of the cost
@@ -463,6 +498,12 @@ class _CycleParameters:
     s_sel: np.ndarray
     kd0: KnotData
     kd1: KnotData
+    S0: np.ndarray  # (N, 6) kd0.S, contiguous float (the compiled dynamics)
+    K_e0: np.ndarray
+    a0: np.ndarray  # (N,) kd0.active as float
+    kd1_table: np.ndarray  # (N, NKD) kd1 as the compiled cost reads it
+    s_sel1: np.ndarray  # (N,) s_sel of knots 1..N
+    ref_tables: object  # compiled.reference_tables of the reference, or None
 
 
 def _predicted_speed(model: MpicModel, J: np.ndarray, z: np.ndarray, qdot_d: np.ndarray,
@@ -503,7 +544,7 @@ class _Evaluator:
         if x.dtype == object:
             self.gradient_calls += 1
             v = ExtractValue(x).ravel()
-            val, J = self.value_and_jacobian(v)
+            val, J = self._compute(v)
             J = _chain(J, ExtractGradient(x))
             return self._output(InitializeAutoDiff(val.reshape(-1, 1), J).ravel())
         return self._output(self.value(np.asarray(x, dtype=float)))
@@ -513,9 +554,16 @@ class _Evaluator:
         return y
 
     def value(self, v: np.ndarray):
-        return self.value_and_jacobian(v)[0]
+        return self._compute(v)[0].copy()
 
-    def value_and_jacobian(self, v: np.ndarray):  # pragma: no cover - abstract
+    def value_and_jacobian(self, v: np.ndarray):
+        """Values and Jacobian at local values ``v`` (compiled; fresh arrays)."""
+        val, J = self._compute(v)
+        return val.copy(), J.copy()
+
+    def _compute(self, v: np.ndarray):  # pragma: no cover - abstract
+        """:meth:`value_and_jacobian` into the evaluator's buffers (overwritten by the next
+        call)."""
         raise NotImplementedError
 
 
@@ -549,6 +597,19 @@ class _DynamicsBlock(_Evaluator):
         self.nr = 13 + 3 * len(self.kin_groups)
         self.m = B * self.nr
         self.binding = None
+        kinds = {GROUP_ELBOW: KIN_ELBOW, GROUP_TCP: KIN_TCP, GROUP_SPEED: KIN_SPEED}
+        G = len(self.kin_groups)
+
+        def slack(sign):  # (B, G) positions of the kinematic groups' slacks
+            if not G:
+                return np.zeros((B, 0), dtype=np.int64)
+            return np.stack([self.loc[f"{sign}{g}"][:, 0] for g in self.kin_groups], axis=1)
+
+        self._idx = tuple(np.ascontiguousarray(a, dtype=np.int64) for a in (
+            self.loc["q"], self.loc["F"], self.loc["qd"], self.loc["v"], slack("s+"),
+            slack("s-"), [kinds[g] for g in self.kin_groups]))
+        self._val = np.empty((B, self.nr))
+        self._jac = np.empty((B, self.nr, self.n))
 
     def bounds(self, kd: KnotData) -> tuple[np.ndarray, np.ndarray]:
         lo = np.zeros((self.B, self.nr))
@@ -592,7 +653,19 @@ class _DynamicsBlock(_Evaluator):
         r, c = np.nonzero(mask.reshape(self.m, self.n))
         return list(zip(r.tolist(), c.tolist(), strict=True))
 
-    def value_and_jacobian(self, v: np.ndarray):
+    def _compute(self, v: np.ndarray):
+        """Values (m,) and Jacobian (m, n) at local values ``v``
+        (:func:`~mpic_drake.mpc.compiled.nlp_dynamics_kernel`), in the block's buffers."""
+        p = self.nlp.params
+        sl = slice(self.k0, self.k1)
+        nlp_dynamics_kernel(np.ascontiguousarray(v, dtype=float), *self._idx,
+                            p.S0[sl], p.K_e0[sl], p.a0[sl], *self.nlp.chain, self.nlp.dyn_par,
+                            self.nlp.dyn_vec, self._val, self._jac)
+        return self._val.reshape(self.m), self._jac.reshape(self.m, self.n)
+
+    def value_and_jacobian_numpy(self, v: np.ndarray):
+        """:meth:`value_and_jacobian` in numpy (the reference the compiled kernel is tested
+        against)."""
         kd0 = self.nlp.params.kd0
         sl = slice(self.k0, self.k1)
         val, J = self._evaluate(v, kd0.S[sl], kd0.K_e[sl], kd0.active[sl].astype(float))
@@ -679,8 +752,30 @@ class _CostBlock(_Evaluator):
                                      [IS, ISD]])
         self.cols = zc[:, self.local].ravel()
         self.B = k1 - k0
+        self._ref = np.empty((self.B, NREF))
+        self._has = np.empty((self.B, 3))
+        self._grad = np.empty((self.B, len(self.local)))
 
-    def value_and_jacobian(self, v: np.ndarray):
+    def _compute(self, v: np.ndarray):
+        """Value (1,) and gradient (1, n) (:func:`~mpic_drake.mpc.compiled.nlp_cost_kernel`),
+        the gradient in the block's buffer."""
+        p = self.nlp.params
+        sl = slice(self.k0, self.k1)
+        t = p.ref_tables
+        if t is None:  # a reference without tables: sampled in Python at the knots' s
+            s = np.asarray(v, dtype=float).reshape(self.B, -1)[:, NQ + NF]
+            sample_into(p.reference, s, self._ref, self._has)
+            t, mode = _NO_TABLES, 0
+        else:
+            mode = 1
+        value = nlp_cost_kernel(np.ascontiguousarray(v, dtype=float), p.kd1_table[sl],
+                                p.s_sel1[sl], mode, t.boundaries, t.rows, t.grid, t.inv_span,
+                                t.has, t.offsets, self._ref, self._has, *self.nlp.chain,
+                                self.nlp.cost_par, self._grad)
+        return np.array([value]), self._grad.reshape(1, -1)
+
+    def value_and_jacobian_numpy(self, v: np.ndarray):
+        """:meth:`value_and_jacobian` in numpy (the reference of the compiled kernel)."""
         p, cfg = self.nlp.params, self.model.cfg
         B = self.B
         z = np.zeros((B, NX))  # full states, q_d unused
