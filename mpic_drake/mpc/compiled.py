@@ -524,45 +524,9 @@ def _linearize_kernel(z, s_sel, wb, wtab, kd, mp_index, active, ref_mode, rb, rr
             _interpolate_reference(s, rb, rrows, rgrid, rinv_span, rhas, roffsets, ref[n],
                                    has[n])
         rf = ref[n]
-        inside = 1.0 if (s >= 0.0 and s <= 1.0) else 0.0
         Jk = J_tcp[k]
-        # Joint objective.
-        for i in range(7):
-            r[i] = nq * (zk[i] - rf[_R_Q + i])
-            Jr[i, i] = nq
-            Jr[i, 13] = -nq * rf[_R_DQ + i] * inside
-            W[i] = kd[k, _C_QQ + i] * has[n, 0]
-        # Position objective.
-        for i in range(3):
-            r[7 + i] = p_tcp[k, i] - rf[_R_P + i]
-            for c in range(7):
-                Jr[7 + i, c] = Jk[i, c]
-            Jr[7 + i, 13] = -rf[_R_DP + i] * inside
-            W[7 + i] = kd[k, _C_QP + i] * has[n, 1]
-        # Orientation objective: vector part of quat(R) * conj(quat*), world axes.
-        _quat_error(R_tcp[k], rf[_R_QUAT:_R_QUAT + 4], Rr, Re, qe)
-        eta, ex, ey, ez = qe[0], qe[1], qe[2], qe[3]
-        # 0.5 (eta I - [eps]x) and (eta I + [eps]x).
-        A[0, 0], A[0, 1], A[0, 2] = eta, ez, -ey
-        A[1, 0], A[1, 1], A[1, 2] = -ez, eta, ex
-        A[2, 0], A[2, 1], A[2, 2] = ey, -ex, eta
-        om = rf[_R_OM:_R_OM + 3]
-        for i in range(3):
-            r[10 + i] = qe[1 + i]
-            for c in range(7):
-                Jr[10 + i, c] = (0.5 * A[i, 0]) * Jk[3, c] + (0.5 * A[i, 1]) * Jk[4, c] \
-                    + (0.5 * A[i, 2]) * Jk[5, c]
-            # (eta I + [eps]x) = 2 (eta I) - A, row i.
-            v = (eta if i == 0 else -A[i, 0]) * om[0] + (eta if i == 1 else -A[i, 1]) * om[1] \
-                + (eta if i == 2 else -A[i, 2]) * om[2]
-            Jr[10 + i, 13] = -0.5 * v * inside
-            W[10 + i] = kd[k, _C_QP + 3 + i] * has[n, 1]
-        # Wrench objective.
-        for i in range(6):
-            r[13 + i] = nf * (zk[_IF0 + i] - rf[_R_W + i])
-            Jr[13 + i, 7 + i] = nf
-            Jr[13 + i, 13] = -nf * rf[_R_DW + i] * inside
-            W[13 + i] = kd[k, _C_QF + i] * has[n, 2]
+        _stage_residuals(zk, s, rf, has[n], kd[k], p_tcp[k], R_tcp[k], Jk, nq, nf, Rr, Re, qe,
+                         A, r, Jr, W)
         # Huber term on s - s_f and the path-speed term.
         x = s - s_final
         ax = abs(x)
