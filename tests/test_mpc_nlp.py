@@ -183,6 +183,32 @@ def test_compiled_evaluators_equal_the_numpy_ones(force_cycle, knots_per_block):
         np.testing.assert_allclose(J, J_np, rtol=0, atol=1e-10 * max(1.0, np.abs(J_np).max()))
 
 
+def test_evaluators_known_seed_equals_the_read_seed(force_cycle):
+    """With the seed's diagonal known (SNOPT: the variable scaling), an evaluator returns the
+    derivatives it returns when it reads the seed from its AutoDiffXd inputs; a seed other
+    than the declared one is read, not assumed."""
+    from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+
+    from mpic_drake.mpc.nlp import StructuredNlp
+    from mpic_drake.mpc.qp import constraint_groups
+
+    model, problem, guess = force_cycle
+    nlp = StructuredNlp(model, constraint_groups(problem.window), knots_per_block=2)
+    x = nlp.update(problem, guess)
+    scales = np.random.default_rng(2).uniform(0.1, 10.0, nlp.qp.n)
+    for block in (nlp.blocks[1], nlp.cost_blocks[1]):
+        d = scales[block.cols]
+        xa = InitializeAutoDiff(x[block.cols] / d, np.diag(d)).ravel()
+        nlp.seed_diagonal = None
+        read = np.atleast_1d(block.evaluate(xa))
+        for declared in (scales, np.ones(nlp.qp.n)):  # the right one, a wrong one
+            nlp.seed_diagonal = declared
+            known = np.atleast_1d(block.evaluate(xa))
+            np.testing.assert_array_equal(ExtractValue(known), ExtractValue(read))
+            np.testing.assert_allclose(ExtractGradient(known), ExtractGradient(read),
+                                       rtol=1e-14, atol=0)
+
+
 def test_structured_nlp_values_are_the_models(force_cycle):
     """The dynamics rows vanish on a trajectory of the model itself; the violation measure
     sees a wrong knot."""

@@ -209,6 +209,9 @@ class NlpSolver:
         t0 = time.perf_counter()
         nlp = self.program_for(constraint_groups(problem.window))
         x0 = nlp.update(problem, guess)
+        # Drake's SNOPT seeds each binding's variables with their scaling, its IPOPT with the
+        # identity (solvers/snopt_solver.cc, ipopt_solver_internal.cc).
+        nlp.seed_diagonal = nlp.scales.copy() if self.name == "snopt" else np.ones(nlp.qp.n)
         result = self._solver.Solve(nlp.prog, x0, self.options)
         self.last_result = result
         xs = result.GetSolution(nlp.x)
@@ -256,6 +259,10 @@ class StructuredNlp:
         self.scaling_range = scaling_range
         self._linearizer = HorizonLinearizer(model)
         self._ref_tables = _IdentityCache()
+        # The diagonal of the seed Drake's solver gives the evaluators (x's derivatives): the
+        # variable scaling for SNOPT, the identity for IPOPT (set by NlpSolver); None: unknown,
+        # read from the inputs.
+        self.seed_diagonal: np.ndarray | None = None
         warm_up()
         self.scales = np.ones(qp.n)
         ng = len(self.groups)
@@ -545,9 +552,25 @@ class _Evaluator:
             self.gradient_calls += 1
             v = ExtractValue(x).ravel()
             val, J = self._compute(v)
-            J = _chain(J, ExtractGradient(x))
+            d = self._seed_diagonal(x)
+            J = J * d if d is not None else _chain(J, ExtractGradient(x))
             return self._output(InitializeAutoDiff(val.reshape(-1, 1), J).ravel())
         return self._output(self.value(np.asarray(x, dtype=float)))
+
+    def _seed_diagonal(self, x):
+        """The diagonal of Drake's seed of ``x`` where the program knows it
+        (:attr:`StructuredNlp.seed_diagonal`; checked on the first and the last entry's
+        derivatives), else None (the seed is read with ``ExtractGradient``)."""
+        diag = self.nlp.seed_diagonal
+        if diag is None:
+            return None
+        d = diag[self.cols]
+        n = len(d)
+        for i in (0, n - 1):
+            g = x[i].derivatives()
+            if g.shape != (n,) or g[i] != d[i] or np.count_nonzero(g) != 1:
+                return None
+        return d
 
     @staticmethod
     def _output(y):
