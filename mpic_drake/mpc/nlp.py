@@ -117,6 +117,8 @@ class NlpOptions:
             is bounded by ``max_iterations`` alone.
         knots_per_block: knots per Python evaluator (1: one evaluator per knot).
         hessian: SNOPT ``Hessian limited memory`` (``"limited"``) or ``full memory``.
+        hessian_updates: SNOPT ``Hessian updates`` (None: SNOPT's default, 10 with the
+            limited-memory Hessian).
         scaling: scale each variable by ``1 / sqrt(H_ii)`` of the Gauss-Newton Hessian at the
             warm start, clipped to ``scaling_range`` (Drake's ``SetVariableScaling``; SNOPT).
     """
@@ -129,6 +131,7 @@ class NlpOptions:
     hessian: str = "limited"
     scaling: bool = True
     scaling_range: tuple[float, float] = (1e-3, 1e2)
+    hessian_updates: int | None = None
 
 
 class NlpSolver:
@@ -180,6 +183,8 @@ class NlpSolver:
                 opts.SetOption(sid, name, value)
             opts.SetOption(sid, "Hessian full memory" if o.hessian == "full"
                            else "Hessian limited memory", 1)
+            if o.hessian_updates is not None:
+                opts.SetOption(sid, "Hessian updates", int(o.hessian_updates))
         else:
             # IPOPT's own warm-start option (warm_start_init_point) needs initial multipliers,
             # which Drake does not pass; a smaller mu_init and bound_push measured worse
