@@ -22,8 +22,12 @@ place every cycle):
   variables only, with exact analytic derivatives (the Jacobian's own derivative from
   :meth:`~mpic_drake.robot.kinematics.PandaKinematics.jacobian_derivative`) and a declared
   gradient sparsity. Drake hands each evaluator AutoDiffXd inputs seeded over the block's own
-  variables; the evaluator reads the values, computes value and Jacobian in numpy and returns
-  them as AutoDiffXd (chained through the seed unless it is the identity).
+  variables; the evaluator reads the values, computes value and Jacobian with the compiled
+  kernels of :mod:`mpic_drake.mpc.compiled` (``nlp_dynamics_kernel``, ``nlp_cost_kernel``;
+  the numpy formulas stay as ``value_and_jacobian_numpy``, the reference they are tested
+  against) and returns them as AutoDiffXd, chained through the seed. The seed is the diagonal
+  of the variable scaling (SNOPT) or the identity (IPOPT): :class:`NlpSolver` declares it
+  (:attr:`StructuredNlp.seed_diagonal`), so the n x n seed is not read back from the inputs.
 
 ``psi`` of eq. (10) and the speed reference's braking cap are frozen at the progress values of
 the warm start (or ``problem.mp_index_s``): ``psi`` is a step in ``s`` and would make the NLP
