@@ -162,6 +162,53 @@ def test_structured_evaluators_derivatives_match_finite_differences(force_cycle)
     assert not np.any((J != 0) & ~declared)
 
 
+@pytest.mark.parametrize("knots_per_block", [1, 3])
+def test_compiled_evaluators_equal_the_numpy_ones(force_cycle, knots_per_block):
+    """The compiled evaluators (mpc/compiled.py) compute the numpy formulas of every block:
+    the dynamics rows with their exact q-derivatives (d(J^T F)/dq, d(S K_ges J)/dq) and the
+    tracking cost's gradient, with the force model active at every knot."""
+    from mpic_drake.mpc.nlp import StructuredNlp
+    from mpic_drake.mpc.qp import constraint_groups
+
+    model, problem, guess = force_cycle
+    nlp = StructuredNlp(model, constraint_groups(problem.window), knots_per_block)
+    x = nlp.qp.pack(guess)
+    x[nlp.qp.slack_cols] = np.random.default_rng(1).uniform(0, 0.1, nlp.qp.slack_cols.shape)
+    nlp.update(problem, guess)
+    for block in nlp.blocks + nlp.cost_blocks:
+        v = x[block.cols]
+        val, J = block.value_and_jacobian(v)
+        val_np, J_np = block.value_and_jacobian_numpy(v)
+        np.testing.assert_allclose(val, val_np, rtol=1e-10, atol=1e-10 * np.abs(val_np).max())
+        np.testing.assert_allclose(J, J_np, rtol=0, atol=1e-10 * max(1.0, np.abs(J_np).max()))
+
+
+def test_evaluators_known_seed_equals_the_read_seed(force_cycle):
+    """With the seed's diagonal known (SNOPT: the variable scaling), an evaluator returns the
+    derivatives it returns when it reads the seed from its AutoDiffXd inputs; a seed other
+    than the declared one is read, not assumed."""
+    from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+
+    from mpic_drake.mpc.nlp import StructuredNlp
+    from mpic_drake.mpc.qp import constraint_groups
+
+    model, problem, guess = force_cycle
+    nlp = StructuredNlp(model, constraint_groups(problem.window), knots_per_block=2)
+    x = nlp.update(problem, guess)
+    scales = np.random.default_rng(2).uniform(0.1, 10.0, nlp.qp.n)
+    for block in (nlp.blocks[1], nlp.cost_blocks[1]):
+        d = scales[block.cols]
+        xa = InitializeAutoDiff(x[block.cols] / d, np.diag(d)).ravel()
+        nlp.seed_diagonal = None
+        read = np.atleast_1d(block.evaluate(xa))
+        for declared in (scales, np.ones(nlp.qp.n)):  # the right one, a wrong one
+            nlp.seed_diagonal = declared
+            known = np.atleast_1d(block.evaluate(xa))
+            np.testing.assert_array_equal(ExtractValue(known), ExtractValue(read))
+            np.testing.assert_allclose(ExtractGradient(known), ExtractGradient(read),
+                                       rtol=1e-14, atol=0)
+
+
 def test_structured_nlp_values_are_the_models(force_cycle):
     """The dynamics rows vanish on a trajectory of the model itself; the violation measure
     sees a wrong knot."""

@@ -22,8 +22,12 @@ place every cycle):
   variables only, with exact analytic derivatives (the Jacobian's own derivative from
   :meth:`~mpic_drake.robot.kinematics.PandaKinematics.jacobian_derivative`) and a declared
   gradient sparsity. Drake hands each evaluator AutoDiffXd inputs seeded over the block's own
-  variables; the evaluator reads the values, computes value and Jacobian in numpy and returns
-  them as AutoDiffXd (chained through the seed unless it is the identity).
+  variables; the evaluator reads the values, computes value and Jacobian with the compiled
+  kernels of :mod:`mpic_drake.mpc.compiled` (``nlp_dynamics_kernel``, ``nlp_cost_kernel``;
+  the numpy formulas stay as ``value_and_jacobian_numpy``, the reference they are tested
+  against) and returns them as AutoDiffXd, chained through the seed. The seed is the diagonal
+  of the variable scaling (SNOPT) or the identity (IPOPT): :class:`NlpSolver` declares it
+  (:attr:`StructuredNlp.seed_diagonal`), so the n x n seed is not read back from the inputs.
 
 ``psi`` of eq. (10) and the speed reference's braking cap are frozen at the progress values of
 the warm start (or ``problem.mp_index_s``): ``psi`` is a step in ``s`` and would make the NLP
@@ -46,7 +50,22 @@ from pydrake.solvers import (
     SolverOptions,
 )
 
-from mpic_drake.mpc.cost import tracking_cost
+from mpic_drake.mpc.compiled import (
+    _NO_TABLES,
+    KIN_ELBOW,
+    KIN_SPEED,
+    KIN_TCP,
+    NREF,
+    _IdentityCache,
+    chain_constants,
+    knot_table,
+    nlp_cost_kernel,
+    nlp_dynamics_kernel,
+    reference_tables,
+    sample_into,
+    warm_up,
+)
+from mpic_drake.mpc.cost import N_F, N_Q, tracking_cost
 from mpic_drake.mpc.linearize import HorizonLinearizer, MpcProblem
 from mpic_drake.mpc.ocp import (
     IF,
@@ -102,6 +121,8 @@ class NlpOptions:
             is bounded by ``max_iterations`` alone.
         knots_per_block: knots per Python evaluator (1: one evaluator per knot).
         hessian: SNOPT ``Hessian limited memory`` (``"limited"``) or ``full memory``.
+        hessian_updates: SNOPT ``Hessian updates`` (None: SNOPT's default, 10 with the
+            limited-memory Hessian).
         scaling: scale each variable by ``1 / sqrt(H_ii)`` of the Gauss-Newton Hessian at the
             warm start, clipped to ``scaling_range`` (Drake's ``SetVariableScaling``; SNOPT).
     """
@@ -114,6 +135,7 @@ class NlpOptions:
     hessian: str = "limited"
     scaling: bool = True
     scaling_range: tuple[float, float] = (1e-3, 1e2)
+    hessian_updates: int | None = None
 
 
 class NlpSolver:
@@ -165,6 +187,8 @@ class NlpSolver:
                 opts.SetOption(sid, name, value)
             opts.SetOption(sid, "Hessian full memory" if o.hessian == "full"
                            else "Hessian limited memory", 1)
+            if o.hessian_updates is not None:
+                opts.SetOption(sid, "Hessian updates", int(o.hessian_updates))
         else:
             # IPOPT's own warm-start option (warm_start_init_point) needs initial multipliers,
             # which Drake does not pass; a smaller mu_init and bound_push measured worse
@@ -194,6 +218,9 @@ class NlpSolver:
         t0 = time.perf_counter()
         nlp = self.program_for(constraint_groups(problem.window))
         x0 = nlp.update(problem, guess)
+        # Drake's SNOPT seeds each binding's variables with their scaling, its IPOPT with the
+        # identity (solvers/snopt_solver.cc, ipopt_solver_internal.cc).
+        nlp.seed_diagonal = nlp.scales.copy() if self.name == "snopt" else np.ones(nlp.qp.n)
         result = self._solver.Solve(nlp.prog, x0, self.options)
         self.last_result = result
         xs = result.GetSolution(nlp.x)
@@ -240,6 +267,12 @@ class StructuredNlp:
         self.params: _CycleParameters | None = None
         self.scaling_range = scaling_range
         self._linearizer = HorizonLinearizer(model)
+        self._ref_tables = _IdentityCache()
+        # The diagonal of the seed Drake's solver gives the evaluators (x's derivatives): the
+        # variable scaling for SNOPT, the identity for IPOPT (set by NlpSolver); None: unknown,
+        # read from the inputs.
+        self.seed_diagonal: np.ndarray | None = None
+        warm_up()
         self.scales = np.ones(qp.n)
         ng = len(self.groups)
         self.slack_of = {g: (qp.slack_cols[:, j], qp.slack_cols[:, ng + j])
@@ -342,9 +375,15 @@ class StructuredNlp:
         s_sel = (guess.z[:, IS].copy() if problem.mp_index_s is None
                  else np.asarray(problem.mp_index_s, dtype=float))
         kd = KnotData.from_window(problem.window, s_sel)
-        self.params = _CycleParameters(reference=problem.reference, kd=kd, s_sel=s_sel,
-                                       kd0=slice_knots(kd, slice(0, -1)),
-                                       kd1=slice_knots(kd, slice(1, None)))
+        kd0, kd1 = slice_knots(kd, slice(0, -1)), slice_knots(kd, slice(1, None))
+        self.params = _CycleParameters(
+            reference=problem.reference, kd=kd, s_sel=s_sel, kd0=kd0, kd1=kd1,
+            S0=np.ascontiguousarray(kd0.S, dtype=float),
+            K_e0=np.ascontiguousarray(kd0.K_e, dtype=float),
+            a0=np.ascontiguousarray(kd0.active, dtype=float),
+            kd1_table=knot_table(kd1), s_sel1=np.ascontiguousarray(s_sel[1:], dtype=float),
+            ref_tables=self._ref_tables.get(problem.reference, reference_tables))
+        self._set_model_constants()
         now, nxt = slice(0, -1), slice(1, None)
         # Bounding boxes.
         lb = np.full(qp.n, -np.inf)
@@ -382,6 +421,18 @@ class StructuredNlp:
         x0 = qp.pack(guess)
         x0[qp.slack_cols] = self._feasible_slacks(x0)
         return np.clip(x0, lb, ub)
+
+    def _set_model_constants(self) -> None:
+        """The numbers the compiled evaluators read from the model (read every cycle, as the
+        numpy evaluators do: :meth:`MpicModel.set_step` may change ``h``)."""
+        model, cfg = self.model, self.cfg
+        self.chain = chain_constants(model.kin)
+        self.dyn_par = np.array([model.h, cfg.pinv_damping], dtype=float)
+        self.dyn_vec = np.ascontiguousarray(np.stack([
+            np.broadcast_to(np.asarray(a, dtype=float), (NQ,))
+            for a in (cfg.kp, model.gamma, model.D_inv, model.K_D, model.phi)]))
+        self.cost_par = np.array([N_Q, N_F, cfg.s_final, cfg.huber_delta, cfg.sdot_brake],
+                                 dtype=float)
 
     def _set_scaling(self, problem: MpcProblem, guess: Trajectory, s_sel: np.ndarray) -> None:
         """Scales each variable by ``1 / sqrt(H_ii)`` of the Gauss-Newton Hessian of the cost
@@ -463,6 +514,12 @@ class _CycleParameters:
     s_sel: np.ndarray
     kd0: KnotData
     kd1: KnotData
+    S0: np.ndarray  # (N, 6) kd0.S, contiguous float (the compiled dynamics)
+    K_e0: np.ndarray
+    a0: np.ndarray  # (N,) kd0.active as float
+    kd1_table: np.ndarray  # (N, NKD) kd1 as the compiled cost reads it
+    s_sel1: np.ndarray  # (N,) s_sel of knots 1..N
+    ref_tables: object  # compiled.reference_tables of the reference, or None
 
 
 def _predicted_speed(model: MpicModel, J: np.ndarray, z: np.ndarray, qdot_d: np.ndarray,
@@ -503,19 +560,42 @@ class _Evaluator:
         if x.dtype == object:
             self.gradient_calls += 1
             v = ExtractValue(x).ravel()
-            val, J = self.value_and_jacobian(v)
-            J = _chain(J, ExtractGradient(x))
+            val, J = self._compute(v)
+            d = self._seed_diagonal(x)
+            J = J * d if d is not None else _chain(J, ExtractGradient(x))
             return self._output(InitializeAutoDiff(val.reshape(-1, 1), J).ravel())
         return self._output(self.value(np.asarray(x, dtype=float)))
+
+    def _seed_diagonal(self, x):
+        """The diagonal of Drake's seed of ``x`` where the program knows it
+        (:attr:`StructuredNlp.seed_diagonal`; checked on the first and the last entry's
+        derivatives), else None (the seed is read with ``ExtractGradient``)."""
+        diag = self.nlp.seed_diagonal
+        if diag is None:
+            return None
+        d = diag[self.cols]
+        n = len(d)
+        for i in (0, n - 1):
+            g = x[i].derivatives()
+            if g.shape != (n,) or g[i] != d[i] or np.count_nonzero(g) != 1:
+                return None
+        return d
 
     @staticmethod
     def _output(y):
         return y
 
     def value(self, v: np.ndarray):
-        return self.value_and_jacobian(v)[0]
+        return self._compute(v)[0].copy()
 
-    def value_and_jacobian(self, v: np.ndarray):  # pragma: no cover - abstract
+    def value_and_jacobian(self, v: np.ndarray):
+        """Values and Jacobian at local values ``v`` (compiled; fresh arrays)."""
+        val, J = self._compute(v)
+        return val.copy(), J.copy()
+
+    def _compute(self, v: np.ndarray):  # pragma: no cover - abstract
+        """:meth:`value_and_jacobian` into the evaluator's buffers (overwritten by the next
+        call)."""
         raise NotImplementedError
 
 
@@ -549,6 +629,19 @@ class _DynamicsBlock(_Evaluator):
         self.nr = 13 + 3 * len(self.kin_groups)
         self.m = B * self.nr
         self.binding = None
+        kinds = {GROUP_ELBOW: KIN_ELBOW, GROUP_TCP: KIN_TCP, GROUP_SPEED: KIN_SPEED}
+        G = len(self.kin_groups)
+
+        def slack(sign):  # (B, G) positions of the kinematic groups' slacks
+            if not G:
+                return np.zeros((B, 0), dtype=np.int64)
+            return np.stack([self.loc[f"{sign}{g}"][:, 0] for g in self.kin_groups], axis=1)
+
+        self._idx = tuple(np.ascontiguousarray(a, dtype=np.int64) for a in (
+            self.loc["q"], self.loc["F"], self.loc["qd"], self.loc["v"], slack("s+"),
+            slack("s-"), [kinds[g] for g in self.kin_groups]))
+        self._val = np.empty((B, self.nr))
+        self._jac = np.empty((B, self.nr, self.n))
 
     def bounds(self, kd: KnotData) -> tuple[np.ndarray, np.ndarray]:
         lo = np.zeros((self.B, self.nr))
@@ -592,7 +685,19 @@ class _DynamicsBlock(_Evaluator):
         r, c = np.nonzero(mask.reshape(self.m, self.n))
         return list(zip(r.tolist(), c.tolist(), strict=True))
 
-    def value_and_jacobian(self, v: np.ndarray):
+    def _compute(self, v: np.ndarray):
+        """Values (m,) and Jacobian (m, n) at local values ``v``
+        (:func:`~mpic_drake.mpc.compiled.nlp_dynamics_kernel`), in the block's buffers."""
+        p = self.nlp.params
+        sl = slice(self.k0, self.k1)
+        nlp_dynamics_kernel(np.ascontiguousarray(v, dtype=float), *self._idx,
+                            p.S0[sl], p.K_e0[sl], p.a0[sl], *self.nlp.chain, self.nlp.dyn_par,
+                            self.nlp.dyn_vec, self._val, self._jac)
+        return self._val.reshape(self.m), self._jac.reshape(self.m, self.n)
+
+    def value_and_jacobian_numpy(self, v: np.ndarray):
+        """:meth:`value_and_jacobian` in numpy (the reference the compiled kernel is tested
+        against)."""
         kd0 = self.nlp.params.kd0
         sl = slice(self.k0, self.k1)
         val, J = self._evaluate(v, kd0.S[sl], kd0.K_e[sl], kd0.active[sl].astype(float))
@@ -679,8 +784,30 @@ class _CostBlock(_Evaluator):
                                      [IS, ISD]])
         self.cols = zc[:, self.local].ravel()
         self.B = k1 - k0
+        self._ref = np.empty((self.B, NREF))
+        self._has = np.empty((self.B, 3))
+        self._grad = np.empty((self.B, len(self.local)))
 
-    def value_and_jacobian(self, v: np.ndarray):
+    def _compute(self, v: np.ndarray):
+        """Value (1,) and gradient (1, n) (:func:`~mpic_drake.mpc.compiled.nlp_cost_kernel`),
+        the gradient in the block's buffer."""
+        p = self.nlp.params
+        sl = slice(self.k0, self.k1)
+        t = p.ref_tables
+        if t is None:  # a reference without tables: sampled in Python at the knots' s
+            s = np.asarray(v, dtype=float).reshape(self.B, -1)[:, NQ + NF]
+            sample_into(p.reference, s, self._ref, self._has)
+            t, mode = _NO_TABLES, 0
+        else:
+            mode = 1
+        value = nlp_cost_kernel(np.ascontiguousarray(v, dtype=float), p.kd1_table[sl],
+                                p.s_sel1[sl], mode, t.boundaries, t.rows, t.grid, t.inv_span,
+                                t.has, t.offsets, self._ref, self._has, *self.nlp.chain,
+                                self.nlp.cost_par, self._grad)
+        return np.array([value]), self._grad.reshape(1, -1)
+
+    def value_and_jacobian_numpy(self, v: np.ndarray):
+        """:meth:`value_and_jacobian` in numpy (the reference of the compiled kernel)."""
         p, cfg = self.nlp.params, self.model.cfg
         B = self.B
         z = np.zeros((B, NX))  # full states, q_d unused
