@@ -26,7 +26,7 @@ from mpic_drake.task.schema import POSITION_AXES
 # Duration (s, at the MP's sdot_ref) over which an MP that starts at a relocation joins its
 # demonstrated path from the TCP (EntryBlend). Without it a peg that a search found 1 mm into
 # the hole had an insertion reference 2.3 mm below it and was driven into the hole's edge with
-# 82 N (peg-in-hole, docs/architecture.md §8.4, "Speed bounds in contact").
+# 82 N (peg-in-hole; docs/architecture.md §8.5, "An MP that starts at a relocation").
 ENTRY_BLEND_S = 0.3
 
 
