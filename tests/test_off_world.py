@@ -34,6 +34,9 @@ def test_a_hole_3_mm_away_is_searched_found_and_the_peg_inserted_there(moved_boa
     assert any("span ended without a threshold met -> spiral" in r for r in reasons), reasons
     found = next(r for r in reasons if "found (TCP dropped" in r)
     assert "MP 'insert' starts" in found and "MPs from 'insert' on moved by" in found
+    # The search found the peg above the insertion's demonstrated start: the insertion starts
+    # at the peg and joins its path (an entry blend), instead of stepping down into the edge.
+    assert "MP 'insert' starts at the TCP" in found
     assert report["task_state"] == "succeeded" and report["commanded_finite"]
     assert report["insertion_depth_m"] >= report["insertion_target_m"]
     # The peg went in where the hole is: 3 mm from the demonstrated y, within the clearance.
