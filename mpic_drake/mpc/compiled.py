@@ -355,12 +355,9 @@ def _lu_solve6(A, B):
 
 
 @numba.njit(cache=True)
-def _force_gain(J, kp, K_e, S, damping, h, KJ, M, Jtp, K_c, Nm):
-    """``h S K_ges J`` of one knot into ``KJ`` (6, 7) (:func:`~mpic_drake.mpc.ocp.force_gain`).
-
-    ``M = J J^T + l^2 I``, ``J^{T+} = M^-1 J``, ``K_c = J^{T+} K_p J^{T+ T}``,
-    ``K_ges = (K_c + K_e)^-1 K_e K_c``; rows of unselected axes (``S_i = 0``) are zero.
-    """
+def _damped_gram_into(J, damping, M, Jtp):
+    """``M = J J^T + l^2 I`` (6, 6) and ``Jtp = J`` (6, 7), the right-hand side that a solve
+    with ``M`` turns into ``J^{T+}`` (:func:`_force_gain`)."""
     for i in range(6):
         for j in range(i, 6):
             v = 0.0
@@ -371,7 +368,11 @@ def _force_gain(J, kp, K_e, S, damping, h, KJ, M, Jtp, K_c, Nm):
         M[i, i] += damping * damping
         for c in range(7):
             Jtp[i, c] = J[i, c]
-    _lu_solve6(M, Jtp)
+
+
+@numba.njit(cache=True)
+def _cartesian_stiffness_into(Jtp, kp, K_c):
+    """``K_c = J^{T+} K_p J^{T+ T}`` (6, 6) from ``Jtp = J^{T+}`` (:func:`_force_gain`)."""
     for i in range(6):
         for j in range(i, 6):
             v = 0.0
@@ -379,6 +380,18 @@ def _force_gain(J, kp, K_e, S, damping, h, KJ, M, Jtp, K_c, Nm):
                 v += Jtp[i, c] * kp[c] * Jtp[j, c]
             K_c[i, j] = v
             K_c[j, i] = v
+
+
+@numba.njit(cache=True)
+def _force_gain(J, kp, K_e, S, damping, h, KJ, M, Jtp, K_c, Nm):
+    """``h S K_ges J`` of one knot into ``KJ`` (6, 7) (:func:`~mpic_drake.mpc.ocp.force_gain`).
+
+    ``M = J J^T + l^2 I``, ``J^{T+} = M^-1 J``, ``K_c = J^{T+} K_p J^{T+ T}``,
+    ``K_ges = (K_c + K_e)^-1 K_e K_c``; rows of unselected axes (``S_i = 0``) are zero.
+    """
+    _damped_gram_into(J, damping, M, Jtp)
+    _lu_solve6(M, Jtp)
+    _cartesian_stiffness_into(Jtp, kp, K_c)
     for i in range(6):
         for j in range(6):
             Nm[i, j] = K_c[i, j]
@@ -899,25 +912,10 @@ def _force_gain_and_derivative(J, dJ, kp, K_e, S, damping, h, KJ, dKJ):
     T = np.empty((6, 7))
     Ad = np.empty((6, 6))
     R = np.empty((6, 6))
-    for i in range(6):
-        for j in range(i, 6):
-            v = 0.0
-            for c in range(7):
-                v += J[i, c] * J[j, c]
-            M[i, j] = v
-            M[j, i] = v
-        M[i, i] += damping * damping
-        for c in range(7):
-            Jtp[i, c] = J[i, c]
+    _damped_gram_into(J, damping, M, Jtp)
     _lu6(M, piv_m)
     _lu6_solve(M, piv_m, Jtp)
-    for i in range(6):
-        for j in range(i, 6):
-            v = 0.0
-            for c in range(7):
-                v += Jtp[i, c] * kp[c] * Jtp[j, c]
-            K_c[i, j] = v
-            K_c[j, i] = v
+    _cartesian_stiffness_into(Jtp, kp, K_c)
     for i in range(6):
         for j in range(6):
             Nm[i, j] = K_c[i, j]
