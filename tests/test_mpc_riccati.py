@@ -152,12 +152,58 @@ def test_the_standard_problem_in_closed_loop_with_rti_riccati():
 def test_non_finite_qp_data_is_a_failed_solve_not_an_exception(cycles, model):
     qp, hq, x0 = _filled_qp(model, *cycles[5])
     qp.qvec[qp.y_cols[3, 0]] = np.nan  # a linearisation that went wrong
-    res = RiccatiAdmmSolver(qp).solve(x0, None, None)
-    assert not res.ok and not res.converged
+    for fallback in (False, True):  # OSQP, the fallback, fails on it too
+        res = RiccatiAdmmSolver(qp, AdmmSettings(osqp_fallback=fallback)).solve(x0, None, None)
+        assert not res.ok and not res.converged
     qp, hq, x0 = _filled_qp(model, *cycles[5])
     qp.Px[qp.P_pos["Hw"]] = -1.0  # an input Hessian that is not positive definite
-    res = RiccatiAdmmSolver(qp).solve(x0, None, None)
+    res = RiccatiAdmmSolver(qp, AdmmSettings(osqp_fallback=False)).solve(x0, None, None)
     assert not res.ok and res.status == "linear step not positive definite"
+
+
+def _capped(**changes):
+    """Settings under which every solve stops at a cap of 10 iterations, unusable."""
+    return AdmmSettings(max_iter=10, cold_max_iter=10, retry_max_iter=0, check_every=5,
+                        max_primal_residual=0.0, **changes)
+
+
+def test_an_unusable_iterate_is_solved_again_by_osqp(cycles, model):
+    """``osqp_fallback``: what the capped ADMM leaves unusable, the OSQP workspace solves on
+    the same QP; its duals then warm-start the next ADMM solve."""
+    qp, hq, x0 = _filled_qp(model, *cycles[500])
+    res = RiccatiAdmmSolver(qp, _capped(osqp_fallback=True)).solve(x0, None, None)
+    assert res.ok and "then OSQP: solved" in res.status, res.status
+    # It is the `rti` backend's OSQP solve, warm from the duals the ADMM stopped with.
+    stopped = RiccatiAdmmSolver(qp, _capped(osqp_fallback=False)).solve(x0, None, None)
+    assert not stopped.ok and stopped.state.resume is not None
+    direct = OsqpQpSolver(qp).solve(x0, stopped.state.resume, None)
+    assert np.array_equal(res.x, direct.x) and direct.converged
+    assert _violation(qp, res.x) <= 1e-3
+    assert res.state.resume is None and res.state.fallback is not None
+    warm = RiccatiAdmmSolver(qp).solve(x0, res.y, res.state)
+    assert warm.converged and warm.iterations <= 50, (warm.status, warm.iterations)
+
+
+def test_an_unfinished_solve_continues_in_the_next_cycle(cycles, model):
+    """Without the fallback, a solve stopped at its cap hands its duals on: the next solve
+    that has no duals of its own (the SQP keeps only accepted ones) continues from them
+    (shifted by one knot, as for a new cycle), and the iterations add up to a solution
+    instead of restarting from zero each cycle."""
+    qp, hq, x0 = _filled_qp(model, *cycles[500])
+    capped = AdmmSettings(max_iter=25, cold_max_iter=25, retry_max_iter=0,
+                          osqp_fallback=False)  # a cold solve of this cycle takes 30
+    solver = RiccatiAdmmSolver(qp, capped)
+    state, runs = None, []
+    for _ in range(30):
+        res = solver.solve(x0, None, state)
+        state = res.state
+        runs.append(res.ok)
+        if res.ok:
+            break
+    assert not runs[0] and runs[-1], runs
+    assert state.resume is None
+    fresh = RiccatiAdmmSolver(qp, capped)
+    assert not fresh.solve(x0, None, None).ok  # each on its own: cold and capped again
 
 
 def test_the_tcp_speed_rows_of_knot_k_with_the_slacks_of_knot_k_plus_1(cycles, model):

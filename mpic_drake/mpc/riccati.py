@@ -86,6 +86,12 @@ class AdmmSettings:
             continues once from there with this cap (0: no retry), as the OSQP workspace.
         max_primal_residual: an iteration-capped iterate is used only if no row is violated
             by more than this.
+        osqp_fallback: a solve whose iterate is unusable is solved again by the OSQP
+            workspace (:class:`~mpic_drake.mpc.osqp_workspace.OsqpQpSolver`, the ``rti``
+            backend's solver) on the same QP, warm from the same duals. ADMM without OSQP's
+            relaxed dynamics needs thousands of iterations on some cold starts with active TCP
+            speed rows (a reaction's new path: docs/architecture.md §4.3); the run then does
+            what ``rti`` does there instead of holding.
     """
 
     eps_abs: float = 3e-4
@@ -102,14 +108,28 @@ class AdmmSettings:
     max_refactorisations: int = 3
     retry_max_iter: int = 800
     max_primal_residual: float = 1e-3
+    osqp_fallback: bool = True
 
 
 @dataclass(frozen=True)
 class AdmmState:
     """What a run carries from one solve to the next besides the duals (which travel in the
-    QP's layout through the SQP state): the step size."""
+    QP's layout through the SQP state): the step size, and the duals of a solve that stopped
+    at its iteration cap without a usable iterate.
+
+    Attributes:
+        rho: the step size the run continues with.
+        resume: the QP-layout duals of the previous cycle's unfinished solve (None: it
+            finished). A next solve that would start cold (the SQP keeps only accepted duals,
+            so after a failure it has none) continues from them instead, shifted by one knot:
+            a hard cold start (a reaction's new path) then converges over a few cycles, each
+            bounded by the iteration cap, instead of starting from zero again every cycle.
+        fallback: the OSQP workspace's state after the last fallback solve (``osqp_fallback``).
+    """
 
     rho: float
+    resume: np.ndarray | None = None
+    fallback: object = None
 
 
 class _StageLayout:
@@ -275,6 +295,7 @@ class RiccatiAdmmSolver:
         self._cs = np.zeros((N1, m))
         self._lam = np.zeros((N1, NX))
         self._scale = None
+        self._osqp = None  # the fallback's workspace, built on its first use
 
     def _scaling(self) -> tuple[np.ndarray, np.ndarray]:
         """The equilibration of the QP in the stage layout, computed on the first solve's
@@ -307,6 +328,8 @@ class RiccatiAdmmSolver:
         qp, lay, st = self.qp, self.layout, self.settings
         lay.gather(qp, self._data)
         cold = y0 is None or not np.any(y0)
+        if cold and state is not None and state.resume is not None and len(state.resume) == qp.m:
+            y0, cold = qp.shift_dual(state.resume), False  # continue the unfinished solve
         lay.to_stages(x0, self._xi)
         if cold:
             self._ys[:] = 0.0
@@ -321,10 +344,32 @@ class RiccatiAdmmSolver:
             iterations += more
             x, ok = self._usable(code)
         y = lay.duals_from_stages(self._ys, self._lam, qp.m)
-        ok = ok and bool(np.all(np.isfinite(y)))
-        return QpResult(x=x, y=y, ok=ok, iterations=iterations, status=_STATUS[code],
-                        converged=ok and code == SOLVED, factorised=True,
-                        state=AdmmState(rho=rho) if ok else state)
+        finite = bool(np.all(np.isfinite(y)))
+        ok = ok and finite
+        if ok:
+            return QpResult(x=x, y=y, ok=True, iterations=iterations, status=_STATUS[code],
+                            converged=code == SOLVED, factorised=True, state=AdmmState(rho=rho))
+        resume = y if code == MAX_ITER and finite else None
+        if st.osqp_fallback:
+            return self._fallback(x0, resume if resume is not None else y0, state, rho, code,
+                                  iterations)
+        after = AdmmState(rho=rho, resume=resume) if resume is not None else state
+        return QpResult(x=x, y=y, ok=False, iterations=iterations, status=_STATUS[code],
+                        converged=False, factorised=True, state=after)
+
+    def _fallback(self, x0, y0, state, rho, code, iterations) -> QpResult:
+        """The QP solved by the OSQP workspace after an unusable ADMM iterate
+        (``osqp_fallback``); its duals warm-start the next ADMM solve when it succeeds."""
+        from mpic_drake.mpc.osqp_workspace import OsqpQpSolver
+
+        if self._osqp is None:
+            self._osqp = OsqpQpSolver(self.qp)
+        res = self._osqp.solve(x0, y0, None if state is None else state.fallback)
+        resume = None if res.ok or res.y is None or not np.all(np.isfinite(res.y)) else res.y
+        return QpResult(x=res.x, y=res.y, ok=res.ok, iterations=iterations + res.iterations,
+                        status=f"{_STATUS[code]}, then OSQP: {res.status}",
+                        converged=res.converged, factorised=True,
+                        state=AdmmState(rho=rho, resume=resume, fallback=res.state))
 
     def _run(self, rho: float, max_iter: int) -> tuple[int, int, float]:
         """The compiled iteration from the current stage iterate; (status, iterations, rho)."""
