@@ -16,6 +16,7 @@ from mpic_drake.messages import (
     MpWindow,
     TaskState,
 )
+from mpic_drake.sequencer.conditions import tcp_path_progress
 from mpic_drake.sequencer.system import TaskSequencer
 from mpic_drake.task import skills
 from mpic_drake.task.schema import (
@@ -293,6 +294,67 @@ def test_timeout_triggers_the_error_reaction():
     assert rig.window is w  # a failed task stays failed
 
 
+def test_stuck_when_the_plan_runs_ahead_of_a_standing_tcp():
+    """A plan whose s runs on while the TCP stands (an exact path-following plan keeps s
+    moving where the force-controlled axis has no position error to hold it back) is stuck
+    once s is further ahead of the TCP's own progress along the path than the MP's path speed
+    makes in the condition's limit; a TCP that follows its path behind s is not."""
+    task = _task([_mp("a", (0.0, 1.0), errors=[ErrorCondition(
+        kind="stuck", limit=0.5, min_progress=0.01, reaction=Reaction(kind="hold"))])])
+    lead_max = 0.1 * 0.5  # the preset's sdot_ref 0.1 /s for 0.5 s
+    top, bottom = POSE[:3], POSE[:3] - [0.0, 0.0, 0.1]
+    ref = line_reference(task.boundaries(), [top], [bottom])
+    rig = Rig(task, reference=ref)
+    at = lambda s: np.concatenate([top + s * (bottom - top), POSE[3:]])  # noqa: E731
+    for k in range(20):  # the TCP 0.03 behind s: moving, never stuck
+        s = 0.1 + 0.01 * k
+        rig.run(0.05, s=s, pose=at(s - 0.03))
+    assert rig.status.state == TaskState.RUNNING
+    assert rig.state.path_s == pytest.approx(0.26, abs=0.005)
+    stand = at(0.27)
+    for s in (0.29, 0.31):  # s goes on, the TCP stands: s - path_s under lead_max
+        rig.run(0.05, s=s, pose=stand)
+    assert rig.status.state == TaskState.RUNNING
+    rig.run(0.05, s=0.27 + lead_max + 0.01, pose=stand)
+    assert rig.status.state == TaskState.FAILED
+    reason = rig.status.reason
+    assert "stuck: the TCP is at s = 0.27" in reason and "more than 0.05 ahead" in reason, \
+        reason
+    rig = Rig(task, reference=ref, connect_pose=False)  # no TCP pose: s alone counts
+    for k in range(20):
+        rig.run(0.05, s=0.2 + 0.02 * k)
+    assert rig.status.state == TaskState.RUNNING
+
+
+def test_tcp_path_progress_passes_a_pause_of_the_path_at_once():
+    """Where the reference stands still (the worker paused), a TCP at that point has reached
+    the pause's end; beyond it, the nearest reference point (within the tolerance) counts."""
+    grid = 101
+    s_loc = np.linspace(0.0, 1.0, grid)
+    z = 0.2 - 0.1 * np.clip((s_loc - np.where(s_loc > 0.6, 0.3, 0.0)) / 0.7, 0.0, None)
+    z[(s_loc >= 0.3) & (s_loc <= 0.6)] = 0.2 - 0.1 * 0.3 / 0.7
+    p = np.stack([np.full(grid, 0.5), np.full(grid, 0.1), z], axis=1)
+    ref = TabulatedPathReference(np.array([0.0, 1.0]), [MpTable(
+        p=p, dp=np.gradient(p, s_loc, axis=0), quat=np.tile(POSE[3:], (grid, 1)),
+        omega=np.zeros((grid, 3)))])
+    pause = p[45]
+    assert tcp_path_progress(ref, 0.0, 0.9, pause, 0.0025)[1] == pytest.approx(0.6, abs=0.01)
+    assert tcp_path_progress(ref, 0.0, 0.25, pause, 0.0025)[1] == pytest.approx(0.25)
+    beyond = p[80] + [0.002, 0.0, 0.0]  # 2 mm beside the path
+    near, reached = tcp_path_progress(ref, 0.0, 1.0, beyond, 0.0025)
+    assert near == pytest.approx(0.8, abs=0.003)
+    assert reached == pytest.approx(0.8, abs=0.02) and reached >= near
+    assert tcp_path_progress(ref, 0.5, 0.5, beyond, 0.0025) == (0.5, 0.5)  # an empty interval
+    assert tcp_path_progress(ref, 0.0, 1.0, np.full(3, np.nan), 0.0025) == (1.0, 1.0)
+    # Searched on from the nearest point in small steps, the tolerance does not add up: a TCP
+    # that stands at s = 0.8 is not carried along by an s that creeps on.
+    near, s = 0.8, 0.8
+    for _ in range(200):
+        s += 0.001
+        near, reached = tcp_path_progress(ref, near, s, p[80], 0.0025)
+    assert near == pytest.approx(0.8, abs=0.003) and reached < 0.81
+
+
 def test_stuck_and_force_exceeded_trigger_their_reactions():
     task = _task([_mp("a", (0.0, 1.0), errors=[
         _error("force_exceeded", 10.0, "hold"), ErrorCondition(
@@ -433,6 +495,35 @@ def test_spiral_search_resumes_the_mp_when_the_tcp_drops():
     assert rig.status.reaction == "" and w2.reference is None
     assert w2.active == 1 and w2.s_reset == pytest.approx(0.8) and w2.epoch == 2
     assert "found" in rig.status.reason
+
+
+def test_a_press_through_after_the_plan_ran_ahead_resumes_where_the_tcp_is():
+    """A stuck plug whose plan's s had run ahead is pressed through; the MP then resumes at
+    the plug's own progress along the path (where the force reference is the one the
+    demonstration had there), not where the plan had run to."""
+    spiral = dict(duration_s=4.0, spiral_radius=0.0005, spiral_pitch=0.00025,
+                  spiral_force=6.0, spiral_depth=0.002)
+    task = _task([_mp("a", (0.0, 0.6))], [_mp("insert", (0.6, 1.0), errors=[ErrorCondition(
+        kind="stuck", limit=0.5, min_progress=0.01, reaction=Reaction(kind="spiral", **spiral))])])
+    top, bottom = POSE[:3], POSE[:3] - [0.0, 0.0, 0.1]
+    b = task.boundaries()
+    ref = line_reference(b, [top, top], [top, bottom])
+    at = lambda s: np.concatenate([top + (s - 0.6) / 0.4 * (bottom - top), POSE[3:]])  # noqa
+    rig = Rig(task, reference=ref)
+    rig.run(s=0.6, pose=at(0.6))
+    rig.run(0.05, s=0.61, pose=at(0.61))
+    stand = at(0.64)
+    for s in (0.64, 0.66, 0.68, 0.70):  # lead_max: sdot_ref 0.1 /s x 0.5 s = 0.05
+        rig.run(0.05, s=s, pose=stand)
+    assert rig.status.reaction == "spiral", rig.status.reason
+    assert "the TCP is at s = 0.64" in rig.status.reason
+    dropped = stand - [0, 0, 0.0025, 0, 0, 0, 0]  # through the latch: 2.5 mm down
+    rig.run(0.05, s=0.3, pose=dropped)
+    w = rig.window
+    assert rig.status.reaction == "" and w.active == 1
+    expected = 0.64 + 0.0025 / 0.25  # the path descends 0.25 m per unit s
+    assert w.s_reset == pytest.approx(expected, abs=0.002), rig.status.reason
+    assert "where the TCP is on its path (the error at s = 0.70" in rig.status.reason
 
 
 def test_spiral_without_success_fails_the_task():

@@ -27,6 +27,37 @@ from mpic_drake.task.summary import describe_threshold
 #: Slack (s) on a threshold's dwell time, so that a dwell of n update periods is met after n.
 DWELL_SLACK = 1e-9
 
+#: The TCP's progress along its path (``stuck``): the reference is sampled at this many points
+#: per ``min_progress`` (at most :data:`PATH_PROGRESS_MAX_SAMPLES` per update), and reference
+#: points within :data:`PATH_REACHED_TOLERANCE_M` of the distance of the nearest count as
+#: reached (a pause of the demonstration, where the reference stands still, is passed at once).
+PATH_PROGRESS_SAMPLES_PER_STEP = 4
+PATH_PROGRESS_MAX_SAMPLES = 256
+PATH_REACHED_TOLERANCE_M = 2e-4
+
+
+def tcp_path_progress(reference: PathReference, lo: float, hi: float, position: np.ndarray,
+                      resolution: float) -> tuple[float, float]:
+    """How far along its path the TCP is, searched in ``[lo, hi]`` of the global progress.
+
+    Returns ``(nearest, reached)``: the first ``s`` in ``[lo, hi]`` whose reference position is
+    nearest the TCP, and the largest ``s`` whose reference position is within
+    :data:`PATH_REACHED_TOLERANCE_M` as near: where the plug or peg itself has got to, whatever
+    the plan's ``s`` says (``stuck``: :func:`error_fired`). A caller that searches on from
+    ``nearest`` (not from ``reached``) does not let the tolerance add up from update to update.
+    ``(hi, hi)`` where the reference has no pose there.
+    """
+    if not hi > lo or not np.all(np.isfinite(position)):
+        return hi, hi
+    n = int(min(max(np.ceil((hi - lo) / resolution) + 1, 2), PATH_PROGRESS_MAX_SAMPLES))
+    grid = np.linspace(lo, hi, n)
+    sample = reference.evaluate(grid)
+    if not np.any(sample.has_pose):
+        return hi, hi
+    d = np.where(sample.has_pose, np.linalg.norm(sample.p - position, axis=1), np.inf)
+    reached = np.flatnonzero(d <= d.min() + PATH_REACHED_TOLERANCE_M)
+    return float(grid[int(np.argmin(d))]), float(grid[reached[-1]])
+
 
 @dataclass(frozen=True)
 class CompiledThreshold:
@@ -256,7 +287,9 @@ def force_violated(err: ErrorCondition, axes, wrench: np.ndarray) -> bool:
 
 
 def error_fired(err: ErrorCondition, axes, t: float, wrench: np.ndarray, *, entry_time: float,
-                anchor_t: float, anchor_s: float, violated_since: float | None = None) -> str:
+                anchor_t: float, anchor_s: float, violated_since: float | None = None,
+                s: float | None = None, path_s: float | None = None,
+                lead_max: float | None = None) -> str:
     """A description if ``err`` fires now, else ''. (``missed`` is checked at the span's end.)
 
     Args:
@@ -270,6 +303,12 @@ def error_fired(err: ErrorCondition, axes, t: float, wrench: np.ndarray, *, entr
         violated_since: ``force_exceeded``: since when its limit has been violated without a
             break (:meth:`MpConditions.violated_since`; None: not violated now). It fires
             after ``err.dwell_s``.
+        s, path_s, lead_max: the global progress now, the TCP's progress along its path, and
+            how far ``s`` may run ahead of it (``stuck``: the progress the MP's nominal path
+            speed makes in the condition's ``limit``). A plan that leaves a blocked TCP that
+            far behind (an exact path-following plan keeps ``s`` moving at a latch, where the
+            force-controlled axis has no position error to hold it back) has not stalled, but
+            the TCP has.
     """
     if err.kind == "force_exceeded":
         if violated_since is None or t - violated_since < err.dwell_s - DWELL_SLACK:
@@ -283,6 +322,11 @@ def error_fired(err: ErrorCondition, axes, t: float, wrench: np.ndarray, *, entr
         if t - anchor_t > err.limit:
             return (f"stuck: s advanced < {err.min_progress:g} in {t - anchor_t:.2f} "
                     f"s at s = {anchor_s:.4f}")
+        if lead_max is not None and path_s is not None and s is not None \
+                and s - path_s > lead_max:
+            return (f"stuck: the TCP is at s = {path_s:.4f} on its path, the plan's s = "
+                    f"{s:.4f} more than {lead_max:.4g} ahead ({err.limit:g} s of the MP's "
+                    "path speed)")
     elif err.kind == "timeout":
         if t - entry_time > err.limit:
             return f"timeout: {t - entry_time:.2f} s in the MP (limit {err.limit:g} s)"

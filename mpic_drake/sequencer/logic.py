@@ -17,12 +17,14 @@ import numpy as np
 from mpic_drake.messages import MpWindow, PathReference, TaskState, TaskStatus
 from mpic_drake.sequencer.conditions import (
     DWELL_SLACK,
+    PATH_PROGRESS_SAMPLES_PER_STEP,
     MpConditions,
     error_fired,
     input_fault,
     mp_goals,
     no_reference_error,
     require_pose,
+    tcp_path_progress,
 )
 from mpic_drake.sequencer.reactions import (
     ActiveReaction,
@@ -154,10 +156,29 @@ class SequencerLogic:
                                  status=dataclasses.replace(state.status, fault=fault))
         return state
 
-    def _fired(self, k: int, err: ErrorCondition, t, state, wrench) -> str:
+    def _fired(self, k: int, err: ErrorCondition, t, state, wrench, s=None,
+               path_s=None) -> str:
         return error_fired(err, self._axes, t, wrench, entry_time=state.entry_time,
                            anchor_t=state.anchor_t, anchor_s=state.anchor_s,
-                           violated_since=state.violated[k])
+                           violated_since=state.violated[k], s=s, path_s=path_s,
+                           lead_max=self._lead_max(state.active, err))
+
+    def _lead_max(self, i: int, err: ErrorCondition) -> float:
+        """How far the plan's ``s`` may run ahead of the TCP in MP ``i`` before ``err``, a
+        ``stuck`` condition, fires: the progress of ``err.limit`` seconds at the MP's path
+        speed."""
+        return abs(self._specs[i].sdot_ref) * err.limit
+
+    def _track_path(self, state, s, pose, reference, min_progress: float):
+        """``path_s``: the TCP's own progress along the active MP's path (stuck detection,
+        :func:`~mpic_drake.sequencer.conditions.tcp_path_progress`), and whether it was
+        measured (not without a TCP pose or a reference to measure it on)."""
+        if pose is None or reference is None:
+            return state, False
+        near, reached = tcp_path_progress(
+            self._task_reference(state, reference, state.active), min(state.path_near, s), s,
+            np.asarray(pose)[:3], min_progress / PATH_PROGRESS_SAMPLES_PER_STEP)
+        return state.replace(path_near=near, path_s=reached), True
 
     def _task_reference(self, state, reference, i: int) -> PathReference:
         """The reference MP ``i``'s conditions read: the input, relocated if features were
@@ -185,18 +206,26 @@ class SequencerLogic:
     def _step_nominal(self, t, state, s, wrench, pose, reference):
         i = state.active
         cond = self._conditions[i]
-        # Stuck bookkeeping: the last time s advanced by min_progress.
-        if cond.min_progress is not None and s - state.anchor_s >= cond.min_progress:
-            state = state.replace(anchor_s=s, anchor_t=t)
+        # Stuck bookkeeping: the last time s advanced by min_progress, and the TCP's own
+        # progress along the path (which the plan's s must not leave too far behind).
+        path_s = None
+        if cond.min_progress is not None:
+            if s - state.anchor_s >= cond.min_progress:
+                state = state.replace(anchor_s=s, anchor_t=t)
+            state, tracked = self._track_path(state, s, pose, reference, cond.min_progress)
+            path_s = state.path_s if tracked else None
         if cond.expects_contact and not state.contact_seen and cond.in_contact(wrench):
             state = state.replace(contact_seen=True)
         for k, err in enumerate(cond.errors):
             if cond.contact and cond.contact[k] is not None:
                 why = self._contact_fired(k, cond, state, s, wrench, pose, reference)
             else:
-                why = self._fired(k, err, t, state, wrench)
+                why = self._fired(k, err, t, state, wrench, s, path_s)
             if why:
-                return self._react(t, state, s, err, f"MP '{cond.name}': {why}", pose)
+                ahead = (err.kind == "stuck" and path_s is not None
+                         and s - path_s > self._lead_max(i, err))
+                return self._react(t, state, s, err, f"MP '{cond.name}': {why}", pose,
+                                   s_path=path_s if ahead else None)
         state, goal = self._goal(state, reference, i)
         since = cond.met_since(state.met_since, t, wrench, pose, goal)
         if cond.expects_contact and not state.contact_seen:
@@ -377,6 +406,13 @@ class SequencerLogic:
             after = r.s_error >= end - self._boundary_tol  # the MP had ended: the next one
             i, s_to = (r.origin + 1, end) if after else (r.origin, r.s_error)
             found = f"{label}: found (TCP dropped {r.z_start - z:.4f} m)"
+            where = ""
+            if not after and not spec.relocate and reference is not None \
+                    and r.s_path is not None:
+                # The plan had run ahead of the TCP: resume where the TCP is on its path now.
+                _, s_to = tcp_path_progress(self._task_reference(state, reference, i),
+                                            r.s_path, r.s_error, p, 1e-4)
+                where = f", where the TCP is on its path (the error at s = {r.s_error:.4f})"
             if after and r.origin == self._last:
                 return self._finish(t, state, f"{found}, task done", s_reset=1.0)
             if spec.relocate:
@@ -388,7 +424,7 @@ class SequencerLogic:
             window = self._task_window(state, active=i, epoch=state.window.epoch + 1,
                                        s_reset=s_to)
             goes_on = (f"MP '{self._names[i]}' starts" if after else
-                       f"MP resumes at s = {s_to:.4f}")
+                       f"MP resumes at s = {s_to:.4f}{where}")
             return self._enter(t, state, i, f"{found}, {goes_on}", window, jump=(s, s_to))
         if s >= 1.0 - self._end_tol:
             return self._fail(t, state, f"{label}: nothing found within "
@@ -405,6 +441,7 @@ class SequencerLogic:
         return state.replace(
             mode=mode, active=i, entry_time=t, window=window, status=status,
             anchor_s=max(s_anchor, float(self._b[i])), anchor_t=t,
+            path_near=max(s_anchor, float(self._b[i])), path_s=max(s_anchor, float(self._b[i])),
             jump_from=None if jump is None else jump[0],
             jump_to=None if jump is None else jump[1],
             reaction=reaction, met_since=(), violated=(), contact_seen=False)
@@ -429,9 +466,11 @@ class SequencerLogic:
                                    s_reset=start)
         return self._enter(t, state, i, reason, window, jump=(s, start))
 
-    def _react(self, t, state, s, err: ErrorCondition, why: str, pose) -> SequencerState:
+    def _react(self, t, state, s, err: ErrorCondition, why: str, pose,
+               s_path: float | None = None) -> SequencerState:
         """Error condition ``err`` fired in the active MP: its reaction starts (or the task
-        fails: ``hold``, or no retries left)."""
+        fails: ``hold``, or no retries left). ``s_path``: the TCP's progress along its path
+        when the plan's ``s`` had run ahead of it (:class:`ActiveReaction`)."""
         r = err.reaction
         i = state.active
         reason = f"{why} -> {r.kind}"
@@ -452,7 +491,7 @@ class SequencerLogic:
             z, p, jump = float(pose[2]), tuple(float(v) for v in pose[:3]), (s, 0.0)
         window = reaction_window(r, i, self._b, self._specs, state.window.epoch + 1, pose,
                                  self._cartesian, task_reference=state.relocated)
-        active = ActiveReaction(r, i, t, s, z, p)
+        active = ActiveReaction(r, i, t, s, z, p, s_path=s_path)
         return self._enter(t, state, i, reason, window, jump=jump, mode=Mode.REACTION,
                            reaction=active, name=f"{self._names[i]}/{r.kind}")
 

@@ -42,6 +42,11 @@ class ActiveReaction:
             a break (None: not now); found after ``spiral_found_dwell_s``.
         p_start: the TCP's world position when it started (spiral, retreat_up; None for
             retreat_path).
+        s_path: the TCP's progress along its path when a ``stuck`` error fired because the
+            plan's ``s`` had run ahead of it
+            (:func:`~mpic_drake.sequencer.conditions.error_fired`; None: not so). A spiral
+            that resumes the MP then resumes where the TCP is on the path, searched from here
+            up to ``s_error``, not where the plan had run.
     """
 
     reaction: Reaction
@@ -52,6 +57,7 @@ class ActiveReaction:
     p_start: tuple[float, float, float] | None = None
     dropped_since: float | None = None
     z_contact: float | None = None
+    s_path: float | None = None
 
 
 def _pose_parts(pose) -> tuple[np.ndarray, np.ndarray]:
