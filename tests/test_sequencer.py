@@ -498,9 +498,11 @@ def test_spiral_search_resumes_the_mp_when_the_tcp_drops():
 
 
 def test_a_press_through_after_the_plan_ran_ahead_resumes_where_the_tcp_is():
-    """A stuck plug whose plan's s had run ahead is pressed through; the MP then resumes at
-    the plug's own progress along the path (where the force reference is the one the
-    demonstration had there), not where the plan had run to."""
+    """A stuck plug whose plan's s had run ahead is pressed through. It is through once it
+    has advanced spiral_depth along its path beyond where it stood (not when the press brings
+    a pushed-back plug down again), and the MP then resumes at the plug's own progress along
+    the path (where the force reference is the one the demonstration had there), not where
+    the plan had run to."""
     spiral = dict(duration_s=4.0, spiral_radius=0.0005, spiral_pitch=0.00025,
                   spiral_force=6.0, spiral_depth=0.002)
     task = _task([_mp("a", (0.0, 0.6))], [_mp("insert", (0.6, 1.0), errors=[ErrorCondition(
@@ -513,16 +515,20 @@ def test_a_press_through_after_the_plan_ran_ahead_resumes_where_the_tcp_is():
     rig.run(s=0.6, pose=at(0.6))
     rig.run(0.05, s=0.61, pose=at(0.61))
     stand = at(0.64)
-    for s in (0.64, 0.66, 0.68, 0.70):  # lead_max: sdot_ref 0.1 /s x 0.5 s = 0.05
-        rig.run(0.05, s=s, pose=stand)
+    lifted = stand + [0, 0, 0.003, 0, 0, 0, 0]  # the latch pushes the plug back up 3 mm
+    for s, pose in ((0.64, stand), (0.66, stand), (0.68, lifted), (0.70, lifted)):
+        rig.run(0.05, s=s, pose=pose)  # lead_max: sdot_ref 0.1 /s x 0.5 s = 0.05
     assert rig.status.reaction == "spiral", rig.status.reason
     assert "the TCP is at s = 0.64" in rig.status.reason
-    dropped = stand - [0, 0, 0.0025, 0, 0, 0, 0]  # through the latch: 2.5 mm down
+    rig.run(0.05, s=0.1, pose=stand)  # pressed down 3 mm onto the latch again: not through
+    assert rig.status.reaction == "spiral", rig.status.reason
+    dropped = stand - [0, 0, 0.0025, 0, 0, 0, 0]  # through the latch: 2.5 mm along the path
     rig.run(0.05, s=0.3, pose=dropped)
     w = rig.window
     assert rig.status.reaction == "" and w.active == 1
     expected = 0.64 + 0.0025 / 0.25  # the path descends 0.25 m per unit s
     assert w.s_reset == pytest.approx(expected, abs=0.002), rig.status.reason
+    assert "the TCP advanced 0.002" in rig.status.reason
     assert "where the TCP is on its path (the error at s = 0.70" in rig.status.reason
 
 

@@ -363,7 +363,9 @@ class RiccatiAdmmSolver:
         from mpic_drake.mpc.osqp_workspace import OsqpQpSolver
 
         if self._osqp is None:
-            self._osqp = OsqpQpSolver(self.qp)
+            # Its warm start is the ADMM's unfinished iterate, so it may continue as long as a
+            # cold start: once it has converged, its duals bring the ADMM back (docs §4.3).
+            self._osqp = OsqpQpSolver(self.qp, retry_max_iter=4000)
         res = self._osqp.solve(x0, y0, None if state is None else state.fallback)
         resume = None if res.ok or res.y is None or not np.all(np.isfinite(res.y)) else res.y
         return QpResult(x=res.x, y=res.y, ok=res.ok, iterations=iterations + res.iterations,

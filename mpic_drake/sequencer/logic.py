@@ -381,7 +381,13 @@ class SequencerLogic:
 
         During the press at the centre the drop is measured from the highest z at which the
         tool pressed on a surface (``ActiveReaction.z_contact``); before such a contact, and
-        without one, from where the tool is at the press's end."""
+        without one, from where the tool is at the press's end.
+
+        A press-through started because the plan's ``s`` had run ahead of the TCP
+        (``ActiveReaction.s_path``) is found once the TCP has advanced ``spiral_depth`` along
+        its path beyond where it stood: a plug that the falling force reference had let the
+        latch push back, and that the press brings down onto the latch again, has dropped
+        but not passed it."""
         r = state.reaction
         spec = r.reaction
         p = require_pose(pose, "the spiral search")[:3]
@@ -397,7 +403,16 @@ class SequencerLogic:
             state = state.replace(reaction=r)
             if r.z_contact is None:
                 return state
-        dropped = z <= r.z_start - spec.spiral_depth
+        advanced = None
+        if r.s_path is not None and reference is not None:
+            along = self._task_reference(state, reference, r.origin)
+            _, advanced = tcp_path_progress(along, r.s_path, r.s_error, p, 1e-4)
+            ends = along.evaluate(np.array([r.s_path, advanced])).p
+            moved = float(np.linalg.norm(ends[1] - ends[0]))
+            dropped = moved >= spec.spiral_depth
+        else:
+            moved = r.z_start - z
+            dropped = moved >= spec.spiral_depth
         since = (t if r.dropped_since is None else r.dropped_since) if dropped else None
         if since != r.dropped_since:
             state = state.replace(reaction=dataclasses.replace(r, dropped_since=since))
@@ -405,14 +420,14 @@ class SequencerLogic:
             end = float(self._b[r.origin + 1])
             after = r.s_error >= end - self._boundary_tol  # the MP had ended: the next one
             i, s_to = (r.origin + 1, end) if after else (r.origin, r.s_error)
-            found = f"{label}: found (TCP dropped {r.z_start - z:.4f} m)"
             where = ""
-            if not after and not spec.relocate and reference is not None \
-                    and r.s_path is not None:
-                # The plan had run ahead of the TCP: resume where the TCP is on its path now.
-                _, s_to = tcp_path_progress(self._task_reference(state, reference, i),
-                                            r.s_path, r.s_error, p, 1e-4)
-                where = f", where the TCP is on its path (the error at s = {r.s_error:.4f})"
+            if advanced is None:
+                found = f"{label}: found (TCP dropped {moved:.4f} m)"
+            else:  # the plan had run ahead of the TCP: resume where the TCP is on its path
+                found = f"{label}: found (the TCP advanced {moved:.4f} m along its path)"
+                if not after and not spec.relocate:
+                    s_to = advanced
+                    where = f", where the TCP is on its path (the error at s = {r.s_error:.4f})"
             if after and r.origin == self._last:
                 return self._finish(t, state, f"{found}, task done", s_reset=1.0)
             if spec.relocate:
