@@ -532,6 +532,38 @@ def test_a_press_through_after_the_plan_ran_ahead_resumes_where_the_tcp_is():
     assert "where the TCP is on its path (the error at s = 0.70" in rig.status.reason
 
 
+def test_a_ramped_press_starts_from_the_measured_force():
+    """``spiral_force_ramp_s``: the spiral's force reference rises from the force measured when
+    it starts to ``spiral_force`` within the ramp (its slope in ``dwrench``), so a press that
+    starts from a plug with a few N left does not hit with the step to the full force."""
+    ramp = dict(duration_s=20.0, spiral_radius=0.0005, spiral_pitch=0.00025, spiral_force=24.0,
+                spiral_depth=0.0015, spiral_force_ramp_s=1.0)
+    task = _task([_mp("a", (0.0, 0.6))],
+                 [_mp("insert", (0.6, 1.0), errors=[_error("stuck", 0.1, "spiral", **ramp)])])
+    rig = Rig(task)
+    rig.run(s=0.8, wrench=[0.0, 0.0, -4.0, 0, 0, 0])
+    rig.run(0.15, s=0.8)
+    w = rig.window
+    assert rig.status.reaction == "spiral"
+    s_loc = np.linspace(0.0, 0.1, 401)  # the ramp: 1 s of 20 s, s_loc 0.05
+    ref = w.reference.evaluate(s_loc)
+    f = -ref.wrench[:, 2]
+    assert f[0] == pytest.approx(4.0) and f[-1] == pytest.approx(24.0)
+    np.testing.assert_allclose(f, 4.0 + 20.0 * np.minimum(s_loc / 0.05, 1.0), atol=1e-9)
+    # The slope, up to the table sample before the ramp's end (8 samples in the ramp: 7/160).
+    inside = s_loc <= 7.0 / 160.0
+    np.testing.assert_allclose(-ref.dwrench_ds[inside, 2], 20.0 / 0.05, rtol=1e-9)
+    assert np.all(ref.dwrench_ds[s_loc >= 0.05, 2] == 0.0)
+    flat = dict(ramp, spiral_force_ramp_s=0.0)  # no ramp: the full force at once
+    task = _task([_mp("a", (0.0, 0.6))],
+                 [_mp("insert", (0.6, 1.0), errors=[_error("stuck", 0.1, "spiral", **flat)])])
+    rig = Rig(task)
+    rig.run(s=0.8, wrench=[0.0, 0.0, -4.0, 0, 0, 0])
+    rig.run(0.15, s=0.8)
+    np.testing.assert_allclose(rig.window.reference.evaluate(s_loc).wrench[:, 2], -24.0,
+                               rtol=1e-12)
+
+
 def test_spiral_without_success_fails_the_task():
     task = _task([_mp("insert", (0.0, 1.0), errors=[_error("stuck", 0.1, "spiral")])])
     rig = Rig(task)

@@ -225,7 +225,7 @@ class SequencerLogic:
                 ahead = (err.kind == "stuck" and path_s is not None
                          and s - path_s > self._lead_max(i, err))
                 return self._react(t, state, s, err, f"MP '{cond.name}': {why}", pose,
-                                   s_path=path_s if ahead else None)
+                                   s_path=path_s if ahead else None, wrench=wrench)
         state, goal = self._goal(state, reference, i)
         since = cond.met_since(state.met_since, t, wrench, pose, goal)
         if cond.expects_contact and not state.contact_seen:
@@ -243,12 +243,13 @@ class SequencerLogic:
             return self._early_end(t, state, s, met, pose, reference)
         if cond.missed is not None and not met:
             return self._react(t, state, s, cond.missed,
-                               f"MP '{cond.name}': span ended without a threshold met", pose)
+                               f"MP '{cond.name}': span ended without a threshold met", pose,
+                               wrench=wrench)
         if cond.expects_contact and not state.contact_seen:
             k = next(k for k, c in enumerate(cond.contact) if c is not None)
             return self._react(t, state, s, cond.errors[k], f"MP '{cond.name}': no contact: "
                                f"the span ended without |f| >= {cond.contact[k].contact_force:g}"
-                               " N", pose)
+                               " N", pose, wrench=wrench)
         if i == self._last:
             return self._finish(t, state, f"MP '{cond.name}': progress reached s = {s:.4f}")
         window = self._task_window(state, active=i + 1, epoch=state.window.epoch)
@@ -482,10 +483,11 @@ class SequencerLogic:
         return self._enter(t, state, i, reason, window, jump=(s, start))
 
     def _react(self, t, state, s, err: ErrorCondition, why: str, pose,
-               s_path: float | None = None) -> SequencerState:
+               s_path: float | None = None, wrench=None) -> SequencerState:
         """Error condition ``err`` fired in the active MP: its reaction starts (or the task
         fails: ``hold``, or no retries left). ``s_path``: the TCP's progress along its path
-        when the plan's ``s`` had run ahead of it (:class:`ActiveReaction`)."""
+        when the plan's ``s`` had run ahead of it (:class:`ActiveReaction`); ``wrench``: the
+        wrench estimate now (a spiral's force ramp starts from it)."""
         r = err.reaction
         i = state.active
         reason = f"{why} -> {r.kind}"
@@ -505,7 +507,8 @@ class SequencerLogic:
             pose = require_pose(pose, f"the reaction '{r.kind}'")
             z, p, jump = float(pose[2]), tuple(float(v) for v in pose[:3]), (s, 0.0)
         window = reaction_window(r, i, self._b, self._specs, state.window.epoch + 1, pose,
-                                 self._cartesian, task_reference=state.relocated)
+                                 self._cartesian, task_reference=state.relocated,
+                                 wrench=wrench)
         active = ActiveReaction(r, i, t, s, z, p, s_path=s_path)
         return self._enter(t, state, i, reason, window, jump=jump, mode=Mode.REACTION,
                            reaction=active, name=f"{self._names[i]}/{r.kind}")

@@ -87,19 +87,22 @@ def lift_reference(pose, distance: float, grid: int = 21) -> TabulatedPathRefere
     return TabulatedPathReference([0.0, 1.0], [table])
 
 
-def spiral_reference(pose, reaction: Reaction) -> TabulatedPathReference:
+def spiral_reference(pose, reaction: Reaction, f_start: float = 0.0) -> TabulatedPathReference:
     """An Archimedean spiral search around the TCP position at constant speed, pressing down.
 
     ``r = a theta`` with ``a = pitch / (2 pi)`` up to ``r = spiral_radius`` in the world xy
     plane at the current height (world z is force controlled), parametrised by arc length so
     that the TCP moves at one speed (its length over the reaction's duration) from the centre
     out: the likeliest places, near the centre, are searched first and no faster than the
-    rest. Orientation held; wrench reference ``f_z = -spiral_force`` (docs/architecture.md §3).
+    rest. Orientation held; wrench reference ``f_z = -spiral_force`` (docs/architecture.md §3),
+    reached from ``-f_start`` linearly within ``spiral_force_ramp_s`` (in ``s_loc``, at the
+    reaction's nominal pace ``1 / duration_s``).
     Arc length: ``L(theta) = a/2 (theta sqrt(1 + theta^2) + asinh theta)``.
 
     Args:
         pose: (7,) TCP pose at the start.
-        reaction: the ``spiral`` reaction (radius, pitch, force).
+        reaction: the ``spiral`` reaction (radius, pitch, force, force ramp).
+        f_start: the downward force (N) the ramp starts from (clipped to ``[0, spiral_force]``).
 
     Returns:
         A one-MP :class:`TabulatedPathReference` over ``s in [0, 1]`` (pose and wrench).
@@ -128,14 +131,24 @@ def spiral_reference(pose, reaction: Reaction) -> TabulatedPathReference:
         p, dp = np.vstack([p[:1], p]), np.vstack([np.zeros((1, 3)), dp])
         dp[1] = 0.0  # at rest until the press ends (the slope ramps in over one sample)
     # The table is on a uniform s_loc grid: resample.
-    uniform = np.linspace(0.0, 1.0, max(len(s_loc), int(np.ceil(len(s_loc) / (1.0 - f)))))
+    n = max(len(s_loc), int(np.ceil(len(s_loc) / (1.0 - f))))
+    if reaction.spiral_force_ramp_s > 0.0:  # at least 8 samples in the force ramp
+        n = max(n, int(np.ceil(8.0 * reaction.duration_s / reaction.spiral_force_ramp_s)) + 1)
+    uniform = np.linspace(0.0, 1.0, n)
     p = np.stack([np.interp(uniform, s_loc, p[:, k]) for k in range(3)], axis=1)
     dp = np.stack([np.interp(uniform, s_loc, dp[:, k]) for k in range(3)], axis=1)
     n = len(uniform)
-    wrench = np.zeros((n, 6))
-    wrench[:, 2] = -reaction.spiral_force
+    wrench, dwrench = np.zeros((n, 6)), np.zeros((n, 6))
+    force = reaction.spiral_force
+    ramp = reaction.spiral_force_ramp_s / reaction.duration_s  # in s_loc
+    if ramp > 0.0:
+        f0 = min(max(float(f_start), 0.0), force)
+        wrench[:, 2] = -(f0 + (force - f0) * np.minimum(uniform / ramp, 1.0))
+        dwrench[:, 2] = np.where(uniform < ramp, -(force - f0) / ramp, 0.0)
+    else:
+        wrench[:, 2] = -force
     table = MpTable(p=p, dp=dp, quat=np.tile(quat, (n, 1)), omega=np.zeros((n, 3)),
-                    wrench=wrench, dwrench=np.zeros((n, 6)))
+                    wrench=wrench, dwrench=dwrench)
     return TabulatedPathReference([0.0, 1.0], [table])
 
 
@@ -182,7 +195,7 @@ def spiral_spec(spec: MpSpec, r: Reaction) -> MpSpec:
 
 def reaction_window(r: Reaction, i: int, boundaries, specs: list[MpSpec], epoch: int,
                     pose: np.ndarray | None, cartesian: dict,
-                    task_reference=None) -> MpWindow:
+                    task_reference=None, wrench: np.ndarray | None = None) -> MpWindow:
     """The window of the reaction motion ``r`` (one of :data:`MOTIONS`) for MP ``i``.
 
     Args:
@@ -195,6 +208,8 @@ def reaction_window(r: Reaction, i: int, boundaries, specs: list[MpSpec], epoch:
         cartesian: the ``cartesian_motion`` weights in world axes (``retreat_up``).
         task_reference: the task's reference as relocated by the sequencer (``retreat_path``
             goes back along it), or None for the ``path_reference`` input.
+        wrench: (6,) the wrench estimate now (``spiral``: its force ramp starts from its
+            world -z force; None or non-finite: from 0).
 
     Returns:
         For ``retreat_path`` the task's window with every MP running backwards; else a one-MP
@@ -209,7 +224,9 @@ def reaction_window(r: Reaction, i: int, boundaries, specs: list[MpSpec], epoch:
         reference = lift_reference(pose, -r.distance)
         spec = lift_spec(specs[i], r, cartesian).replace(name=f"{specs[i].name}/probe")
     elif r.kind == "spiral":
-        reference, spec = spiral_reference(pose, r), spiral_spec(specs[i], r)
+        f_start = (-float(wrench[2]) if wrench is not None and np.all(np.isfinite(wrench))
+                   else 0.0)
+        reference, spec = spiral_reference(pose, r, f_start), spiral_spec(specs[i], r)
     else:
         raise ValueError(f"'{r.kind}' is not a reaction motion; those are {', '.join(MOTIONS)}")
     return MpWindow([0.0, 1.0], [spec], epoch=epoch, s_reset=0.0, reference=reference)

@@ -229,6 +229,11 @@ class Reaction:
             ``duration_s``), and measures its drop from where the tool has settled then (a
             tool that a previous MP left lifted off the surface is not "dropped" when it lands).
         spiral_found_dwell_s: the drop must last this long (s) to count as found.
+        spiral_force_ramp_s: the spiral's force rises linearly from the force measured when
+            it starts (world -z, 0 if none) to ``spiral_force`` within this long (s; 0: at
+            once). A press-through started from a plug that the latch had pushed back, with a
+            few N left, hits the latch with the step to the full force; ramped, the latch gives
+            at its own peak.
         spiral_lateral_weight: ``Q_p`` of the spiral's path in world x and y (the
             ``hybrid_force_motion`` preset's 1e5 by default); a search tracks it softer, so
             that a tool that dips into the feature is not dragged across its wall.
@@ -249,6 +254,7 @@ class Reaction:
     spiral_depth: float = 0.002
     spiral_press_s: float = 0.0
     spiral_found_dwell_s: float = 0.0
+    spiral_force_ramp_s: float = 0.0
     spiral_lateral_weight: float = 1e5
     relocate: bool = False
 

@@ -310,17 +310,25 @@ def _unseated(tolerance: float) -> list[ErrorCondition]:
     return [ErrorCondition(kind="missed", reaction=Reaction(kind="hold"))]
 
 
+# The press-through's force rises to its full value within this long (s), from the force
+# measured when it starts: the latch then gives at its own peak (RJ45, seed 0: seat impact
+# 35.2 N with the step to the full force, 25.6 N ramped; docs/architecture.md §8.4).
+PRESS_THROUGH_RAMP_S = 1.0
+
+
 def _press_through(latch_peak: float) -> Reaction:
     """A plug stuck before the latch: press through, as a worker does.
 
     The sequencer's ``spiral`` reaction with a 0.5 mm wiggle, pressing with 1.1 times the
-    latch's peak (the worker's own push, mpic_drake/teaching/worker_scripts.py). It ends when
+    latch's peak (the worker's own push, mpic_drake/teaching/worker_scripts.py), reached
+    within :data:`PRESS_THROUGH_RAMP_S` from the force measured when it starts. It ends when
     the plug drops 1.5 mm (the latch gave) and the MP resumes where it stopped; the same
     press-and-wiggle frees a plug sitting on the socket's rim. Its progress speed (1 / 20 s =
     0.05, as the MP's) is what the resumed MP starts with. Twice at most.
     """
     return Reaction(kind="spiral", spiral_force=round(1.1 * latch_peak, 2),
                     spiral_radius=5e-4, spiral_pitch=2.5e-4, spiral_depth=1.5e-3,
+                    spiral_force_ramp_s=PRESS_THROUGH_RAMP_S,
                     duration_s=20.0, timeout_s=25.0, max_retries=2)
 
 

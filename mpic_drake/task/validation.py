@@ -419,8 +419,11 @@ def _validate_reaction(ck: _Checker, r: Reaction, path: str) -> None:
     for name in ("distance", "speed", "duration_s", "timeout_s", "spiral_radius",
                  "spiral_pitch", "spiral_force", "spiral_depth", "spiral_lateral_weight"):
         ck.number(f"{path}.{name}", getattr(r, name), low=0.0, strict=True)
-    for name in ("spiral_press_s", "spiral_found_dwell_s"):
+    for name in ("spiral_press_s", "spiral_found_dwell_s", "spiral_force_ramp_s"):
         ck.number(f"{path}.{name}", getattr(r, name), low=0.0)
+    if r.spiral_force_ramp_s >= r.duration_s:
+        ck.fail(f"{path}.spiral_force_ramp_s", f"must be under the duration_s = "
+                f"{r.duration_s}", r.spiral_force_ramp_s)
     if r.spiral_press_s >= 0.5 * r.duration_s:
         ck.fail(f"{path}.spiral_press_s", f"must be under half the duration_s = "
                 f"{r.duration_s}", r.spiral_press_s)

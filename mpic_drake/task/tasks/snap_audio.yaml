@@ -59,15 +59,15 @@ skills:
       # Stuck before the latch: the demonstrated force peak equals the latch's resistance
       # (quasi-static push) and the DMP smooths it lower, so tracking F* stalls just before
       # the latch (see mpic_drake.task.skills.snap_insert). Less than 0.006 progress in 2.5 s:
-      # press through with 1.1 x the latch's 12 N peak (the worker's push) and a 0.5 mm
-      # wiggle until the plug drops 1.5 mm, then resume (twice at most). The same reaction
-      # frees a plug sitting on the socket's rim.
+      # press through with 1.1 x the latch's 12 N peak (the worker's push, reached within
+      # 1 s from the force measured then) and a 0.5 mm wiggle until the plug drops 1.5 mm,
+      # then resume (twice at most). The same reaction frees a plug sitting on the socket's rim.
       - kind: stuck
         limit: 2.5
         min_progress: 0.006
         reaction: {kind: spiral, spiral_force: 13.2, spiral_radius: 0.0005,
-                   spiral_pitch: 0.00025, spiral_depth: 0.0015, duration_s: 20.0,
-                   timeout_s: 25.0, max_retries: 2}
+                   spiral_pitch: 0.00025, spiral_depth: 0.0015, spiral_force_ramp_s: 1.0,
+                   duration_s: 20.0, timeout_s: 25.0, max_retries: 2}
       # The span over and the plug not seated: hold, the task fails (a plug left on the
       # board's face beside a moved socket is no success).
       - {kind: missed, reaction: {kind: hold}}
