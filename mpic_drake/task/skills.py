@@ -250,8 +250,10 @@ def snap_insert(span, *, segment: int, connector: str = "ethernet", name: str = 
     Hence:
 
     * an error condition *stuck before the latch* (``s`` advanced by less than 0.006 in
-      ``stuck_s``; nominal progress along the latch's ramp is >= 0.007/s) whose reaction
-      presses through (:func:`_press_through`), bounded by the MP's ``F_max``;
+      ``stuck_s``; nominal progress along the latch's ramp is >= 0.007/s; or ``s`` more than
+      ``stuck_s`` of nominal progress ahead of the plug's own progress along its path, as an
+      exact plan runs) whose reaction presses through (:func:`_press_through`), bounded by
+      the MP's ``F_max``;
     * a TCP speed bound (on the speed the MPC's model predicts, stored PD deflection included,
       :mod:`mpic_drake.mpc.sqp`) that brakes the plug's run to the stop once the latch gives;
       the impact may still exceed ``F_max`` for a few ms (the PD's stored deflection drives the
@@ -322,7 +324,8 @@ def _press_through(latch_peak: float) -> Reaction:
     The sequencer's ``spiral`` reaction with a 0.5 mm wiggle, pressing with 1.1 times the
     latch's peak (the worker's own push, mpic_drake/teaching/worker_scripts.py), reached
     within :data:`PRESS_THROUGH_RAMP_S` from the force measured when it starts. It ends when
-    the plug drops 1.5 mm (the latch gave) and the MP resumes where it stopped; the same
+    the plug drops 1.5 mm (the latch gave; after a plan that had run ahead of the plug: when
+    the plug has advanced 1.5 mm along its path) and the MP resumes where it stopped; the same
     press-and-wiggle frees a plug sitting on the socket's rim. Its progress speed (1 / 20 s =
     0.05, as the MP's) is what the resumed MP starts with. Twice at most.
     """
