@@ -310,7 +310,7 @@ def test_stuck_when_the_plan_runs_ahead_of_a_standing_tcp():
         s = 0.1 + 0.01 * k
         rig.run(0.05, s=s, pose=at(s - 0.03))
     assert rig.status.state == TaskState.RUNNING
-    assert rig.state.path_s == pytest.approx(0.26, abs=0.005)
+    assert rig.state.path_near == pytest.approx(0.26, abs=0.005)
     stand = at(0.27)
     for s in (0.29, 0.31):  # s goes on, the TCP stands: s - path_s under lead_max
         rig.run(0.05, s=s, pose=stand)

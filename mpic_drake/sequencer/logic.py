@@ -170,15 +170,16 @@ class SequencerLogic:
         return abs(self._specs[i].sdot_ref) * err.limit
 
     def _track_path(self, state, s, pose, reference, min_progress: float):
-        """``path_s``: the TCP's own progress along the active MP's path (stuck detection,
-        :func:`~mpic_drake.sequencer.conditions.tcp_path_progress`), and whether it was
-        measured (not without a TCP pose or a reference to measure it on)."""
+        """The TCP's own progress along the active MP's path (stuck detection,
+        :func:`~mpic_drake.sequencer.conditions.tcp_path_progress`): the state with its
+        nearest reference point, and how far it has reached (None without a TCP pose or a
+        reference to measure it on)."""
         if pose is None or reference is None:
-            return state, False
+            return state, None
         near, reached = tcp_path_progress(
             self._task_reference(state, reference, state.active), min(state.path_near, s), s,
             np.asarray(pose)[:3], min_progress / PATH_PROGRESS_SAMPLES_PER_STEP)
-        return state.replace(path_near=near, path_s=reached), True
+        return state.replace(path_near=near), reached
 
     def _task_reference(self, state, reference, i: int) -> PathReference:
         """The reference MP ``i``'s conditions read: the input, relocated if features were
@@ -212,8 +213,7 @@ class SequencerLogic:
         if cond.min_progress is not None:
             if s - state.anchor_s >= cond.min_progress:
                 state = state.replace(anchor_s=s, anchor_t=t)
-            state, tracked = self._track_path(state, s, pose, reference, cond.min_progress)
-            path_s = state.path_s if tracked else None
+            state, path_s = self._track_path(state, s, pose, reference, cond.min_progress)
         if cond.expects_contact and not state.contact_seen and cond.in_contact(wrench):
             state = state.replace(contact_seen=True)
         for k, err in enumerate(cond.errors):
@@ -410,10 +410,9 @@ class SequencerLogic:
             _, advanced = tcp_path_progress(along, r.s_path, r.s_error, p, 1e-4)
             ends = along.evaluate(np.array([r.s_path, advanced])).p
             moved = float(np.linalg.norm(ends[1] - ends[0]))
-            dropped = moved >= spec.spiral_depth
         else:
             moved = r.z_start - z
-            dropped = moved >= spec.spiral_depth
+        dropped = moved >= spec.spiral_depth
         since = (t if r.dropped_since is None else r.dropped_since) if dropped else None
         if since != r.dropped_since:
             state = state.replace(reaction=dataclasses.replace(r, dropped_since=since))
@@ -451,13 +450,12 @@ class SequencerLogic:
 
     def _enter(self, t, state, i, reason, window, jump=None, mode=Mode.NOMINAL,
                reaction=None, name=None) -> SequencerState:
-        s_anchor = jump[1] if jump is not None else float(self._b[i])
+        s_anchor = max(jump[1] if jump is not None else float(self._b[i]), float(self._b[i]))
         status = TaskStatus(TaskState.RUNNING, i, name or self._names[i], reason, t,
                             reaction="" if reaction is None else reaction.reaction.kind)
         return state.replace(
             mode=mode, active=i, entry_time=t, window=window, status=status,
-            anchor_s=max(s_anchor, float(self._b[i])), anchor_t=t,
-            path_near=max(s_anchor, float(self._b[i])), path_s=max(s_anchor, float(self._b[i])),
+            anchor_s=s_anchor, anchor_t=t, path_near=s_anchor,
             jump_from=None if jump is None else jump[0],
             jump_to=None if jump is None else jump[1],
             reaction=reaction, met_since=(), violated=(), contact_seen=False)

@@ -33,9 +33,9 @@ class SequencerState:
         window: the published :class:`MpWindow`.
         status: the published :class:`TaskStatus`.
         anchor_s, anchor_t: the last time ``s`` advanced by ``min_progress`` (stuck detection).
-        path_near, path_s: the TCP's progress along the active MP's path (stuck detection,
-            :func:`~mpic_drake.sequencer.conditions.tcp_path_progress`): its nearest reference
-            point (searched on from here) and how far it has reached.
+        path_near: the reference point nearest the TCP on the active MP's path, where the
+            next update's search for the TCP's progress starts (stuck detection,
+            :func:`~mpic_drake.sequencer.conditions.tcp_path_progress`).
         jump_from, jump_to: a pending progress jump (``s_reset``) not yet made by the MPC.
         reaction: the reaction motion in progress, if any.
         retries: (M,) retries used per MP.
@@ -71,7 +71,6 @@ class SequencerState:
     contact_seen: bool = False
     relocated: RelocatedPathReference | None = None
     path_near: float = 0.0
-    path_s: float = 0.0
 
     def __deepcopy__(self, memo):
         # Drake deep-copies abstract state values on every update. The state is immutable, so
