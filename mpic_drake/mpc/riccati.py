@@ -189,9 +189,13 @@ class _StageLayout:
         self.d_knot = k[own]
         self.d_row = row_local[a_row[own]]
         self.d_col = col_local[a_col[own]]  # < NX: A_k, else B_k column NX + j
-        # The structural nonzeros of [A_k B_k] (the same at every knot), by column.
-        ab = np.unique(np.stack([self.d_col, self.d_row], axis=1), axis=0)
+        # The structural nonzeros of [A_k B_k] (the same at every knot), by column: those of
+        # A_k first (``n_a`` of them), then those of B_k. ``d_e``: each entry's slot there.
+        ab, self.d_e = np.unique(np.stack([self.d_col, self.d_row], axis=1), axis=0,
+                                 return_inverse=True)
+        self.d_e = self.d_e.ravel()
         self.ab_col, self.ab_row = ab[:, 0].copy(), ab[:, 1].copy()
+        self.n_a = int(np.sum(self.ab_col < NX))
         self.fix0_rows = qp.rows["fix0"]
         # Stage rows: every other row, all of whose entries lie in one stage.
         others = np.array([r for r in range(qp.m) if r not in fix0 and r not in dyn_rows])
@@ -238,10 +242,10 @@ class _StageLayout:
     def gather(self, qp: MultipleShootingQp, out: dict) -> None:
         """Writes the QP's current numbers into the stage arrays of ``out``."""
         _gather(qp.Px, qp.qvec, qp.Ax, qp.l, qp.u, self.p_stage, self.p_a, self.p_b,
-                self.col_stage, self.col_local, self.d_pos, self.d_knot, self.d_row, self.d_col,
+                self.col_stage, self.col_local, self.d_pos, self.d_knot, self.d_e,
                 self.e_pos, self.e_stage, self.e_slot_row, self.e_slot, self.r_rows,
                 self.r_stage, self.r_slot, self.fix0_rows, self.dummy, out["P"], out["q"],
-                out["AB"], out["c_val"], out["lo"], out["up"], out["z_init"])
+                out["ABv"], out["c_val"], out["lo"], out["up"], out["z_init"])
 
     def to_stages(self, x: np.ndarray, xi: np.ndarray) -> None:
         xi[:] = 0.0
@@ -288,7 +292,7 @@ class RiccatiAdmmSolver:
         self.layout = lay = _StageLayout(qp)
         N1, m, nz, nxi = qp.N + 1, lay.m, lay.nz, lay.nxi
         self._data = dict(P=np.zeros((N1, nxi, nxi)), q=np.zeros((N1, nxi)),
-                          AB=np.zeros((qp.N, NX, NV)), c_val=np.zeros((N1, m, nz)),
+                          ABv=np.zeros((qp.N, len(lay.ab_row))), c_val=np.zeros((N1, m, nz)),
                           lo=np.zeros((N1, m)), up=np.zeros((N1, m)), z_init=np.zeros(NX))
         self._xi = np.zeros((N1, nxi))
         self._ys = np.zeros((N1, m))
@@ -377,10 +381,10 @@ class RiccatiAdmmSolver:
         """The compiled iteration from the current stage iterate; (status, iterations, rho)."""
         d, lay, st, qp = self._data, self.layout, self.settings, self.qp
         info = np.zeros(6)
-        _admm(d["P"], qp.Px, lay.p_stage, lay.p_a, lay.p_b, d["q"], d["AB"], lay.ab_row,
-              lay.ab_col, lay.c_idx, d["c_val"], lay.c_nnz, d["lo"], d["up"], d["z_init"],
-              lay.dummy, *self._scaling(), self._xi, self._ys, self._cs, self._lam, info, rho,
-              st.sigma, st.alpha, st.eps_abs, st.eps_rel, max_iter, st.check_every,
+        _admm(d["P"], qp.Px, lay.p_stage, lay.p_a, lay.p_b, d["q"], d["ABv"], lay.n_a,
+              lay.ab_row, lay.ab_col, lay.c_idx, d["c_val"], lay.c_nnz, d["lo"], d["up"],
+              d["z_init"], lay.dummy, *self._scaling(), self._xi, self._ys, self._cs, self._lam,
+              info, rho, st.sigma, st.alpha, st.eps_abs, st.eps_rel, max_iter, st.check_every,
               _TERMINATION[st.termination], st.adaptive_rho_interval, st.adaptive_rho_tolerance,
               st.max_refactorisations)
         return int(info[0]), int(info[1]), float(info[2])
@@ -444,9 +448,9 @@ def ruiz_scaling(qp: MultipleShootingQp, iterations: int = 10) -> tuple[np.ndarr
 
 
 @numba.njit(cache=True)
-def _gather(Px, qvec, Ax, low, upp, p_stage, p_a, p_b, col_stage, col_local, d_pos, d_knot, d_row,
-            d_col, e_pos, e_stage, e_slot_row, e_slot, r_rows, r_stage, r_slot, fix0_rows,
-            dummy, P, q, AB, c_val, lo, up, z_init):
+def _gather(Px, qvec, Ax, low, upp, p_stage, p_a, p_b, col_stage, col_local, d_pos, d_knot, d_e,
+            e_pos, e_stage, e_slot_row, e_slot, r_rows, r_stage, r_slot, fix0_rows, dummy, P, q,
+            ABv, c_val, lo, up, z_init):
     """The QP's data vectors into the stage arrays (see :class:`_StageLayout`)."""
     P[:] = 0.0
     for e in range(len(Px)):
@@ -460,9 +464,9 @@ def _gather(Px, qvec, Ax, low, upp, p_stage, p_a, p_b, col_stage, col_local, d_p
     q[:] = 0.0
     for c in range(len(qvec)):
         q[col_stage[c], col_local[c]] = qvec[c]
-    AB[:] = 0.0
+    ABv[:] = 0.0
     for e in range(len(d_pos)):
-        AB[d_knot[e], d_row[e], d_col[e]] = Ax[d_pos[e]]
+        ABv[d_knot[e], d_e[e]] = Ax[d_pos[e]]
     c_val[:] = 0.0
     for e in range(len(e_pos)):
         c_val[e_stage[e], e_slot_row[e], e_slot[e]] = Ax[e_pos[e]]
@@ -476,8 +480,9 @@ def _gather(Px, qvec, Ax, low, upp, p_stage, p_a, p_b, col_stage, col_local, d_p
 
 
 @numba.njit(cache=True)
-def _cholesky(M, n, L):
-    """Lower Cholesky factor of the leading n x n block of M into L (False if not PD)."""
+def _cholesky(M, n, L, dinv):
+    """Lower Cholesky factor of the leading n x n block of M into L, the reciprocals of its
+    diagonal into ``dinv`` (False if not positive definite)."""
     for j in range(n):
         s = M[j, j]
         for k in range(j):
@@ -486,61 +491,102 @@ def _cholesky(M, n, L):
             return False
         d = np.sqrt(s)
         L[j, j] = d
+        dinv[j] = 1.0 / d
         for i in range(j + 1, n):
             t = M[i, j]
             for k in range(j):
                 t -= L[i, k] * L[j, k]
-            L[i, j] = t / d
+            L[i, j] = t * dinv[j]
         for i in range(j):
             L[i, j] = 0.0
     return True
 
 
 @numba.njit(cache=True)
-def _chol_solve(L, n, b):
-    """Solves (L L') x = b in place for the vector b."""
+def _forward_solve(L, dinv, n, b):
+    """Solves ``L x = b`` in place (L lower triangular, ``dinv`` its diagonal's reciprocals)."""
     for i in range(n):
         t = b[i]
         for k in range(i):
             t -= L[i, k] * b[k]
-        b[i] = t / L[i, i]
+        b[i] = t * dinv[i]
+
+
+@numba.njit(cache=True)
+def _backward_solve(L, dinv, n, b):
+    """Solves ``L' x = b`` in place."""
     for i in range(n - 1, -1, -1):
         t = b[i]
         for k in range(i + 1, n):
             t -= L[k, i] * b[k]
-        b[i] = t / L[i, i]
+        b[i] = t * dinv[i]
 
 
 @numba.njit(cache=True)
-def _factor(P, AB, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, Hk, Ls, W, cpl, ncpl,
-            Hbar, Lr, K, Pv):
-    """Factorises the linear step: per stage the slack elimination (``Ls`` = chol of the slack
-    block, ``W`` = its inverse times the slack-to-[x, u] block on the ``ncpl[k]`` variables
-    ``cpl[k]`` that some slack row touches, ``Hbar`` the Schur complement), then the Riccati
-    recursion (``Lr`` = chol of ``R + B'PB``, ``K`` the feedback). Returns False if a block is
+def _forward_solve_rows(L, dinv, n, B, ncol, X):
+    """Solves ``L X = B`` (n x ncol) row by row into X."""
+    for i in range(n):
+        for j in range(ncol):
+            X[i, j] = B[i, j]
+        for k in range(i):
+            f = L[i, k]
+            for j in range(ncol):
+                X[i, j] -= f * X[k, j]
+        for j in range(ncol):
+            X[i, j] *= dinv[i]
+
+
+@numba.njit(cache=True)
+def _stage_hessian(P, k, c_idx, c_val, c_nnz, rho_row, sigma, Hk):
+    """``Hk = P_k + sigma I + C_k' diag(rho_k) C_k``, the linear step's Hessian of stage k."""
+    nxi = P.shape[1]
+    for a in range(nxi):
+        for b in range(nxi):
+            Hk[a, b] = P[k, a, b]
+        Hk[a, a] += sigma
+    for i in range(c_idx.shape[1]):
+        r = rho_row[k, i]
+        nn = c_nnz[k, i]
+        for p in range(nn):
+            ia = c_idx[k, i, p]
+            va = r * c_val[k, i, p]
+            for q in range(nn):
+                Hk[ia, c_idx[k, i, q]] += va * c_val[k, i, q]
+
+
+@numba.njit(cache=True)
+def _factor(P, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, f):
+    """Factorises the linear step into the arrays ``f = (Ls, Lsd, Ys, cpl, ncpl, Lr, Lrd, Yr,
+    K)`` (``Lsd``, ``Lrd``: the reciprocals of ``Ls``'s and ``Lr``'s diagonals), stage by stage
+    from the last.
+
+    Per stage k the slacks are eliminated: ``Ls`` is the Cholesky factor of their block ``S``
+    and ``Ys = Ls^-1 H_sc``, where ``H_sc`` is the slack-to-[x, u] block on the ``ncpl[k]``
+    columns ``cpl[k]`` that some slack row touches; the reduced Hessian of ``[x, u]`` is
+    ``Hbar = H_vv - Ys' Ys``. The Riccati recursion then gives, with
+    ``M = Hbar + [A B]' Pv [A B]``: ``Lr`` = chol of ``M_uu``, ``Yr = Lr^-1 M_ux``, the feedback
+    ``K = -Lr^-T Yr`` and the cost-to-go ``Pv <- M_xx - Yr' Yr``. Returns False if a block is
     not positive definite."""
+    Ls, Lsd, Ys, cpl, ncpl, Lr, Lrd, Yr, K = f
     N1, nxi = P.shape[0], P.shape[1]
+    N = N1 - 1
     ns = nxi - NV
-    m = c_idx.shape[1]
-    Sbuf = np.empty((ns, ns))
-    col = np.empty(ns)
-    for k in range(N1):
-        for a in range(nxi):
-            for b in range(nxi):
-                Hk[a, b] = P[k, a, b]
-            Hk[a, a] += sigma
-        for i in range(m):
-            r = rho_row[k, i]
-            nn = c_nnz[k, i]
-            for p in range(nn):
-                ia = c_idx[k, i, p]
-                va = r * c_val[k, i, p]
-                for q in range(nn):
-                    Hk[ia, c_idx[k, i, q]] += va * c_val[k, i, q]
+    Hk = np.empty((nxi, nxi))
+    S = np.empty((ns, ns))
+    Hs = np.empty((ns, NV))
+    Hbar = np.empty((NV, NV))
+    Pv = np.empty((NX, NX))
+    Q = np.empty((NV, NX))
+    PAB = np.empty((NX, NV))
+    M = np.empty((NV, NV))
+    Ruu = np.empty((NU, NU))
+    n_ab = len(ab_row)
+    for k in range(N, -1, -1):
+        _stage_hessian(P, k, c_idx, c_val, c_nnz, rho_row, sigma, Hk)
         for a in range(ns):
             for b in range(ns):
-                Sbuf[a, b] = Hk[NV + a, NV + b]
-        if not _cholesky(Sbuf, ns, Ls[k]):
+                S[a, b] = Hk[NV + a, NV + b]
+        if not _cholesky(S, ns, Ls[k], Lsd[k]):
             return False
         nc = 0
         for j in range(NV):
@@ -550,144 +596,140 @@ def _factor(P, AB, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, Hk, Ls, 
                     nc += 1
                     break
         ncpl[k] = nc
-        for jj in range(nc):
-            j = cpl[k, jj]
-            for a in range(ns):
-                col[a] = Hk[NV + a, j]
-            _chol_solve(Ls[k], ns, col)
-            for a in range(ns):
-                W[k, a, j] = col[a]
+        for a in range(ns):
+            for jj in range(nc):
+                Hs[a, jj] = Hk[NV + a, cpl[k, jj]]
+        _forward_solve_rows(Ls[k], Lsd[k], ns, Hs, nc, Ys[k])
         for a in range(NV):
             for b in range(NV):
-                Hbar[k, a, b] = Hk[a, b]
+                Hbar[a, b] = Hk[a, b]
         for aa in range(nc):
             a = cpl[k, aa]
             for bb in range(nc):
-                b = cpl[k, bb]
                 t = 0.0
                 for j in range(ns):
-                    t += Hk[a, NV + j] * W[k, j, b]
-                Hbar[k, a, b] -= t
-    # Riccati recursion on the reduced stages (stage N: its x block only).
-    N = N1 - 1
-    for a in range(NX):
-        for b in range(NX):
-            Pv[a, b] = Hbar[N, a, b]
-    PAB = np.empty((NX, NV))
-    M = np.empty((NV, NV))
-    Ruu = np.empty((NU, NU))
-    col_u = np.empty(NU)
-    n_ab = len(ab_row)
-    for k in range(N - 1, -1, -1):
-        # PAB = Pv [A B] and M = Hbar_k + [A B]' Pv [A B], over the nonzeros of [A B].
-        PAB[:] = 0.0
-        for e in range(n_ab):
-            row, j = ab_row[e], ab_col[e]
-            v = AB[k, row, j]
+                    t += Ys[k, j, aa] * Ys[k, j, bb]
+                Hbar[a, cpl[k, bb]] -= t
+        if k == N:
             for a in range(NX):
-                PAB[a, j] += Pv[a, row] * v
+                for b in range(NX):
+                    Pv[a, b] = Hbar[a, b]
+            continue
+        # Q = [A B]' Pv, its transpose Pv [A B], and M = Hbar + [A B]' Pv [A B], over the
+        # nonzeros of [A B].
+        Q[:] = 0.0
+        for e in range(n_ab):
+            v = ABv[k, e]
+            row, j = ab_row[e], ab_col[e]
+            for a in range(NX):
+                Q[j, a] += v * Pv[row, a]
+        for a in range(NX):
+            for j in range(NV):
+                PAB[a, j] = Q[j, a]
         for i in range(NV):
             for j in range(NV):
-                M[i, j] = Hbar[k, i, j]
+                M[i, j] = Hbar[i, j]
         for e in range(n_ab):
             row, i = ab_row[e], ab_col[e]
-            v = AB[k, row, i]
+            v = ABv[k, e]
             for j in range(NV):
                 M[i, j] += v * PAB[row, j]
         for i in range(NU):
             for j in range(NU):
                 Ruu[i, j] = M[NX + i, NX + j]
-        if not _cholesky(Ruu, NU, Lr[k]):
+        if not _cholesky(Ruu, NU, Lr[k], Lrd[k]):
             return False
-        for j in range(NX):
-            for i in range(NU):
-                col_u[i] = M[NX + i, j]
-            _chol_solve(Lr[k], NU, col_u)
-            for i in range(NU):
-                K[k, i, j] = -col_u[i]
+        _forward_solve_rows(Lr[k], Lrd[k], NU, M[NX:, :NX], NX, Yr[k])
+        for i in range(NU - 1, -1, -1):
+            for a in range(NX):
+                K[k, i, a] = Yr[k, i, a]
+            for j in range(i + 1, NU):
+                g = Lr[k, j, i]
+                for a in range(NX):
+                    K[k, i, a] += g * K[k, j, a]
+            d = -Lrd[k, i]
+            for a in range(NX):
+                K[k, i, a] *= d
         for a in range(NX):
             for b in range(a, NX):
                 t = 0.5 * (M[a, b] + M[b, a])
                 for i in range(NU):
-                    t += M[NX + i, a] * K[k, i, b]
+                    t -= Yr[k, i, a] * Yr[k, i, b]
                 Pv[a, b] = t
                 Pv[b, a] = t
     return True
 
 
 @numba.njit(cache=True)
-def _rollout_step(AB, ab_row, ab_col, xi, k):
+def _rollout_step(ABv, ab_row, ab_col, xi, k):
     """``x_{k+1} = A_k x_k + B_k u_k`` over the nonzeros of ``[A_k B_k]``."""
     for a in range(NX):
         xi[k + 1, a] = 0.0
     for e in range(len(ab_row)):
-        xi[k + 1, ab_row[e]] += AB[k, ab_row[e], ab_col[e]] * xi[k, ab_col[e]]
+        xi[k + 1, ab_row[e]] += ABv[k, e] * xi[k, ab_col[e]]
 
 
 @numba.njit(cache=True)
-def _linear_step(h, AB, ab_row, ab_col, W, cpl, ncpl, Ls, Lr, K, z_init, xi_out, p, r_hat,
-                 kff):
-    """Solves the factorised linear step for the linear term ``h`` (N + 1, nxi) into
-    ``xi_out``: slack elimination, Riccati backward pass, forward pass, slack recovery."""
+def _linear_step(h, ABv, n_a, ab_row, ab_col, f, z_init, xi_out, hbar, ts, p, r):
+    """Solves the factorised linear step (:func:`_factor`) for the linear term ``h``
+    (N + 1, nxi) into ``xi_out``: slack elimination, Riccati backward pass (the feedforward
+    ``-Lr^-T Lr^-1 r`` into the input slots of ``xi_out``), forward pass, slack recovery.
+    ``hbar``, ``ts``, ``p``, ``r`` are work arrays."""
+    Ls, Lsd, Ys, cpl, ncpl, Lr, Lrd, Yr, K = f
     N1, nxi = h.shape[0], h.shape[1]
     N = N1 - 1
     ns = nxi - NV
-    hbar = np.empty((N1, NV))
-    hs = np.empty(ns)
+    n_ab = len(ab_row)
     for k in range(N1):
+        for a in range(ns):
+            ts[k, a] = h[k, NV + a]
+        _forward_solve(Ls[k], Lsd[k], ns, ts[k])
         for j in range(NV):
             hbar[k, j] = h[k, j]
-        for jj in range(ncpl[k]):
-            j = cpl[k, jj]
-            t = 0.0
-            for a in range(ns):
-                t += W[k, a, j] * h[k, NV + a]
-            hbar[k, j] -= t
+        for a in range(ns):
+            t = ts[k, a]
+            for jj in range(ncpl[k]):
+                hbar[k, cpl[k, jj]] -= Ys[k, a, jj] * t
     for a in range(NX):
         p[a] = hbar[N, a]
-    pn = np.empty(NX)
-    n_ab = len(ab_row)
     for k in range(N - 1, -1, -1):
-        # r_hat = hbar_u + B'p, pn = hbar_x + A'p + K' r_hat
-        for a in range(NX):
-            pn[a] = hbar[k, a]
+        # r = hbar_u + B'p; p <- hbar_x + A'p - Yr' Lr^-1 r; feedforward -Lr^-T Lr^-1 r.
         for i in range(NU):
-            r_hat[i] = hbar[k, NX + i]
-        for e in range(n_ab):
-            row, j = ab_row[e], ab_col[e]
-            if j < NX:
-                pn[j] += AB[k, row, j] * p[row]
-            else:
-                r_hat[j - NX] += AB[k, row, j] * p[row]
-        for i in range(NU):
-            kff[k, i] = -r_hat[i]
-        _chol_solve(Lr[k], NU, kff[k])
+            r[i] = hbar[k, NX + i]
+        for e in range(n_a):
+            hbar[k, ab_col[e]] += ABv[k, e] * p[ab_row[e]]
+        for e in range(n_a, n_ab):
+            r[ab_col[e] - NX] += ABv[k, e] * p[ab_row[e]]
+        _forward_solve(Lr[k], Lrd[k], NU, r)
         for a in range(NX):
-            t = pn[a]
-            for i in range(NU):
-                t += K[k, i, a] * r_hat[i]
-            p[a] = t
+            p[a] = hbar[k, a]
+        for i in range(NU):
+            ri = r[i]
+            for a in range(NX):
+                p[a] -= Yr[k, i, a] * ri
+        _backward_solve(Lr[k], Lrd[k], NU, r)
+        for i in range(NU):
+            xi_out[k, NX + i] = -r[i]
     for a in range(NX):
         xi_out[0, a] = z_init[a]
     for k in range(N):
         for i in range(NU):
-            t = kff[k, i]
+            t = xi_out[k, NX + i]
             for a in range(NX):
                 t += K[k, i, a] * xi_out[k, a]
             xi_out[k, NX + i] = t
-        _rollout_step(AB, ab_row, ab_col, xi_out, k)
+        _rollout_step(ABv, ab_row, ab_col, xi_out, k)
     for i in range(NU):
         xi_out[N, NX + i] = 0.0
     for k in range(N1):
         for a in range(ns):
-            hs[a] = -h[k, NV + a]
-        _chol_solve(Ls[k], ns, hs)
-        for a in range(ns):
-            t = hs[a]
+            t = -ts[k, a]
             for jj in range(ncpl[k]):
-                j = cpl[k, jj]
-                t -= W[k, a, j] * xi_out[k, j]
-            xi_out[k, NV + a] = t
+                t -= Ys[k, a, jj] * xi_out[k, cpl[k, jj]]
+            ts[k, a] = t
+        _backward_solve(Ls[k], Lsd[k], ns, ts[k])
+        for a in range(ns):
+            xi_out[k, NV + a] = ts[k, a]
 
 
 @numba.njit(cache=True)
@@ -702,7 +744,7 @@ def _row_values(xi, c_idx, c_val, c_nnz, out):
 
 
 @numba.njit(cache=True)
-def _residuals(Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, xi, ys, cs,
+def _residuals(Px, p_stage, p_a, p_b, q, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, xi, ys, cs,
                dummy, var_D, row_E, lam, out):
     """The costates ``lam`` (the dynamics' multipliers) from the adjoint pass, and into
     ``out`` the primal and dual residuals (inf-norms) and the norms of their relative tests,
@@ -719,36 +761,34 @@ def _residuals(Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz
             px[k, b] += Px[e] * xi[k, a]
     grad = np.empty((N1, nxi))
     aty = np.empty(nxi)
-    n_dual = np.zeros(2)  # max(|P xi|, |C'y|, |q|): unscaled, scaled
-    n_prim = np.zeros(2)  # max(|C xi|, |c|)
-    prim = np.zeros(2)
-    dual = np.zeros(2)
+    # Norms in scalars (unscaled 0, scaled 1): primal residual, dual residual, and the norms of
+    # their relative tests, max(|C xi|, |c|) and max(|P xi|, |C'y|, |q|).
+    prim0 = prim1 = dual0 = dual1 = nprim0 = nprim1 = ndual0 = ndual1 = 0.0
     for k in range(N1):
         aty[:] = 0.0
         for i in range(m):
             t = 0.0
+            y = ys[k, i]
             for pp in range(c_nnz[k, i]):
                 j = c_idx[k, i, pp]
-                aty[j] += c_val[k, i, pp] * ys[k, i]
+                aty[j] += c_val[k, i, pp] * y
                 t += c_val[k, i, pp] * xi[k, j]
             e = row_E[k, i]
             r = abs(t - cs[k, i])
             nr = max(abs(t), abs(cs[k, i]))
-            prim[0] = max(prim[0], r)
-            prim[1] = max(prim[1], e * r)
-            n_prim[0] = max(n_prim[0], nr)
-            n_prim[1] = max(n_prim[1], e * nr)
+            prim0 = max(prim0, r)
+            prim1 = max(prim1, e * r)
+            nprim0 = max(nprim0, nr)
+            nprim1 = max(nprim1, e * nr)
         for a in range(nxi):
             grad[k, a] = px[k, a] + q[k, a] + aty[a]
             if not dummy[k, a]:
                 nd = max(abs(px[k, a]), abs(q[k, a]), abs(aty[a]))
-                n_dual[0] = max(n_dual[0], nd)
-                n_dual[1] = max(n_dual[1], var_D[k, a] * nd)
-    for k in range(N1):
-        for a in range(NV, nxi):
-            if not dummy[k, a]:
-                dual[0] = max(dual[0], abs(grad[k, a]))
-                dual[1] = max(dual[1], var_D[k, a] * abs(grad[k, a]))
+                ndual0 = max(ndual0, nd)
+                ndual1 = max(ndual1, var_D[k, a] * nd)
+                if a >= NV:
+                    dual0 = max(dual0, abs(grad[k, a]))
+                    dual1 = max(dual1, var_D[k, a] * abs(grad[k, a]))
     for a in range(NX):
         lam[N, a] = grad[N, a]
     g = np.empty(NV)
@@ -756,23 +796,23 @@ def _residuals(Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz
         for j in range(NV):
             g[j] = grad[k, j]
         for e in range(len(ab_row)):
-            g[ab_col[e]] += AB[k, ab_row[e], ab_col[e]] * lam[k + 1, ab_row[e]]
+            g[ab_col[e]] += ABv[k, e] * lam[k + 1, ab_row[e]]
         for i in range(NU):
             if not dummy[k, NX + i]:
-                dual[0] = max(dual[0], abs(g[NX + i]))
-                dual[1] = max(dual[1], var_D[k, NX + i] * abs(g[NX + i]))
+                dual0 = max(dual0, abs(g[NX + i]))
+                dual1 = max(dual1, var_D[k, NX + i] * abs(g[NX + i]))
         for a in range(NX):
             lam[k, a] = g[a]
     for a in range(NX):
         lam[0, a] = -lam[0, a]  # the multiplier of z_0 = z_init
-    out[0], out[1], out[2], out[3] = prim[0], dual[0], n_prim[0], n_dual[0]
-    out[4], out[5], out[6], out[7] = prim[1], dual[1], n_prim[1], n_dual[1]
+    out[0], out[1], out[2], out[3] = prim0, dual0, nprim0, ndual0
+    out[4], out[5], out[6], out[7] = prim1, dual1, nprim1, ndual1
 
 
 @numba.njit(cache=True)
-def _set_rho(rho, row_scale, c_nnz, lo, up, rho_row):
-    """Step size of each split row: ``rho`` times the row's scale; 1e3 x that on equality
-    rows, the minimum on free rows (as OSQP)."""
+def _set_rho(rho, row_scale, c_nnz, lo, up, rho_row, rho_inv):
+    """Step size of each split row (and its reciprocal): ``rho`` times the row's scale; 1e3 x
+    that on equality rows, the minimum on free rows (as OSQP)."""
     N1, m = c_nnz.shape[0], c_nnz.shape[1]
     for k in range(N1):
         for i in range(m):
@@ -782,13 +822,13 @@ def _set_rho(rho, row_scale, c_nnz, lo, up, rho_row):
                 rho_row[k, i] = min(1e3 * rho * row_scale[k, i], RHO_MAX)
             else:
                 rho_row[k, i] = max(min(rho * row_scale[k, i], RHO_MAX), RHO_MIN)
+            rho_inv[k, i] = 1.0 / rho_row[k, i]
 
 
 @numba.njit(cache=True)
-def _admm(P, Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, lo, up, z_init,
-          dummy, var_D, row_E, xi, ys, cs, lam, info, rho, sigma, alpha, eps_abs, eps_rel,
-          max_iter, check_every, termination, adapt_interval,
-          adapt_tol, max_refactor):
+def _admm(P, Px, p_stage, p_a, p_b, q, ABv, n_a, ab_row, ab_col, c_idx, c_val, c_nnz, lo, up,
+          z_init, dummy, var_D, row_E, xi, ys, cs, lam, info, rho, sigma, alpha, eps_abs,
+          eps_rel, max_iter, check_every, termination, adapt_interval, adapt_tol, max_refactor):
     """OSQP's ADMM iteration with the Riccati linear step (module docstring).
 
     In/out: ``xi`` (primal, stage layout; its inputs warm-start), ``ys`` (duals of the split
@@ -802,27 +842,21 @@ def _admm(P, Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, 
     ns = nxi - NV
     m = c_idx.shape[1]
     rho_row = np.empty((N1, m))
+    rho_inv = np.empty((N1, m))
     row_scale = row_E * row_E
-    _set_rho(rho, row_scale, c_nnz, lo, up, rho_row)
-    Hk = np.empty((nxi, nxi))
-    Ls = np.zeros((N1, ns, ns))
-    W = np.empty((N1, ns, NV))
-    cpl = np.empty((N1, NV), dtype=np.int64)
-    ncpl = np.empty(N1, dtype=np.int64)
-    Hbar = np.empty((N1, NV, NV))
-    Lr = np.zeros((N, NU, NU))
-    K = np.empty((N, NU, NX))
-    Pv = np.empty((NX, NX))
+    _set_rho(rho, row_scale, c_nnz, lo, up, rho_row, rho_inv)
+    f = (np.zeros((N1, ns, ns)), np.empty((N1, ns)), np.empty((N1, ns, NV)),
+         np.empty((N1, NV), dtype=np.int64), np.empty(N1, dtype=np.int64),
+         np.zeros((N, NU, NU)), np.empty((N, NU)), np.empty((N, NU, NX)), np.empty((N, NU, NX)))
     info[5] = 1
-    if not _factor(P, AB, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, Hk, Ls, W,
-                   cpl, ncpl, Hbar, Lr, K, Pv):
+    if not _factor(P, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, f):
         info[0] = NOT_CONVEX
         return
     # A dynamically consistent start: the warm start's inputs rolled out from z_init.
     for a in range(NX):
         xi[0, a] = z_init[a]
     for k in range(N):
-        _rollout_step(AB, ab_row, ab_col, xi, k)
+        _rollout_step(ABv, ab_row, ab_col, xi, k)
     for k in range(N1):
         for a in range(nxi):
             if dummy[k, a]:
@@ -831,14 +865,16 @@ def _admm(P, Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, 
     h = np.empty((N1, nxi))
     xt = np.empty((N1, nxi))
     ct = np.empty((N1, m))
+    hbar = np.empty((N1, NV))
+    ts = np.empty((N1, ns))
     p = np.empty(NX)
-    r_hat = np.empty(NU)
-    kff = np.empty((N, NU))
+    r_u = np.empty(NU)
     status = MAX_ITER
     prim = dual = np.inf
     res = np.zeros(8)
     refactors = 0
     it = 0
+    checked = False  # res, lam belong to the current iterate
     while it < max_iter:
         it += 1
         # Linear step: min 1/2 xi'(P + sigma + C' rho C) xi + (q - sigma xi - C'(rho c - y))' xi
@@ -849,7 +885,7 @@ def _admm(P, Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, 
                 t = rho_row[k, i] * cs[k, i] - ys[k, i]
                 for pp in range(c_nnz[k, i]):
                     h[k, c_idx[k, i, pp]] -= c_val[k, i, pp] * t
-        _linear_step(h, AB, ab_row, ab_col, W, cpl, ncpl, Ls, Lr, K, z_init, xt, p, r_hat, kff)
+        _linear_step(h, ABv, n_a, ab_row, ab_col, f, z_init, xt, hbar, ts, p, r_u)
         _row_values(xt, c_idx, c_val, c_nnz, ct)
         # Relaxation, projection, dual update.
         for k in range(N1):
@@ -858,11 +894,12 @@ def _admm(P, Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, 
             for i in range(m):
                 r = rho_row[k, i]
                 v = alpha * ct[k, i] + (1.0 - alpha) * cs[k, i]
-                cn = min(max(v + ys[k, i] / r, lo[k, i]), up[k, i])
+                cn = min(max(v + ys[k, i] * rho_inv[k, i], lo[k, i]), up[k, i])
                 ys[k, i] += r * (v - cn)
                 cs[k, i] = cn
-        if it % check_every == 0 or it == max_iter:
-            _residuals(Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, xi,
+        checked = it % check_every == 0 or it == max_iter
+        if checked:
+            _residuals(Px, p_stage, p_a, p_b, q, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, xi,
                        ys, cs, dummy, var_D, row_E, lam, res)
             prim, dual = res[0], res[1]
             if not (np.isfinite(prim) and np.isfinite(dual)):
@@ -878,15 +915,16 @@ def _admm(P, Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, 
                 new_rho = min(max(rho * np.sqrt(ratio), RHO_MIN), RHO_MAX)
                 if new_rho > adapt_tol * rho or new_rho < rho / adapt_tol:
                     rho = new_rho
-                    _set_rho(rho, row_scale, c_nnz, lo, up, rho_row)
+                    _set_rho(rho, row_scale, c_nnz, lo, up, rho_row, rho_inv)
                     refactors += 1
                     info[5] += 1
-                    if not _factor(P, AB, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma,
-                                   Hk, Ls, W, cpl, ncpl, Hbar, Lr, K, Pv):
+                    if not _factor(P, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma,
+                                   f):
                         status = NOT_CONVEX
                         break
-    _residuals(Px, p_stage, p_a, p_b, q, AB, ab_row, ab_col, c_idx, c_val, c_nnz, xi, ys, cs,
-               dummy, var_D, row_E, lam, res)
+    if not checked:
+        _residuals(Px, p_stage, p_a, p_b, q, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, xi, ys,
+                   cs, dummy, var_D, row_E, lam, res)
     prim, dual = res[0], res[1]
     info[0] = status
     info[1] = it
