@@ -451,8 +451,9 @@ def ruiz_scaling(qp: MultipleShootingQp, iterations: int = 10) -> tuple[np.ndarr
 def _gather(Px, qvec, Ax, low, upp, p_stage, p_a, p_b, col_stage, col_local, d_pos, d_knot, d_e,
             e_pos, e_stage, e_slot_row, e_slot, r_rows, r_stage, r_slot, fix0_rows, dummy, P, q,
             ABv, c_val, lo, up, z_init):
-    """The QP's data vectors into the stage arrays (see :class:`_StageLayout`)."""
-    P[:] = 0.0
+    """The QP's data vectors into the stage arrays (see :class:`_StageLayout`). Every call
+    writes the same positions of ``P``, ``q``, ``ABv`` and ``c_val`` (the pattern's), so the
+    others keep the zeros they were allocated with; ``lo`` and ``up`` are rewritten whole."""
     for e in range(len(Px)):
         P[p_stage[e], p_a[e], p_b[e]] = Px[e]
         P[p_stage[e], p_b[e], p_a[e]] = Px[e]
@@ -461,13 +462,10 @@ def _gather(Px, qvec, Ax, low, upp, p_stage, p_a, p_b, col_stage, col_local, d_p
         for a in range(nxi):
             if dummy[k, a]:
                 P[k, a, a] = 1.0
-    q[:] = 0.0
     for c in range(len(qvec)):
         q[col_stage[c], col_local[c]] = qvec[c]
-    ABv[:] = 0.0
     for e in range(len(d_pos)):
         ABv[d_knot[e], d_e[e]] = Ax[d_pos[e]]
-    c_val[:] = 0.0
     for e in range(len(e_pos)):
         c_val[e_stage[e], e_slot_row[e], e_slot[e]] = Ax[e_pos[e]]
     lo[:] = -BIG
