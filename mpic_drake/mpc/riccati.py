@@ -614,10 +614,12 @@ def _factor(P, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, f):
                     Pv[a, b] = Hbar[a, b]
             continue
         # Q = [A B]' Pv, its transpose Pv [A B], and M = Hbar + [A B]' Pv [A B], over the
-        # nonzeros of [A B].
+        # nonzeros of [A B] (in free motion the force model's 84 of its 130 are zero).
         Q[:] = 0.0
         for e in range(n_ab):
             v = ABv[k, e]
+            if v == 0.0:
+                continue
             row, j = ab_row[e], ab_col[e]
             for a in range(NX):
                 Q[j, a] += v * Pv[row, a]
@@ -628,8 +630,10 @@ def _factor(P, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, f):
             for j in range(NV):
                 M[i, j] = Hbar[i, j]
         for e in range(n_ab):
-            row, i = ab_row[e], ab_col[e]
             v = ABv[k, e]
+            if v == 0.0:
+                continue
+            row, i = ab_row[e], ab_col[e]
             for j in range(NV):
                 M[i, j] += v * PAB[row, j]
         for i in range(NU):
@@ -659,25 +663,47 @@ def _factor(P, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, f):
 
 
 @numba.njit(cache=True)
-def _rollout_step(ABv, ab_row, ab_col, xi, k):
-    """``x_{k+1} = A_k x_k + B_k u_k`` over the nonzeros of ``[A_k B_k]``."""
-    for a in range(NX):
-        xi[k + 1, a] = 0.0
-    for e in range(len(ab_row)):
-        xi[k + 1, ab_row[e]] += ABv[k, e] * xi[k, ab_col[e]]
+def _compact(ABv, ab_row, ab_col, n_a, ab):
+    """Each knot's nonzero entries of ``[A_k B_k]`` (those of A_k first) into
+    ``ab = (val, row, col, count_a, count)``: in free motion the force model's entries are
+    zero, about two thirds of them."""
+    val, row, col, cnt_a, cnt = ab
+    for k in range(ABv.shape[0]):
+        c = 0
+        for e in range(len(ab_row)):
+            if e == n_a:
+                cnt_a[k] = c
+            v = ABv[k, e]
+            if v != 0.0:
+                val[k, c], row[k, c], col[k, c] = v, ab_row[e], ab_col[e]
+                c += 1
+        if n_a == len(ab_row):
+            cnt_a[k] = c
+        cnt[k] = c
 
 
 @numba.njit(cache=True)
-def _linear_step(h, ABv, n_a, ab_row, ab_col, f, z_init, xi_out, hbar, ts, p, r):
+def _rollout_step(ab, xi, k):
+    """``x_{k+1} = A_k x_k + B_k u_k`` over the nonzeros of ``[A_k B_k]`` (:func:`_compact`)."""
+    val, row, col, cnt_a, cnt = ab
+    for a in range(NX):
+        xi[k + 1, a] = 0.0
+    for e in range(cnt[k]):
+        xi[k + 1, row[k, e]] += val[k, e] * xi[k, col[k, e]]
+
+
+@numba.njit(cache=True)
+def _linear_step(h, ab, f, z_init, xi_out, hbar, ts, p, r):
     """Solves the factorised linear step (:func:`_factor`) for the linear term ``h``
     (N + 1, nxi) into ``xi_out``: slack elimination, Riccati backward pass (the feedforward
     ``-Lr^-T Lr^-1 r`` into the input slots of ``xi_out``), forward pass, slack recovery.
-    ``hbar``, ``ts``, ``p``, ``r`` are work arrays."""
+    ``ab``: the nonzeros of ``[A_k B_k]`` (:func:`_compact`); ``hbar``, ``ts``, ``p``, ``r``
+    are work arrays."""
     Ls, Lsd, Ys, cpl, ncpl, Lr, Lrd, Yr, K = f
+    val, row, col, cnt_a, cnt = ab
     N1, nxi = h.shape[0], h.shape[1]
     N = N1 - 1
     ns = nxi - NV
-    n_ab = len(ab_row)
     for k in range(N1):
         for a in range(ns):
             ts[k, a] = h[k, NV + a]
@@ -694,10 +720,10 @@ def _linear_step(h, ABv, n_a, ab_row, ab_col, f, z_init, xi_out, hbar, ts, p, r)
         # r = hbar_u + B'p; p <- hbar_x + A'p - Yr' Lr^-1 r; feedforward -Lr^-T Lr^-1 r.
         for i in range(NU):
             r[i] = hbar[k, NX + i]
-        for e in range(n_a):
-            hbar[k, ab_col[e]] += ABv[k, e] * p[ab_row[e]]
-        for e in range(n_a, n_ab):
-            r[ab_col[e] - NX] += ABv[k, e] * p[ab_row[e]]
+        for e in range(cnt_a[k]):
+            hbar[k, col[k, e]] += val[k, e] * p[row[k, e]]
+        for e in range(cnt_a[k], cnt[k]):
+            r[col[k, e] - NX] += val[k, e] * p[row[k, e]]
         _forward_solve(Lr[k], Lrd[k], NU, r)
         for a in range(NX):
             p[a] = hbar[k, a]
@@ -716,7 +742,7 @@ def _linear_step(h, ABv, n_a, ab_row, ab_col, f, z_init, xi_out, hbar, ts, p, r)
             for a in range(NX):
                 t += K[k, i, a] * xi_out[k, a]
             xi_out[k, NX + i] = t
-        _rollout_step(ABv, ab_row, ab_col, xi_out, k)
+        _rollout_step(ab, xi_out, k)
     for i in range(NU):
         xi_out[N, NX + i] = 0.0
     for k in range(N1):
@@ -742,12 +768,13 @@ def _row_values(xi, c_idx, c_val, c_nnz, out):
 
 
 @numba.njit(cache=True)
-def _residuals(Px, p_stage, p_a, p_b, q, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, xi, ys, cs,
+def _residuals(Px, p_stage, p_a, p_b, q, ab, c_idx, c_val, c_nnz, xi, ys, cs,
                dummy, var_D, row_E, lam, out):
     """The costates ``lam`` (the dynamics' multipliers) from the adjoint pass, and into
     ``out`` the primal and dual residuals (inf-norms) and the norms of their relative tests,
     unscaled (``out[0:4]``, the termination test) and scaled by ``E`` and ``D`` (``out[4:8]``,
     the step-size adaptation)."""
+    val, row, col, cnt_a, cnt = ab
     N1, nxi = xi.shape[0], xi.shape[1]
     N = N1 - 1
     m = c_idx.shape[1]
@@ -793,8 +820,8 @@ def _residuals(Px, p_stage, p_a, p_b, q, ABv, ab_row, ab_col, c_idx, c_val, c_nn
     for k in range(N - 1, -1, -1):
         for j in range(NV):
             g[j] = grad[k, j]
-        for e in range(len(ab_row)):
-            g[ab_col[e]] += ABv[k, e] * lam[k + 1, ab_row[e]]
+        for e in range(cnt[k]):
+            g[col[k, e]] += val[k, e] * lam[k + 1, row[k, e]]
         for i in range(NU):
             if not dummy[k, NX + i]:
                 dual0 = max(dual0, abs(g[NX + i]))
@@ -846,6 +873,11 @@ def _admm(P, Px, p_stage, p_a, p_b, q, ABv, n_a, ab_row, ab_col, c_idx, c_val, c
     f = (np.zeros((N1, ns, ns)), np.empty((N1, ns)), np.empty((N1, ns, NV)),
          np.empty((N1, NV), dtype=np.int64), np.empty(N1, dtype=np.int64),
          np.zeros((N, NU, NU)), np.empty((N, NU)), np.empty((N, NU, NX)), np.empty((N, NU, NX)))
+    n_ab = len(ab_row)
+    ab = (np.empty((N, n_ab)), np.empty((N, n_ab), dtype=np.int64),
+          np.empty((N, n_ab), dtype=np.int64), np.empty(N, dtype=np.int64),
+          np.empty(N, dtype=np.int64))
+    _compact(ABv, ab_row, ab_col, n_a, ab)
     info[5] = 1
     if not _factor(P, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, f):
         info[0] = NOT_CONVEX
@@ -854,7 +886,7 @@ def _admm(P, Px, p_stage, p_a, p_b, q, ABv, n_a, ab_row, ab_col, c_idx, c_val, c
     for a in range(NX):
         xi[0, a] = z_init[a]
     for k in range(N):
-        _rollout_step(ABv, ab_row, ab_col, xi, k)
+        _rollout_step(ab, xi, k)
     for k in range(N1):
         for a in range(nxi):
             if dummy[k, a]:
@@ -883,7 +915,7 @@ def _admm(P, Px, p_stage, p_a, p_b, q, ABv, n_a, ab_row, ab_col, c_idx, c_val, c
                 t = rho_row[k, i] * cs[k, i] - ys[k, i]
                 for pp in range(c_nnz[k, i]):
                     h[k, c_idx[k, i, pp]] -= c_val[k, i, pp] * t
-        _linear_step(h, ABv, n_a, ab_row, ab_col, f, z_init, xt, hbar, ts, p, r_u)
+        _linear_step(h, ab, f, z_init, xt, hbar, ts, p, r_u)
         _row_values(xt, c_idx, c_val, c_nnz, ct)
         # Relaxation, projection, dual update.
         for k in range(N1):
@@ -897,7 +929,7 @@ def _admm(P, Px, p_stage, p_a, p_b, q, ABv, n_a, ab_row, ab_col, c_idx, c_val, c
                 cs[k, i] = cn
         checked = it % check_every == 0 or it == max_iter
         if checked:
-            _residuals(Px, p_stage, p_a, p_b, q, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, xi,
+            _residuals(Px, p_stage, p_a, p_b, q, ab, c_idx, c_val, c_nnz, xi,
                        ys, cs, dummy, var_D, row_E, lam, res)
             prim, dual = res[0], res[1]
             if not (np.isfinite(prim) and np.isfinite(dual)):
@@ -921,7 +953,7 @@ def _admm(P, Px, p_stage, p_a, p_b, q, ABv, n_a, ab_row, ab_col, c_idx, c_val, c
                         status = NOT_CONVEX
                         break
     if not checked:
-        _residuals(Px, p_stage, p_a, p_b, q, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, xi, ys,
+        _residuals(Px, p_stage, p_a, p_b, q, ab, c_idx, c_val, c_nnz, xi, ys,
                    cs, dummy, var_D, row_E, lam, res)
     prim, dual = res[0], res[1]
     info[0] = status
