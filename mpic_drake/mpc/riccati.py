@@ -165,6 +165,9 @@ class _StageLayout:
             raise ValueError("RiccatiAdmmSolver: the QP's cost couples stages")
         self.p_stage = col_stage[p_col]
         self.p_a, self.p_b = col_local[p_row], col_local[p_col]
+        # P's entries grouped by stage: those of stage k are p_order[p_start[k]:p_start[k + 1]].
+        self.p_order = np.argsort(self.p_stage, kind="stable")
+        self.p_start = np.searchsorted(self.p_stage[self.p_order], np.arange(N + 2))
         # Dynamics rows: A_k on z_k, B_k on w_k, -1 on z_{k+1}.
         dyn = qp.rows["dyn"]
         fix0 = set(qp.rows["fix0"].tolist())
@@ -241,11 +244,10 @@ class _StageLayout:
 
     def gather(self, qp: MultipleShootingQp, out: dict) -> None:
         """Writes the QP's current numbers into the stage arrays of ``out``."""
-        _gather(qp.Px, qp.qvec, qp.Ax, qp.l, qp.u, self.p_stage, self.p_a, self.p_b,
-                self.col_stage, self.col_local, self.d_pos, self.d_knot, self.d_e,
-                self.e_pos, self.e_stage, self.e_slot_row, self.e_slot, self.r_rows,
-                self.r_stage, self.r_slot, self.fix0_rows, self.dummy, out["P"], out["q"],
-                out["ABv"], out["c_val"], out["lo"], out["up"], out["z_init"])
+        _gather(qp.qvec, qp.Ax, qp.l, qp.u, self.col_stage, self.col_local, self.d_pos,
+                self.d_knot, self.d_e, self.e_pos, self.e_stage, self.e_slot_row, self.e_slot,
+                self.r_rows, self.r_stage, self.r_slot, self.fix0_rows, out["q"], out["ABv"],
+                out["c_val"], out["lo"], out["up"], out["z_init"])
 
     def to_stages(self, x: np.ndarray, xi: np.ndarray) -> None:
         xi[:] = 0.0
@@ -291,7 +293,7 @@ class RiccatiAdmmSolver:
                              f"got {self.settings.termination!r}")
         self.layout = lay = _StageLayout(qp)
         N1, m, nz, nxi = qp.N + 1, lay.m, lay.nz, lay.nxi
-        self._data = dict(P=np.zeros((N1, nxi, nxi)), q=np.zeros((N1, nxi)),
+        self._data = dict(q=np.zeros((N1, nxi)),
                           ABv=np.zeros((qp.N, len(lay.ab_row))), c_val=np.zeros((N1, m, nz)),
                           lo=np.zeros((N1, m)), up=np.zeros((N1, m)), z_init=np.zeros(NX))
         self._xi = np.zeros((N1, nxi))
@@ -381,7 +383,8 @@ class RiccatiAdmmSolver:
         """The compiled iteration from the current stage iterate; (status, iterations, rho)."""
         d, lay, st, qp = self._data, self.layout, self.settings, self.qp
         info = np.zeros(6)
-        _admm(d["P"], qp.Px, lay.p_stage, lay.p_a, lay.p_b, d["q"], d["ABv"], lay.n_a,
+        _admm(qp.Px, lay.p_order, lay.p_start, lay.p_stage, lay.p_a, lay.p_b, d["q"], d["ABv"],
+              lay.n_a,
               lay.ab_row, lay.ab_col, lay.c_idx, d["c_val"], lay.c_nnz, d["lo"], d["up"],
               d["z_init"], lay.dummy, *self._scaling(), self._xi, self._ys, self._cs, self._lam,
               info, rho, st.sigma, st.alpha, st.eps_abs, st.eps_rel, max_iter, st.check_every,
@@ -448,20 +451,12 @@ def ruiz_scaling(qp: MultipleShootingQp, iterations: int = 10) -> tuple[np.ndarr
 
 
 @numba.njit(cache=True)
-def _gather(Px, qvec, Ax, low, upp, p_stage, p_a, p_b, col_stage, col_local, d_pos, d_knot, d_e,
-            e_pos, e_stage, e_slot_row, e_slot, r_rows, r_stage, r_slot, fix0_rows, dummy, P, q,
-            ABv, c_val, lo, up, z_init):
-    """The QP's data vectors into the stage arrays (see :class:`_StageLayout`). Every call
-    writes the same positions of ``P``, ``q``, ``ABv`` and ``c_val`` (the pattern's), so the
-    others keep the zeros they were allocated with; ``lo`` and ``up`` are rewritten whole."""
-    for e in range(len(Px)):
-        P[p_stage[e], p_a[e], p_b[e]] = Px[e]
-        P[p_stage[e], p_b[e], p_a[e]] = Px[e]
-    N1, nxi = dummy.shape
-    for k in range(N1):
-        for a in range(nxi):
-            if dummy[k, a]:
-                P[k, a, a] = 1.0
+def _gather(qvec, Ax, low, upp, col_stage, col_local, d_pos, d_knot, d_e, e_pos, e_stage,
+            e_slot_row, e_slot, r_rows, r_stage, r_slot, fix0_rows, q, ABv, c_val, lo, up, z_init):
+    """The QP's data vectors into the stage arrays (see :class:`_StageLayout`; the cost's
+    entries are read from ``Px`` where they are used). Every call writes the same positions of
+    ``q``, ``ABv`` and ``c_val`` (the pattern's), so the others keep the zeros they were
+    allocated with; ``lo`` and ``up`` are rewritten whole."""
     for c in range(len(qvec)):
         q[col_stage[c], col_local[c]] = qvec[c]
     for e in range(len(d_pos)):
@@ -535,12 +530,21 @@ def _forward_solve_rows(L, dinv, n, B, ncol, X):
 
 
 @numba.njit(cache=True)
-def _stage_hessian(P, k, c_idx, c_val, c_nnz, rho_row, sigma, Hk):
-    """``Hk = P_k + sigma I + C_k' diag(rho_k) C_k``, the linear step's Hessian of stage k."""
-    nxi = P.shape[1]
+def _stage_hessian(pc, k, c_idx, c_val, c_nnz, rho_row, sigma, Hk):
+    """``Hk = P_k + sigma I + C_k' diag(rho_k) C_k``, the linear step's Hessian of stage k;
+    ``pc = (Px, p_order, p_start, p_a, p_b, dummy)``: the cost's entries by stage, the stage
+    variables that the QP does not have (their cost is ``1/2 xi^2``, pinning them at 0)."""
+    Px, p_order, p_start, p_a, p_b, dummy = pc
+    nxi = Hk.shape[0]
+    Hk[:] = 0.0
+    for i in range(p_start[k], p_start[k + 1]):
+        e = p_order[i]
+        a, b = p_a[e], p_b[e]
+        Hk[a, b] = Px[e]
+        Hk[b, a] = Px[e]
     for a in range(nxi):
-        for b in range(nxi):
-            Hk[a, b] = P[k, a, b]
+        if dummy[k, a]:
+            Hk[a, a] = 1.0
         Hk[a, a] += sigma
     for i in range(c_idx.shape[1]):
         r = rho_row[k, i]
@@ -553,7 +557,7 @@ def _stage_hessian(P, k, c_idx, c_val, c_nnz, rho_row, sigma, Hk):
 
 
 @numba.njit(cache=True)
-def _factor(P, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, f):
+def _factor(pc, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, f):
     """Factorises the linear step into the arrays ``f = (Ls, Lsd, Ys, cpl, ncpl, Lr, Lrd, Yr,
     K)`` (``Lsd``, ``Lrd``: the reciprocals of ``Ls``'s and ``Lr``'s diagonals), stage by stage
     from the last.
@@ -566,7 +570,7 @@ def _factor(P, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, f):
     ``K = -Lr^-T Yr`` and the cost-to-go ``Pv <- M_xx - Yr' Yr``. Returns False if a block is
     not positive definite."""
     Ls, Lsd, Ys, cpl, ncpl, Lr, Lrd, Yr, K = f
-    N1, nxi = P.shape[0], P.shape[1]
+    N1, nxi = pc[5].shape
     N = N1 - 1
     ns = nxi - NV
     Hk = np.empty((nxi, nxi))
@@ -580,7 +584,7 @@ def _factor(P, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, f):
     Ruu = np.empty((NU, NU))
     n_ab = len(ab_row)
     for k in range(N, -1, -1):
-        _stage_hessian(P, k, c_idx, c_val, c_nnz, rho_row, sigma, Hk)
+        _stage_hessian(pc, k, c_idx, c_val, c_nnz, rho_row, sigma, Hk)
         for a in range(ns):
             for b in range(ns):
                 S[a, b] = Hk[NV + a, NV + b]
@@ -851,9 +855,10 @@ def _set_rho(rho, row_scale, c_nnz, lo, up, rho_row, rho_inv):
 
 
 @numba.njit(cache=True)
-def _admm(P, Px, p_stage, p_a, p_b, q, ABv, n_a, ab_row, ab_col, c_idx, c_val, c_nnz, lo, up,
-          z_init, dummy, var_D, row_E, xi, ys, cs, lam, info, rho, sigma, alpha, eps_abs,
-          eps_rel, max_iter, check_every, termination, adapt_interval, adapt_tol, max_refactor):
+def _admm(Px, p_order, p_start, p_stage, p_a, p_b, q, ABv, n_a, ab_row, ab_col, c_idx, c_val,
+          c_nnz, lo, up, z_init, dummy, var_D, row_E, xi, ys, cs, lam, info, rho, sigma, alpha,
+          eps_abs, eps_rel, max_iter, check_every, termination, adapt_interval, adapt_tol,
+          max_refactor):
     """OSQP's ADMM iteration with the Riccati linear step (module docstring).
 
     In/out: ``xi`` (primal, stage layout; its inputs warm-start), ``ys`` (duals of the split
@@ -862,7 +867,8 @@ def _admm(P, Px, p_stage, p_a, p_b, q, ABv, n_a, ab_row, ab_col, c_idx, c_val, c
     ``lam[0]``: the multiplier of ``z_0 = z_init``), ``info = [status, iterations, rho,
     primal residual, dual residual, factorisations]``.
     """
-    N1, nxi = P.shape[0], P.shape[1]
+    N1, nxi = q.shape[0], q.shape[1]
+    pc = (Px, p_order, p_start, p_a, p_b, dummy)
     N = N1 - 1
     ns = nxi - NV
     m = c_idx.shape[1]
@@ -879,7 +885,7 @@ def _admm(P, Px, p_stage, p_a, p_b, q, ABv, n_a, ab_row, ab_col, c_idx, c_val, c
           np.empty(N, dtype=np.int64))
     _compact(ABv, ab_row, ab_col, n_a, ab)
     info[5] = 1
-    if not _factor(P, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, f):
+    if not _factor(pc, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, f):
         info[0] = NOT_CONVEX
         return
     # A dynamically consistent start: the warm start's inputs rolled out from z_init.
@@ -948,7 +954,7 @@ def _admm(P, Px, p_stage, p_a, p_b, q, ABv, n_a, ab_row, ab_col, c_idx, c_val, c
                     _set_rho(rho, row_scale, c_nnz, lo, up, rho_row, rho_inv)
                     refactors += 1
                     info[5] += 1
-                    if not _factor(P, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma,
+                    if not _factor(pc, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma,
                                    f):
                         status = NOT_CONVEX
                         break
