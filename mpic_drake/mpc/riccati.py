@@ -250,23 +250,26 @@ class _StageLayout:
                 out["c_val"], out["lo"], out["up"], out["z_init"])
 
     def to_stages(self, x: np.ndarray, xi: np.ndarray) -> None:
-        xi[:] = 0.0
-        xi[self.col_stage, self.col_local] = x
+        """A primal vector of the QP into the stage layout ``xi`` (zero where the QP has no
+        variable)."""
+        _to_stages(x, self.col_stage, self.col_local, xi)
 
     def from_stages(self, xi: np.ndarray) -> np.ndarray:
-        return xi[self.col_stage, self.col_local]
+        """The QP's primal vector of a stage-layout iterate."""
+        x = np.empty(len(self.col_stage))
+        _from_stages(xi, self.col_stage, self.col_local, x)
+        return x
 
     def rows_to_stages(self, y: np.ndarray, ys: np.ndarray) -> None:
-        ys[:] = 0.0
-        ys[self.r_stage, self.r_slot] = y[self.r_rows]
+        """The split rows' duals of a QP dual vector into the stage layout ``ys``."""
+        _rows_to_stages(y, self.r_rows, self.r_stage, self.r_slot, ys)
 
     def duals_from_stages(self, ys: np.ndarray, lam: np.ndarray, m: int) -> np.ndarray:
         """The QP's duals: the split rows', the costates as the dynamics rows' (``lam[0]``:
         the multiplier of ``z_0 = z_init``)."""
         y = np.zeros(m)
-        y[self.r_rows] = ys[self.r_stage, self.r_slot]
-        y[self.dyn_rows] = lam[1:]
-        y[self.fix0_rows] = lam[0]
+        _duals_from_stages(ys, lam, self.r_rows, self.r_stage, self.r_slot, self.dyn_rows,
+                           self.fix0_rows, y)
         return y
 
 
@@ -448,6 +451,37 @@ def ruiz_scaling(qp: MultipleShootingQp, iterations: int = 10) -> tuple[np.ndarr
 # ------------------------------------------------------------------------------------------
 # Compiled kernels
 # ------------------------------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def _to_stages(x, col_stage, col_local, xi):
+    xi[:] = 0.0
+    for c in range(len(x)):
+        xi[col_stage[c], col_local[c]] = x[c]
+
+
+@numba.njit(cache=True)
+def _from_stages(xi, col_stage, col_local, x):
+    for c in range(len(x)):
+        x[c] = xi[col_stage[c], col_local[c]]
+
+
+@numba.njit(cache=True)
+def _rows_to_stages(y, r_rows, r_stage, r_slot, ys):
+    ys[:] = 0.0
+    for i in range(len(r_rows)):
+        ys[r_stage[i], r_slot[i]] = y[r_rows[i]]
+
+
+@numba.njit(cache=True)
+def _duals_from_stages(ys, lam, r_rows, r_stage, r_slot, dyn_rows, fix0_rows, y):
+    for i in range(len(r_rows)):
+        y[r_rows[i]] = ys[r_stage[i], r_slot[i]]
+    for k in range(dyn_rows.shape[0]):
+        for a in range(dyn_rows.shape[1]):
+            y[dyn_rows[k, a]] = lam[k + 1, a]
+    for a in range(len(fix0_rows)):
+        y[fix0_rows[a]] = lam[0, a]
 
 
 @numba.njit(cache=True)
