@@ -198,6 +198,9 @@ class MultipleShootingQp:
         self.P_diag_pos = np.flatnonzero(self.P.indices == P_cols)  # diagonal's places in Px
         self.P_diag_cols = P_cols[self.P_diag_pos]
         self._set_constant_cost_and_bounds()
+        # The hard boxes' variables (q_d of knots 1..N, the inputs) and their rows.
+        self._box_cols = np.concatenate([self.z_cols[1:, IQD].ravel(), self.w_cols.ravel()])
+        self._box_rows = np.concatenate([self.rows["qd_box"].ravel(), self.rows["w_box"].ravel()])
 
     # Construction ------------------------------------------------------------------------------
 
@@ -377,9 +380,8 @@ class MultipleShootingQp:
         ADMM meets a bound only to its tolerance, and a plan outside the MP's limits is not to
         be commanded; the shift is within the solver's own accuracy."""
         x = x.copy()
-        for name, cols in (("qd_box", self.z_cols[1:, IQD]), ("w_box", self.w_cols)):
-            rows = self.rows[name]
-            x[cols] = np.clip(x[cols], self.l[rows], self.u[rows])
+        rows = self._box_rows
+        x[self._box_cols] = np.clip(x[self._box_cols], self.l[rows], self.u[rows])
         return x
 
     def slacks(self, x: np.ndarray) -> np.ndarray:
