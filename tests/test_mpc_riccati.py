@@ -219,3 +219,38 @@ def test_the_tcp_speed_rows_of_knot_k_with_the_slacks_of_knot_k_plus_1(cycles, m
     _, res = _compare(qp, hq, x0)
     rows = qp.soft_rows[GROUP_SPEED].ravel()
     assert np.max(np.abs(qp.A @ res.x)[rows]) >= 0.02 - 1e-6  # the bound is active
+
+
+def test_the_iteration_runs_over_the_nonzeros_of_the_dynamics(cycles, model):
+    """The rollout over each knot's nonzeros of [A_k B_k] (riccati._compact) is the dense
+    product; free motion has fewer of them than the force-controlled slide (the force model's
+    blocks are zero there)."""
+    from mpic_drake.mpc import riccati
+
+    counts = {}
+    for k in (5, 500):
+        qp, _, _ = _filled_qp(model, *cycles[k])
+        solver = RiccatiAdmmSolver(qp)
+        lay = solver.layout
+        lay.gather(qp, solver._data)
+        ABv = solver._data["ABv"]
+        N, n_ab = ABv.shape
+        ab = (np.empty((N, n_ab)), np.empty((N, n_ab), dtype=np.int64),
+              np.empty((N, n_ab), dtype=np.int64), np.empty(N, dtype=np.int64),
+              np.empty(N, dtype=np.int64))
+        riccati._compact(ABv, lay.ab_row, lay.ab_col, lay.n_a, ab)
+        counts[k] = int(ab[4][0])
+        dense = np.zeros((N, riccati.NX, riccati.NV))
+        dense[:, lay.ab_row, lay.ab_col] = ABv
+        xi = np.random.default_rng(k).standard_normal((N + 1, lay.nxi))
+        for j in range(N):
+            expected = dense[j] @ xi[j, :riccati.NV]
+            riccati._rollout_step(ab, xi, j)
+            np.testing.assert_allclose(xi[j + 1, :riccati.NX], expected, rtol=1e-13,
+                                       atol=1e-13)
+        val, row, col, cnt_a, cnt = ab
+        for j in range(N):  # A_k's entries first, then B_k's, all nonzero
+            assert np.all(col[j, :cnt_a[j]] < riccati.NX)
+            assert np.all(col[j, cnt_a[j]:cnt[j]] >= riccati.NX)
+            assert np.all(val[j, :cnt[j]] != 0.0)
+    assert counts[5] < counts[500]
