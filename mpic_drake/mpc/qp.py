@@ -33,10 +33,17 @@ GROUP_ROWS = {GROUP_Q: NQ, GROUP_PROGRESS: 2, GROUP_FORCE: NF, GROUP_ELBOW: 3, G
               GROUP_SPEED: 3}
 
 
+# The last MP sequence constraint_groups saw and its groups: the sequencer publishes a new
+# sequence object when its MPs change (windows are compared by identity too, sqp.SqpState).
+_LAST_GROUPS: list = [None, ()]
+
+
 def constraint_groups(window: MpWindow) -> tuple[int, ...]:
     """The soft-constraint groups that some MP of ``window`` bounds (q and progress always)."""
-    groups = [GROUP_Q, GROUP_PROGRESS]
     mps = window.mps
+    if mps is _LAST_GROUPS[0]:
+        return _LAST_GROUPS[1]
+    groups = [GROUP_Q, GROUP_PROGRESS]
     if any(np.isfinite(mp.F_max).any() for mp in mps):
         groups.append(GROUP_FORCE)
     if any(np.isfinite(mp.elbow_lower).any() or np.isfinite(mp.elbow_upper).any() for mp in mps):
@@ -45,7 +52,8 @@ def constraint_groups(window: MpWindow) -> tuple[int, ...]:
         groups.append(GROUP_TCP)
     if any(np.isfinite(mp.tcp_speed_max) for mp in mps):
         groups.append(GROUP_SPEED)
-    return tuple(groups)
+    _LAST_GROUPS[:] = [mps, tuple(groups)]
+    return _LAST_GROUPS[1]
 
 
 def soft_bounds(g: int, kd, N: int) -> tuple[np.ndarray, np.ndarray]:
@@ -58,9 +66,11 @@ def soft_bounds(g: int, kd, N: int) -> tuple[np.ndarray, np.ndarray]:
     nxt, now = slice(1, None), slice(0, -1)
     if g == GROUP_Q:
         return kd.q_min[nxt], kd.q_max[nxt]
-    if g == GROUP_PROGRESS:
-        return (np.stack([np.zeros(N), kd.sdot_min[nxt]], axis=1),
-                np.stack([np.ones(N), kd.sdot_max[nxt]], axis=1))
+    if g == GROUP_PROGRESS:  # rows [s, sdot]: 0 <= s <= 1 and the MP's sdot bounds
+        lower, upper = np.empty((N, 2)), np.empty((N, 2))
+        lower[:, 0], upper[:, 0] = 0.0, 1.0
+        lower[:, 1], upper[:, 1] = kd.sdot_min[nxt], kd.sdot_max[nxt]
+        return lower, upper
     if g == GROUP_FORCE:
         return -kd.F_max[nxt], kd.F_max[nxt]
     if g == GROUP_ELBOW:
