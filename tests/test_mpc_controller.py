@@ -587,3 +587,34 @@ def test_every_solve_is_timed_against_the_period():
     assert [st.overruns for st in stats] == list(range(1, len(stats) + 1))
     assert all(st.status in (SolverStatus.SOLVED, SolverStatus.MAX_ITER) for st in stats)
     assert stats[-1].total_failures == 0
+
+
+def test_the_cycle_runs_with_the_garbage_collector_paused():
+    """Python's cyclic collector is off while the controller updates (a collection falling due
+    then runs after the cycle, not inside the timed solve) and on again after it, also when
+    the cycle raises."""
+    import gc
+
+    from mpic_drake.mpc.controller import gc_paused
+
+    seen = []
+
+    def make(kin):
+        return MpicPfController(kin, fault_injector=lambda cycle: seen.append(gc.isenabled()))
+
+    assert gc.isenabled()
+    (sim, read), kin = _model_loop(make)
+    _run(sim, read, 0.1)
+    assert len(seen) >= 10 and not any(seen)
+    assert gc.isenabled()
+    with pytest.raises(RuntimeError), gc_paused():
+        assert not gc.isenabled()
+        raise RuntimeError("a failing cycle")
+    assert gc.isenabled()
+    gc.disable()
+    try:  # a caller that turned it off keeps it off
+        with gc_paused():
+            pass
+        assert not gc.isenabled()
+    finally:
+        gc.enable()

@@ -5,7 +5,9 @@ and commands the plan's first input to the PD loop.
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import gc
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -295,7 +297,16 @@ class MpicPfController(LeafSystem):
         state.get_mutable_abstract_state(0).set_value(_Memory())
 
     def _update(self, context, state):
-        """One controller cycle: propagate, apply the sequencer's events, solve, write."""
+        """One controller cycle: propagate, apply the sequencer's events, solve, write.
+
+        Python's cyclic garbage collector is paused for the cycle (:func:`gc_paused`): a
+        collection that falls due meanwhile runs after it, not inside the timed solve.
+        """
+        with gc_paused():
+            self._cycle(context, state)
+
+    def _cycle(self, context, state):
+        """The body of :meth:`_update`."""
         t = context.get_time()
         xd_old = np.array(context.get_discrete_state(0).get_value())
         mem: _Memory = copy.copy(context.get_abstract_state(0).get_value())
@@ -568,6 +579,21 @@ def _pieces(commands, t_a: float, t_b: float, t_split: float):
             k = max(i for i, x in enumerate(starts) if x <= lo)
             out.append((lo, hi - lo, rates[k]))
     return out
+
+
+@contextlib.contextmanager
+def gc_paused():
+    """Pauses Python's automatic cyclic garbage collection for the ``with`` block (restoring
+    it if it was on). Collections fall due by allocation counts, wherever the allocations
+    happen: in a showcase run 9 of them (3 ms in all) ran inside the controller's solves
+    (docs/architecture.md §8.6)."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
 
 
 @dataclass(frozen=True)
