@@ -387,12 +387,11 @@ class RiccatiAdmmSolver:
         d, lay, st, qp = self._data, self.layout, self.settings, self.qp
         info = np.zeros(6)
         _admm(qp.Px, lay.p_order, lay.p_start, lay.p_stage, lay.p_a, lay.p_b, d["q"], d["ABv"],
-              lay.n_a,
-              lay.ab_row, lay.ab_col, lay.c_idx, d["c_val"], lay.c_nnz, d["lo"], d["up"],
-              d["z_init"], lay.dummy, *self._scaling(), self._xi, self._ys, self._cs, self._lam,
-              info, rho, st.sigma, st.alpha, st.eps_abs, st.eps_rel, max_iter, st.check_every,
-              _TERMINATION[st.termination], st.adaptive_rho_interval, st.adaptive_rho_tolerance,
-              st.max_refactorisations)
+              lay.n_a, lay.ab_row, lay.ab_col, lay.c_idx, d["c_val"], lay.c_nnz, d["lo"],
+              d["up"], d["z_init"], lay.dummy, *self._scaling(), self._xi, self._ys, self._cs,
+              self._lam, info, rho, st.sigma, st.alpha, st.eps_abs, st.eps_rel, max_iter,
+              st.check_every, _TERMINATION[st.termination], st.adaptive_rho_interval,
+              st.adaptive_rho_tolerance, st.max_refactorisations)
         return int(info[0]), int(info[1]), float(info[2])
 
     def _usable(self, code: int) -> tuple[np.ndarray, bool]:
