@@ -563,6 +563,20 @@ def _forward_solve_rows(L, dinv, n, B, ncol, X):
 
 
 @numba.njit(cache=True)
+def _backward_solve_rows(L, dinv, n, B, ncol, X):
+    """Solves ``L' X = B`` (n x ncol) row by row into X."""
+    for i in range(n - 1, -1, -1):
+        for j in range(ncol):
+            X[i, j] = B[i, j]
+        for k in range(i + 1, n):
+            f = L[k, i]
+            for j in range(ncol):
+                X[i, j] -= f * X[k, j]
+        for j in range(ncol):
+            X[i, j] *= dinv[i]
+
+
+@numba.njit(cache=True)
 def _stage_hessian(pc, k, c_idx, c_val, c_nnz, rho_row, sigma, Hk):
     """``Hk = P_k + sigma I + C_k' diag(rho_k) C_k``, the linear step's Hessian of stage k;
     ``pc = (Px, p_order, p_start, p_a, p_b, dummy)``: the cost's entries by stage, the stage
@@ -679,16 +693,10 @@ def _factor(pc, ABv, ab_row, ab_col, c_idx, c_val, c_nnz, rho_row, sigma, f):
         if not _cholesky(Ruu, NU, Lr[k], Lrd[k]):
             return False
         _forward_solve_rows(Lr[k], Lrd[k], NU, M[NX:, :NX], NX, Yr[k])
-        for i in range(NU - 1, -1, -1):
+        _backward_solve_rows(Lr[k], Lrd[k], NU, Yr[k], NX, K[k])
+        for i in range(NU):
             for a in range(NX):
-                K[k, i, a] = Yr[k, i, a]
-            for j in range(i + 1, NU):
-                g = Lr[k, j, i]
-                for a in range(NX):
-                    K[k, i, a] += g * K[k, j, a]
-            d = -Lrd[k, i]
-            for a in range(NX):
-                K[k, i, a] *= d
+                K[k, i, a] = -K[k, i, a]
         for a in range(NX):
             for b in range(a, NX):
                 t = 0.5 * (M[a, b] + M[b, a])

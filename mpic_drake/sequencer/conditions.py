@@ -59,6 +59,13 @@ def tcp_path_progress(reference: PathReference, lo: float, hi: float, position: 
     return float(grid[int(np.argmin(d))]), float(grid[reached[-1]])
 
 
+def plan_ahead(s: float | None, path_s: float | None, lead_max: float | None) -> bool:
+    """Whether the plan's progress ``s`` has run more than ``lead_max`` ahead of the TCP's
+    own progress ``path_s`` along its path (``stuck``; False where one is not known)."""
+    return (s is not None and path_s is not None and lead_max is not None
+            and s - path_s > lead_max)
+
+
 @dataclass(frozen=True)
 class CompiledThreshold:
     """A threshold as one bounded world component of the wrench or the TCP position.
@@ -322,8 +329,7 @@ def error_fired(err: ErrorCondition, axes, t: float, wrench: np.ndarray, *, entr
         if t - anchor_t > err.limit:
             return (f"stuck: s advanced < {err.min_progress:g} in {t - anchor_t:.2f} "
                     f"s at s = {anchor_s:.4f}")
-        if lead_max is not None and path_s is not None and s is not None \
-                and s - path_s > lead_max:
+        if plan_ahead(s, path_s, lead_max):
             return (f"stuck: the TCP is at s = {path_s:.4f} on its path, the plan's s = "
                     f"{s:.4f} more than {lead_max:.4g} ahead ({err.limit:g} s of the MP's "
                     "path speed)")

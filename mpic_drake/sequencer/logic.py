@@ -23,6 +23,7 @@ from mpic_drake.sequencer.conditions import (
     input_fault,
     mp_goals,
     no_reference_error,
+    plan_ahead,
     require_pose,
     tcp_path_progress,
 )
@@ -222,8 +223,7 @@ class SequencerLogic:
             else:
                 why = self._fired(k, err, t, state, wrench, s, path_s)
             if why:
-                ahead = (err.kind == "stuck" and path_s is not None
-                         and s - path_s > self._lead_max(i, err))
+                ahead = err.kind == "stuck" and plan_ahead(s, path_s, self._lead_max(i, err))
                 return self._react(t, state, s, err, f"MP '{cond.name}': {why}", pose,
                                    s_path=path_s if ahead else None, wrench=wrench)
         state, goal = self._goal(state, reference, i)
