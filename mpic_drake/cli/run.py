@@ -68,6 +68,9 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar=("DX", "DY", "DYAW"),
                         help="move the workpiece in the simulated world only (m, m, degrees): "
                              "the controller and the task are not told")
+    parser.add_argument("--no-speed-guard", action="store_true",
+                        help="send the MPC's command to the PD without the 1 kHz TCP speed "
+                             "guard (an experiment; docs/architecture.md §4.3)")
     parser.add_argument("--lcm", nargs="?", const=LCM_DEFAULT_URL, default=None, metavar="URL",
                         help="drive a robot over LCM (drake-franka-driver, or mpic-drake "
                              f"sim-driver) at URL (default {LCM_DEFAULT_URL}) instead of the "
@@ -83,7 +86,8 @@ def options_from_args(args, title: str):
                       plots_dir=args.plots, report=args.report, seed=args.seed,
                       max_sim_time=args.max_time, progress_bar=not args.no_progress,
                       title=title, faults=tuple(args.fault),
-                      board_offset=tuple(args.board_offset), lcm=args.lcm)
+                      board_offset=tuple(args.board_offset), lcm=args.lcm,
+                      speed_guard=not args.no_speed_guard)
 
 
 def print_perturbations(report: dict) -> None:

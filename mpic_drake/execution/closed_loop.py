@@ -73,6 +73,7 @@ from mpic_drake.messages import (
 from mpic_drake.mpc.backends import BACKENDS
 from mpic_drake.mpc.controller import MpicPfController
 from mpic_drake.mpc.measurements import STALE_S
+from mpic_drake.mpc.speed_guard import TcpSpeedGuard
 from mpic_drake.sequencer.relocation import rebased
 from mpic_drake.sequencer.system import TaskSequencer
 from mpic_drake.station.build import Station, StationConfig, make_station
@@ -122,6 +123,9 @@ class RunOptions:
         wrench_delay_s: the estimator's lag the controller compensates on top, for the wrench
             only (``MpicPfController(wrench_delay=...)``); None: over LCM
             ``PandaLcmConfig.wrench_delay_s`` (by default the modelled estimator's), directly 0.
+        speed_guard: put the :class:`~mpic_drake.mpc.speed_guard.TcpSpeedGuard` on the
+            command (the running MP's TCP speed bound kept at the PD's rate); False: the
+            controller's command goes to the PD as it is (experiments).
     """
 
     solver: str = "rti"
@@ -144,6 +148,7 @@ class RunOptions:
     measurement_delay_s: float = 0.0
     delay_compensation_s: float | None = None
     wrench_delay_s: float | None = None
+    speed_guard: bool = True
 
 
 @dataclass
@@ -152,7 +157,8 @@ class ClosedLoop:
 
     Attributes:
         diagram: the Diagram (subsystems ``station``, ``dmp_reference``, ``task_sequencer``,
-            ``mpic_pf``, ``goal``, the recorders and, with wrench faults, ``wrench_faults``).
+            ``mpic_pf``, ``tcp_speed_guard`` (unless ``RunOptions.speed_guard`` is False),
+            ``goal``, the recorders and, with wrench faults, ``wrench_faults``).
         station: the station (plant, PD, estimator) inside it.
         reference, sequencer, controller: the systems of docs/architecture.md §2.
         logger: the run's recorders; ``logger.log(context)`` is the :class:`RunLog`.
@@ -280,33 +286,42 @@ def _delayed(builder: DiagramBuilder, port, delay_s: float, name: str):
 
 
 def _connect(builder: DiagramBuilder, st, goal_source, reference, sequencer, controller,
-             wrench, options: RunOptions | None = None) -> None:
+             guard, wrench, options: RunOptions | None = None) -> None:
     """The wires of docs/architecture.md §2 between the station and the control systems;
-    ``wrench`` is the wrench estimate's source (the station's, or the faults'). The options'
-    command and measurement delays (experiments) sit on the controller's side of the wires."""
+    ``wrench`` is the wrench estimate's source (the station's, or the faults'), ``guard`` the
+    :class:`TcpSpeedGuard` on the command (None: none). The options' command and measurement
+    delays (experiments) sit on the controller's side of the wires."""
     options = options or RunOptions()
     c = builder.Connect
     c(goal_source.get_output_port(), reference.GetInputPort(PORT_GOAL))
     c(reference.GetOutputPort(PORT_PATH_REFERENCE), controller.GetInputPort(PORT_PATH_REFERENCE))
     c(reference.GetOutputPort(PORT_PATH_REFERENCE), sequencer.GetInputPort(PORT_PATH_REFERENCE))
     c(sequencer.GetOutputPort(PORT_MP_WINDOW), controller.GetInputPort(PORT_MP_WINDOW))
-    c(_delayed(builder, st.GetOutputPort(PORT_ROBOT_STATE), options.measurement_delay_s,
-               "robot_state_delay"), controller.GetInputPort(PORT_ROBOT_STATE))
+    robot_state = _delayed(builder, st.GetOutputPort(PORT_ROBOT_STATE),
+                           options.measurement_delay_s, "robot_state_delay")
+    c(robot_state, controller.GetInputPort(PORT_ROBOT_STATE))
+    command = controller.GetOutputPort(PORT_DESIRED_STATE)
+    if guard is not None:
+        c(robot_state, guard.GetInputPort(PORT_ROBOT_STATE))
+        c(sequencer.GetOutputPort(PORT_MP_WINDOW), guard.GetInputPort(PORT_MP_WINDOW))
+        c(command, guard.GetInputPort(PORT_DESIRED_STATE))
+        command = guard.GetOutputPort(PORT_DESIRED_STATE)
     c(_delayed(builder, wrench, options.measurement_delay_s, "wrench_delay"),
       controller.GetInputPort(PORT_WRENCH_ESTIMATE))
-    c(_delayed(builder, controller.GetOutputPort(PORT_DESIRED_STATE), options.command_delay_s,
-               "command_delay"), st.GetInputPort(PORT_DESIRED_STATE))
+    c(_delayed(builder, command, options.command_delay_s, "command_delay"),
+      st.GetInputPort(PORT_DESIRED_STATE))
     c(controller.GetOutputPort(PORT_PROGRESS), sequencer.GetInputPort(PORT_PROGRESS))
     c(wrench, sequencer.GetInputPort(PORT_WRENCH_ESTIMATE))
     c(st.GetOutputPort(PORT_TCP_POSE), sequencer.GetInputPort(PORT_TCP_POSE))
 
 
 def _add_logger(builder: DiagramBuilder, st, sequencer, controller, wrench,
-                truth=None) -> RunLogger:
+                truth=None, guard=None) -> RunLogger:
     """The run's recorders, sampling at the MPC's period; the wrench logged is ``wrench``,
-    what the controller saw (with the faults, if any); the command logged is the controller's
-    ``desired_state``; the true contact wrench is the station's, or ``truth`` (the in-process
-    simulated driver's over LCM), or none (a robot)."""
+    what the controller saw (with the faults, if any); the command logged is the one sent to
+    the station, ``guard``'s ``desired_state`` (or the controller's without a guard); the true
+    contact wrench is the station's, or ``truth`` (the in-process simulated driver's over
+    LCM), or none (a robot)."""
     vectors = {name: st.GetOutputPort(name) for name in (
         PORT_ROBOT_STATE, PORT_TCP_POSE, PORT_ELBOW_POSITION, "insertion_depth",
         "true_contact_wrench") if st.HasOutputPort(name)}
@@ -314,7 +329,7 @@ def _add_logger(builder: DiagramBuilder, st, sequencer, controller, wrench,
         vectors["true_contact_wrench"] = truth
     vectors[PORT_WRENCH_ESTIMATE] = wrench
     vectors[PORT_PROGRESS] = controller.GetOutputPort(PORT_PROGRESS)
-    vectors[PORT_DESIRED_STATE] = controller.GetOutputPort(PORT_DESIRED_STATE)
+    vectors[PORT_DESIRED_STATE] = (guard or controller).GetOutputPort(PORT_DESIRED_STATE)
     return RunLogger(builder, controller.period, vectors,
                      solver_stats=controller.GetOutputPort(PORT_SOLVER_STATS),
                      task_status=sequencer.GetOutputPort(PORT_TASK_STATUS))
@@ -418,11 +433,13 @@ def build_closed_loop(task: Task, dmps: TaskDmps, station_config: StationConfig,
         "mpic_pf", MpicPfController(station.kinematics(), backend=options.solver, q_d0=q0,
                                     stale_s=STALE_S, measurement_delay=loop_delay,
                                     wrench_delay=wrench_delay))
+    guard = (builder.AddNamedSystem("tcp_speed_guard", TcpSpeedGuard(station.kinematics()))
+             if options.speed_guard else None)
     goal_source = builder.AddNamedSystem("goal", ConstantValueSource(AbstractValue.Make(goal)))
     wrench = _add_faults(builder, st, controller, options)
-    _connect(builder, st, goal_source, reference, sequencer, controller, wrench, options)
+    _connect(builder, st, goal_source, reference, sequencer, controller, guard, wrench, options)
     truth = None if driver is None else driver.station_system.GetOutputPort("true_contact_wrench")
-    logger = _add_logger(builder, st, sequencer, controller, wrench, truth)
+    logger = _add_logger(builder, st, sequencer, controller, wrench, truth, guard)
     diagram = builder.Build()
     diagram.set_name("mpic_drake_execution")
     return ClosedLoop(diagram=diagram, station=station, reference=reference,

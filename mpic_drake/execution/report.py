@@ -7,7 +7,9 @@ tracking, see :func:`mp_tracking`), ``max_contact_force_N``, ``max_estimated_for
 ``contact_force_source``, ``force_bound_excess_N``, ``force_bound_ratio_max``, ``safe``,
 ``events`` (:func:`task_events`), ``joint_limit_margin_rad``, ``commanded_finite``,
 ``insertion_depth_m``,
-``insertion_target_m``, ``elbow_z_max_m``, ``elbow_z_max_run_m``, ``elbow_z_limit_m``.
+``insertion_target_m``, ``elbow_z_max_m``, ``elbow_z_max_run_m``, ``elbow_z_limit_m``, the
+perturbations (``faults``, ``board_offset``), ``speed_guard`` (whether the TCP speed guard was on
+the command).
 
 The contact force is judged on the truth where there is one: in simulation the plant's contact
 forces and the snap-fit socket's force on the tool (the station's ``true_contact_wrench``, held at
@@ -297,6 +299,7 @@ def make_report(loop, log: RunLog, timing: dict, options, run_name: str,
         "elbow_z_max_run_m": run_elbow_max,
         "elbow_z_limit_m": None if options.elbow_z_max is None else float(options.elbow_z_max),
         **perturbations_report(options, getattr(loop.controller, "solver", None)),
+        "speed_guard": bool(getattr(options, "speed_guard", True)),
     })
 
 

@@ -1,0 +1,155 @@
+"""The TCP speed guard: the running MP's TCP speed bound kept at 1 kHz, between the MPC's
+cycles (docs/architecture.md §4.3, "The speed guard").
+
+The MPC bounds the TCP speed its model *predicts* (``MpSpec.tcp_speed_max``). When the model is
+wrong for a moment the measured speed can run far past it before the next cycle sees it: when a
+snap-fit latch gives, the force the plug pushed against vanishes within a few milliseconds, and
+the PD's stored deflection (``K_p (q_d - q)``, the push) drives the plug into its stop. The
+model's force state still holds the lagging wrench estimate and predicts a slow plug.
+
+The guard sits on the ``desired_state`` wire between the controller and the PD. While the
+measured TCP speed ``|v|``, ``v = J_v(q) qdot``, exceeds the active MP's bound ``v_max`` it takes
+back the part of the PD's drive that pushes along the motion:
+
+    e     = (q_d - q) + K_d K_p^-1 qdot_d          (the PD's drive less its damping, as a
+                                                   joint deflection)
+    c     = max(u . J_v e, 0),   u = v / |v|       (its TCP offset along the motion)
+    beta  = clip((|v| - v_max) / (RAMP v_max), 0, 1)
+    q_d'  = q_d - beta c J^+ [u; 0]
+
+``J`` is the TCP's 6 x 7 Jacobian and ``J^+`` its damped pseudo-inverse (``l = 0.01``, as the
+MPC's ``OcpConfig.pinv_damping``), so the PD's equilibrium moves back along ``u`` only: the TCP's
+commanded orientation and its offset across the motion stay as the controller sent them. At
+``|v| >= (1 + RAMP) v_max`` the PD only damps along the motion. Below the bound, or in an MP
+without one, ``desired_state`` passes through unchanged. ``qdot_d`` is never changed, nor is
+the MPC's own ``q_d``: once the speed is back under the bound the PD tracks the plan again.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from mpic_drake.messages import (
+    PORT_DESIRED_STATE,
+    PORT_MP_WINDOW,
+    PORT_ROBOT_STATE,
+    MpSpec,
+    MpWindow,
+)
+from mpic_drake.robot import panda_params as pp
+
+#: The speed above the bound, as a fraction of it, at which the whole push along the motion is
+#: taken back (the guard's ramp; 0.5: from ``v_max`` to ``1.5 v_max``).
+RAMP = 0.5
+
+#: Output ``guard`` (2): ``[beta, |v|]``, the fraction of the push taken back and the measured
+#: TCP speed (m/s; 0 in an MP without a speed bound, where the speed is not computed).
+PORT_GUARD = "guard"
+
+#: The damping of the pseudo-inverse that maps the TCP correction to the joints (m; the MPC's
+#: ``OcpConfig.pinv_damping``).
+PINV_DAMPING = 0.01
+
+NQ = pp.NUM_JOINTS
+
+
+def guarded_desired(q, qdot, q_d, qdot_d, J, kp, kd, v_max: float, axes,
+                    ramp: float = RAMP) -> tuple[np.ndarray, float, float]:
+    """The guard's law (module docstring) for one sample.
+
+    Args:
+        q, qdot: (7,) the measured joint state.
+        q_d, qdot_d: (7,) the controller's command.
+        J: (6, 7) the TCP Jacobian at ``q``, rows ``[v; omega]``.
+        kp, kd: (7,) the PD's gains.
+        v_max: the TCP speed bound (m/s; ``inf``: none).
+        axes: (3,) bool, the world axes guarded (the MP's force-controlled ones).
+        ramp: see :data:`RAMP`.
+
+    Returns:
+        ``(q_d', beta, speed)``: the guarded ``q_d``, the fraction of the push taken back and
+        the measured TCP speed (m/s).
+    """
+    axes = np.asarray(axes, dtype=bool)
+    if not np.isfinite(v_max) or not axes.any():
+        return q_d, 0.0, 0.0
+    d = np.where(axes, J[:3] @ ((q_d - q) + kd / kp * qdot_d), 0.0)
+    v = J[:3] @ qdot
+    # Per guarded axis, the speed in the direction in which the drive pushes.
+    ahead = np.where(axes, v * np.sign(d), -np.inf)
+    speed = float(ahead.max())
+    if speed <= v_max:
+        return q_d, 0.0, speed
+    beta = np.clip((ahead - v_max) / (ramp * v_max), 0.0, 1.0)
+    du = np.zeros(6)
+    du[:3] = beta * d
+    dq = J.T @ np.linalg.solve(J @ J.T + PINV_DAMPING**2 * np.eye(6), du)
+    return q_d - dq, float(beta.max()), speed
+
+
+class TcpSpeedGuard(LeafSystem):
+    """The running MP's TCP speed bound at the PD's rate (module docstring).
+
+    Input ports:
+        desired_state: (14,) ``[q_d, qdot_d]``, the controller's command.
+        robot_state: (14,) ``[q, qdot]`` measured.
+        mp_window: the sequencer's :class:`~mpic_drake.messages.MpWindow` (its active MP's
+            ``tcp_speed_max``).
+    Output ports:
+        desired_state: (14,) the command for the PD.
+        guard: (2,) ``[beta, |v|]`` (:data:`PORT_GUARD`).
+
+    Stateless, so at the plant's 1 kHz step it acts in the step after the speed crossed the
+    bound. A non-finite robot state passes the command through unchanged (the controller
+    holds on it; the guard makes nothing worse).
+
+    Args:
+        kinematics: the robot's :class:`~mpic_drake.robot.kinematics.PandaKinematics`, tool
+            included (``station.kinematics()``).
+        kp, kd: (7,) the PD's gains (default: the station PD's, ``panda_params.KP / KD``).
+        ramp: see :data:`RAMP`.
+    """
+
+    def __init__(self, kinematics, kp=None, kd=None, ramp: float = RAMP):
+        super().__init__()
+        if not ramp > 0:
+            raise ValueError(f"TcpSpeedGuard: ramp must be > 0, got {ramp}")
+        self._kin = kinematics
+        self._kp = np.asarray(pp.KP if kp is None else kp, dtype=float).reshape(NQ)
+        self._kd = np.asarray(pp.KD if kd is None else kd, dtype=float).reshape(NQ)
+        if np.any(self._kp <= 0):
+            raise ValueError(f"TcpSpeedGuard: kp must be positive, got {self._kp}")
+        self._ramp = float(ramp)
+        self._desired = self.DeclareVectorInputPort(PORT_DESIRED_STATE, 2 * NQ)
+        self._state = self.DeclareVectorInputPort(PORT_ROBOT_STATE, 2 * NQ)
+        unset = MpWindow([0.0, 1.0], [MpSpec("unset", 0.0, 1.0)])
+        self._window = self.DeclareAbstractInputPort(PORT_MP_WINDOW, AbstractValue.Make(unset))
+        self.DeclareVectorOutputPort(PORT_DESIRED_STATE, BasicVector(2 * NQ), self._calc_desired)
+        self.DeclareVectorOutputPort(PORT_GUARD, BasicVector(2), self._calc_guard)
+
+    def _guard(self, context) -> tuple[np.ndarray, float, float]:
+        x_d = np.asarray(self._desired.Eval(context))
+        window = self._window.Eval(context)
+        mp = window.mps[window.active]
+        v_max, axes = float(mp.tcp_speed_max), mp.force_axes[:3]
+        if not np.isfinite(v_max) or not axes.any():
+            return x_d, 0.0, 0.0
+        x = np.asarray(self._state.Eval(context))
+        if not np.all(np.isfinite(x)):
+            return x_d, 0.0, float("nan")
+        q, qdot = x[:NQ], x[NQ:]
+        J = self._kin.tcp_kinematics(q)[2][0]
+        q_d, beta, speed = guarded_desired(q, qdot, x_d[:NQ], x_d[NQ:], J, self._kp,
+                                           self._kd, v_max, axes, self._ramp)
+        if beta == 0.0:
+            return x_d, 0.0, speed
+        return np.concatenate([q_d, x_d[NQ:]]), beta, speed
+
+    def _calc_desired(self, context, output: BasicVector):
+        output.SetFromVector(self._guard(context)[0])
+
+    def _calc_guard(self, context, output: BasicVector):
+        _, beta, speed = self._guard(context)
+        output.SetFromVector([beta, speed])

@@ -1,0 +1,159 @@
+"""TcpSpeedGuard: the law on single samples, the LeafSystem's ports, and a released push on the
+station's arm that the guard keeps near the MP's TCP speed bound."""
+
+import numpy as np
+import pytest
+from pydrake.common.value import AbstractValue
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource, LogVectorOutput
+
+from mpic_drake.messages import MpSpec, MpWindow
+from mpic_drake.mpc.speed_guard import RAMP, TcpSpeedGuard, guarded_desired
+from mpic_drake.robot import panda_params as pp
+from mpic_drake.robot.kinematics import PandaKinematics
+from mpic_drake.robot.panda_params import Q0_ABOVE_BOARD
+
+Q0 = np.array(Q0_ABOVE_BOARD)
+KP, KD = np.asarray(pp.KP, dtype=float), np.asarray(pp.KD, dtype=float)
+Z_AXIS = np.array([False, False, True])
+V_MAX = 0.03
+
+
+@pytest.fixture(scope="module")
+def kin():
+    return PandaKinematics()
+
+
+def _joint_offset(J, dx):
+    """Joints that move the TCP by ``dx`` (3,) in world, orientation kept (first order)."""
+    return np.linalg.lstsq(J, np.concatenate([dx, np.zeros(3)]), rcond=None)[0]
+
+
+def _drive(J, q, q_d, qdot_d):
+    """The PD's drive as a TCP offset (m): J_v ((q_d - q) + K_d K_p^-1 qdot_d)."""
+    return J[:3] @ ((q_d - q) + KD / KP * qdot_d)
+
+
+def _state(J, push, speed):
+    """A sample pressing down by ``push`` (m) and moving down at ``speed`` (m/s), and a small
+    lateral offset, as a plug held against a socket's wall while it is pushed in."""
+    q_d = Q0 + _joint_offset(J, np.array([0.001, 0.0, -push]))
+    qdot = _joint_offset(J, np.array([0.0, 0.0, -speed]))
+    return q_d, qdot
+
+
+def test_below_the_bound_or_without_one_the_command_passes_unchanged(kin):
+    J = kin.tcp_kinematics(Q0)[2][0]
+    q_d, qdot = _state(J, 0.005, 0.5 * V_MAX)
+    zero = np.zeros(7)
+    for v_max, axes in ((V_MAX, Z_AXIS), (np.inf, Z_AXIS), (V_MAX, np.zeros(3, dtype=bool))):
+        out, beta, _ = guarded_desired(Q0, qdot, q_d, zero, J, KP, KD, v_max, axes)
+        assert out is q_d and beta == 0.0
+    # Fast, but the drive brakes the motion (it points against it): nothing is taken back.
+    q_up = Q0 + _joint_offset(J, np.array([0.0, 0.0, 0.005]))
+    out, beta, speed = guarded_desired(Q0, 3 * qdot / 0.5, q_up, zero, J, KP, KD, V_MAX, Z_AXIS)
+    assert out is q_up and beta == 0.0 and speed < 0
+
+
+def test_far_over_the_bound_the_push_along_the_guarded_axis_is_taken_back(kin):
+    J = kin.tcp_kinematics(Q0)[2][0]
+    q_d, qdot = _state(J, 0.005, (1 + RAMP) * V_MAX * 1.2)
+    qdot_d = _joint_offset(J, np.array([0.0, 0.0, -0.01]))
+    out, beta, speed = guarded_desired(Q0, qdot, q_d, qdot_d, J, KP, KD, V_MAX, Z_AXIS)
+    assert beta == 1.0
+    assert speed == pytest.approx((1 + RAMP) * V_MAX * 1.2, rel=1e-6)
+    before, after = _drive(J, Q0, q_d, qdot_d), _drive(J, Q0, out, qdot_d)
+    assert before[2] < -0.005
+    # No push left along z, the lateral offset and the orientation kept, to the damping of
+    # the pseudo-inverse (0.01 m against the Jacobian's smallest singular value, 0.19).
+    assert abs(after[2]) < 2e-3 * abs(before[2])
+    np.testing.assert_allclose(after[:2], before[:2], atol=2e-3 * abs(before[2]))
+    np.testing.assert_allclose(J[3:] @ (out - q_d), 0.0, atol=2e-3 * abs(before[2]))
+
+
+def test_between_the_bound_and_the_ramps_end_part_of_the_push_is_taken_back(kin):
+    J = kin.tcp_kinematics(Q0)[2][0]
+    zero = np.zeros(7)
+    q_d, qdot = _state(J, 0.004, (1 + 0.5 * RAMP) * V_MAX)
+    out, beta, _ = guarded_desired(Q0, qdot, q_d, zero, J, KP, KD, V_MAX, Z_AXIS)
+    assert beta == pytest.approx(0.5, rel=1e-6)
+    assert _drive(J, Q0, out, zero)[2] == pytest.approx(0.5 * _drive(J, Q0, q_d, zero)[2],
+                                                        rel=2e-3)
+
+
+def _guard_context(guard, q, qdot, x_d, spec):
+    context = guard.CreateDefaultContext()
+    guard.GetInputPort("robot_state").FixValue(context, np.concatenate([q, qdot]))
+    guard.GetInputPort("desired_state").FixValue(context, x_d)
+    guard.GetInputPort("mp_window").FixValue(context, MpWindow([0.0, 1.0], [spec]))
+    return context
+
+
+def test_the_system_reads_the_active_mps_bound_and_axes(kin):
+    guard = TcpSpeedGuard(kin)
+    J = kin.tcp_kinematics(Q0)[2][0]
+    q_d, qdot = _state(J, 0.005, 3 * V_MAX)
+    x_d = np.concatenate([q_d, np.zeros(7)])
+    press = MpSpec("press", 0.0, 1.0, tcp_speed_max=V_MAX,
+                   force_axes=np.array([False, False, True, False, False, False]))
+    context = _guard_context(guard, Q0, qdot, x_d, press)
+    out = guard.GetOutputPort("desired_state").Eval(context)
+    beta, speed = guard.GetOutputPort("guard").Eval(context)
+    assert beta == 1.0 and speed == pytest.approx(3 * V_MAX, rel=1e-6)
+    assert abs(_drive(J, Q0, out[:7], out[7:])[2]) < 2e-3 * 0.005
+    np.testing.assert_array_equal(out[7:], x_d[7:])  # qdot_d is never changed
+    # An MP without a bound, or a bound on motion-controlled axes only: unchanged.
+    for spec in (MpSpec("free", 0.0, 1.0), MpSpec("move", 0.0, 1.0, tcp_speed_max=V_MAX)):
+        context = _guard_context(guard, Q0, qdot, x_d, spec)
+        np.testing.assert_array_equal(guard.GetOutputPort("desired_state").Eval(context), x_d)
+    # A non-finite robot state is the controller's fault to handle: passed through as it is.
+    context = _guard_context(guard, Q0, np.full(7, np.nan), x_d, press)
+    np.testing.assert_array_equal(guard.GetOutputPort("desired_state").Eval(context), x_d)
+    assert guard.GetOutputPort("guard").Eval(context)[0] == 0.0
+
+
+def _released_push(station, guarded: bool, push: float = 0.008, duration: float = 0.6):
+    """The arm at rest at q0 commanded ``push`` below itself along z (a press whose resistance
+    has vanished), through the guard or not. Returns (times, TCP positions (K, 3))."""
+    kin = station.kinematics()
+    J = kin.tcp_kinematics(Q0)[2][0]
+    x_d = np.concatenate([Q0 + _joint_offset(J, np.array([0.0, 0.0, -push])), np.zeros(7)])
+    builder = DiagramBuilder()
+    st = builder.AddSystem(station.diagram)
+    command = builder.AddSystem(ConstantVectorSource(x_d)).get_output_port()
+    if guarded:
+        spec = MpSpec("press", 0.0, 1.0, tcp_speed_max=V_MAX,
+                      force_axes=np.array([False, False, True, False, False, False]))
+        window = builder.AddSystem(ConstantValueSource(AbstractValue.Make(
+            MpWindow([0.0, 1.0], [spec]))))
+        guard = builder.AddSystem(TcpSpeedGuard(kin))
+        builder.Connect(command, guard.GetInputPort("desired_state"))
+        builder.Connect(st.GetOutputPort("robot_state"), guard.GetInputPort("robot_state"))
+        builder.Connect(window.get_output_port(), guard.GetInputPort("mp_window"))
+        command = guard.GetOutputPort("desired_state")
+    builder.Connect(command, st.GetInputPort("desired_state"))
+    logger = LogVectorOutput(st.GetOutputPort("tcp_pose"), builder, 0.001)
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    station.set_initial_state(st.GetMyMutableContextFromRoot(context), Q0)
+    Simulator(diagram, context).AdvanceTo(duration)
+    log = logger.FindLog(context)
+    return log.sample_times(), log.data()[:3].T
+
+
+def test_a_released_push_runs_near_the_bound_instead_of_away(peg_station):
+    # An 8 mm push let go in free air: the PD alone runs the TCP at over twice the bound;
+    # through the guard it stays under the ramp's end, still arrives, and no less straight
+    # (a joint PD's step is not a straight line in Cartesian space).
+    from mpic_drake.station.build import make_station
+
+    runs = {guarded: _released_push(station, guarded)
+            for guarded, station in ((True, peg_station), (False, make_station()))}
+    peak = {g: -(np.diff(p[:, 2]) / np.diff(t)).min() for g, (t, p) in runs.items()}
+    aside = {g: np.abs(p[:, :2] - p[0, :2]).max() for g, (t, p) in runs.items()}
+    assert peak[False] > 2 * V_MAX
+    assert peak[True] < (1 + RAMP) * V_MAX
+    assert aside[True] <= aside[False]
+    t, p = runs[True]
+    assert p[-1, 2] - p[0, 2] == pytest.approx(-0.008, abs=0.0005)
