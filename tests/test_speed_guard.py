@@ -30,9 +30,10 @@ def _joint_offset(J, dx):
     return np.linalg.lstsq(J, np.concatenate([dx, np.zeros(3)]), rcond=None)[0]
 
 
-def _drive(J, q, q_d, qdot_d):
-    """The PD's drive as a TCP offset (m): J_v ((q_d - q) + K_d K_p^-1 qdot_d)."""
-    return J[:3] @ ((q_d - q) + KD / KP * qdot_d)
+def _push(J, q, q_d, qdot_d):
+    """The PD's drive as a TCP wrench against a rigid contact (6,): (J K_p^-1 J^T)^-1 J e."""
+    e = (q_d - q) + KD / KP * qdot_d
+    return np.linalg.solve((J / KP) @ J.T, J @ e)
 
 
 def _state(J, push, speed):
@@ -53,7 +54,7 @@ def test_below_the_bound_or_without_one_the_command_passes_unchanged(kin):
     # Fast, but the drive brakes the motion (it points against it): nothing is taken back.
     q_up = Q0 + _joint_offset(J, np.array([0.0, 0.0, 0.005]))
     out, beta, speed = guarded_desired(Q0, 3 * qdot / 0.5, q_up, zero, J, KP, KD, V_MAX, Z_AXIS)
-    assert out is q_up and beta == 0.0 and speed < 0
+    assert out is q_up and beta == 0.0 and speed == pytest.approx(3 * V_MAX, rel=1e-6)
 
 
 def test_far_over_the_bound_the_push_along_the_guarded_axis_is_taken_back(kin):
@@ -63,13 +64,31 @@ def test_far_over_the_bound_the_push_along_the_guarded_axis_is_taken_back(kin):
     out, beta, speed = guarded_desired(Q0, qdot, q_d, qdot_d, J, KP, KD, V_MAX, Z_AXIS)
     assert beta == 1.0
     assert speed == pytest.approx((1 + RAMP) * V_MAX * 1.2, rel=1e-6)
-    before, after = _drive(J, Q0, q_d, qdot_d), _drive(J, Q0, out, qdot_d)
-    assert before[2] < -0.005
-    # No push left along z, the lateral offset and the orientation kept, to the damping of
-    # the pseudo-inverse (0.01 m against the Jacobian's smallest singular value, 0.19).
-    assert abs(after[2]) < 2e-3 * abs(before[2])
-    np.testing.assert_allclose(after[:2], before[:2], atol=2e-3 * abs(before[2]))
-    np.testing.assert_allclose(J[3:] @ (out - q_d), 0.0, atol=2e-3 * abs(before[2]))
+    before, after = _push(J, Q0, q_d, qdot_d), _push(J, Q0, out, qdot_d)
+    assert before[2] < -10.0  # N, pressing down
+    # No push left along z; the lateral forces (the plug held against a wall) and the torques
+    # as they were.
+    assert abs(after[2]) < 1e-9 * abs(before[2])
+    np.testing.assert_allclose(after[[0, 1, 3, 4, 5]], before[[0, 1, 3, 4, 5]],
+                               atol=1e-9 * abs(before[2]))
+
+
+def test_a_sideways_drag_that_pushes_down_through_the_arms_coupling_is_taken_back(kin):
+    # A peg dragged against a hole's wall while it slides down the hole: the command's offset
+    # is sideways only, but the joint PD's Cartesian stiffness couples the axes, so it pushes
+    # down too (about 15 N for 10 mm at q0). Along z that push is taken back, the drag kept.
+    J = kin.tcp_kinematics(Q0)[2][0]
+    zero = np.zeros(7)
+    q_d = Q0 + _joint_offset(J, np.array([0.01, 0.0, 0.0]))
+    qdot = _joint_offset(J, np.array([0.0, 0.0, -3 * V_MAX]))
+    assert abs((J[:3] @ (q_d - Q0))[2]) < 1e-12  # no offset along z
+    before = _push(J, Q0, q_d, zero)
+    assert before[2] < -10.0
+    out, beta, _ = guarded_desired(Q0, qdot, q_d, zero, J, KP, KD, V_MAX, Z_AXIS)
+    after = _push(J, Q0, out, zero)
+    assert beta == 1.0 and abs(after[2]) < 1e-9 * abs(before[2])
+    np.testing.assert_allclose(after[[0, 1, 3, 4, 5]], before[[0, 1, 3, 4, 5]],
+                               atol=1e-9 * abs(before[0]))
 
 
 def test_between_the_bound_and_the_ramps_end_part_of_the_push_is_taken_back(kin):
@@ -78,8 +97,8 @@ def test_between_the_bound_and_the_ramps_end_part_of_the_push_is_taken_back(kin)
     q_d, qdot = _state(J, 0.004, (1 + 0.5 * RAMP) * V_MAX)
     out, beta, _ = guarded_desired(Q0, qdot, q_d, zero, J, KP, KD, V_MAX, Z_AXIS)
     assert beta == pytest.approx(0.5, rel=1e-6)
-    assert _drive(J, Q0, out, zero)[2] == pytest.approx(0.5 * _drive(J, Q0, q_d, zero)[2],
-                                                        rel=2e-3)
+    assert _push(J, Q0, out, zero)[2] == pytest.approx(0.5 * _push(J, Q0, q_d, zero)[2],
+                                                       rel=1e-9)
 
 
 def _guard_context(guard, q, qdot, x_d, spec):
@@ -101,7 +120,7 @@ def test_the_system_reads_the_active_mps_bound_and_axes(kin):
     out = guard.GetOutputPort("desired_state").Eval(context)
     beta, speed = guard.GetOutputPort("guard").Eval(context)
     assert beta == 1.0 and speed == pytest.approx(3 * V_MAX, rel=1e-6)
-    assert abs(_drive(J, Q0, out[:7], out[7:])[2]) < 2e-3 * 0.005
+    assert abs(_push(J, Q0, out[:7], out[7:])[2]) < 1e-9
     np.testing.assert_array_equal(out[7:], x_d[7:])  # qdot_d is never changed
     # An MP without a bound, or a bound on motion-controlled axes only: unchanged.
     for spec in (MpSpec("free", 0.0, 1.0), MpSpec("move", 0.0, 1.0, tcp_speed_max=V_MAX)):

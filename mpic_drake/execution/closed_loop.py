@@ -433,8 +433,9 @@ def build_closed_loop(task: Task, dmps: TaskDmps, station_config: StationConfig,
         "mpic_pf", MpicPfController(station.kinematics(), backend=options.solver, q_d0=q0,
                                     stale_s=STALE_S, measurement_delay=loop_delay,
                                     wrench_delay=wrench_delay))
-    guard = (builder.AddNamedSystem("tcp_speed_guard", TcpSpeedGuard(station.kinematics()))
-             if options.speed_guard else None)
+    pd = config.controller  # the guard reads the push with the station PD's own gains
+    guard = (builder.AddNamedSystem("tcp_speed_guard", TcpSpeedGuard(
+        station.kinematics(), kp=pd.kp, kd=pd.kd)) if options.speed_guard else None)
     goal_source = builder.AddNamedSystem("goal", ConstantValueSource(AbstractValue.Make(goal)))
     wrench = _add_faults(builder, st, controller, options)
     _connect(builder, st, goal_source, reference, sequencer, controller, guard, wrench, options)

@@ -7,22 +7,29 @@ snap-fit latch gives, the force the plug pushed against vanishes within a few mi
 the PD's stored deflection (``K_p (q_d - q)``, the push) drives the plug into its stop. The
 model's force state still holds the lagging wrench estimate and predicts a slow plug.
 
-The guard sits on the ``desired_state`` wire between the controller and the PD. While the
-measured TCP speed ``|v|``, ``v = J_v(q) qdot``, exceeds the active MP's bound ``v_max`` it takes
-back the part of the PD's drive that pushes along the motion:
+The guard sits on the ``desired_state`` wire between the controller and the PD. On each world
+axis ``j`` the active MP controls a force on, while the measured TCP speed along the PD's push,
+``a_j = v_j sign(W_j)`` with ``v = J_v(q) qdot``, exceeds the MP's bound ``v_max``, it takes back
+that axis's push:
 
-    e     = (q_d - q) + K_d K_p^-1 qdot_d          (the PD's drive less its damping, as a
-                                                   joint deflection)
-    c     = max(u . J_v e, 0),   u = v / |v|       (its TCP offset along the motion)
-    beta  = clip((|v| - v_max) / (RAMP v_max), 0, 1)
-    q_d'  = q_d - beta c J^+ [u; 0]
+    e     = (q_d - q) + K_d K_p^-1 qdot_d           the PD's drive less its damping, as a
+                                                    joint deflection (torque K_p e)
+    W     = (J K_p^-1 J^T)^-1 J e                   its TCP wrench against a rigid contact
+    beta_j = clip((a_j - v_max) / (RAMP v_max), 0, 1)
+    q_d'  = q_d - K_p^-1 J^T [beta o W_f; 0]
 
-``J`` is the TCP's 6 x 7 Jacobian and ``J^+`` its damped pseudo-inverse (``l = 0.01``, as the
-MPC's ``OcpConfig.pinv_damping``), so the PD's equilibrium moves back along ``u`` only: the TCP's
-commanded orientation and its offset across the motion stay as the controller sent them. At
-``|v| >= (1 + RAMP) v_max`` the PD only damps along the motion. Below the bound, or in an MP
-without one, ``desired_state`` passes through unchanged. ``qdot_d`` is never changed, nor is
-the MPC's own ``q_d``: once the speed is back under the bound the PD tracks the plan again.
+``J`` is the TCP's 6 x 7 Jacobian, ``W_f`` the wrench's force. The correction is the smallest
+change of ``q_d`` (in the ``K_p``-weighted norm) that removes ``beta_j W_j`` from the push along
+axis ``j`` and leaves the drive's other force components and its torques as they were: a plug
+held against a socket's wall stays held. At ``a_j >= (1 + RAMP) v_max`` the PD only damps
+along the axis. The push is judged as a force, not as the TCP offset ``J_v e``: the joint PD's
+Cartesian stiffness couples the axes, so a sideways offset (the plan dragging a peg against a
+hole's wall) pushes down too (docs/architecture.md §8.6).
+
+Below the bound, on motion-controlled axes (where the deflection is tracking lag, which the
+MPC's own speed rows bound) and in an MP without a bound, ``desired_state`` passes through
+unchanged. ``qdot_d`` is never changed, nor is the MPC's own ``q_d``: once the speed is back
+under the bound the PD tracks the plan again.
 """
 
 from __future__ import annotations
@@ -38,19 +45,17 @@ from mpic_drake.messages import (
     MpSpec,
     MpWindow,
 )
+from mpic_drake.mpc.compiled import chain_constants, chain_kinematics_into
 from mpic_drake.robot import panda_params as pp
 
 #: The speed above the bound, as a fraction of it, at which the whole push along the motion is
 #: taken back (the guard's ramp; 0.5: from ``v_max`` to ``1.5 v_max``).
 RAMP = 0.5
 
-#: Output ``guard`` (2): ``[beta, |v|]``, the fraction of the push taken back and the measured
-#: TCP speed (m/s; 0 in an MP without a speed bound, where the speed is not computed).
+#: Output ``guard`` (2): ``[beta, speed]``, the largest fraction of a push taken back and the
+#: largest measured TCP speed over the guarded axes (m/s; 0 in an MP without a speed bound or
+#: force-controlled axes, where it is not computed).
 PORT_GUARD = "guard"
-
-#: The damping of the pseudo-inverse that maps the TCP correction to the joints (m; the MPC's
-#: ``OcpConfig.pinv_damping``).
-PINV_DAMPING = 0.01
 
 NQ = pp.NUM_JOINTS
 
@@ -69,24 +74,30 @@ def guarded_desired(q, qdot, q_d, qdot_d, J, kp, kd, v_max: float, axes,
         ramp: see :data:`RAMP`.
 
     Returns:
-        ``(q_d', beta, speed)``: the guarded ``q_d``, the fraction of the push taken back and
-        the measured TCP speed (m/s).
+        ``(q_d', beta, speed)``: the guarded ``q_d`` (``q_d`` itself when nothing is taken
+        back); the largest fraction of an axis's push taken back; the largest TCP speed over
+        the guarded axes, ``max_j |v_j|`` (m/s; 0 when nothing is guarded). Where ``J K_p^-1
+        J^T`` cannot be solved (a singular arm) the command passes unchanged.
     """
     axes = np.asarray(axes, dtype=bool)
     if not np.isfinite(v_max) or not axes.any():
         return q_d, 0.0, 0.0
-    d = np.where(axes, J[:3] @ ((q_d - q) + kd / kp * qdot_d), 0.0)
     v = J[:3] @ qdot
-    # Per guarded axis, the speed in the direction in which the drive pushes.
-    ahead = np.where(axes, v * np.sign(d), -np.inf)
-    speed = float(ahead.max())
-    if speed <= v_max:
+    speed = float(np.abs(v[axes]).max())
+    if speed <= v_max:  # no axis can be over the bound along its push
         return q_d, 0.0, speed
-    beta = np.clip((ahead - v_max) / (ramp * v_max), 0.0, 1.0)
-    du = np.zeros(6)
-    du[:3] = beta * d
-    dq = J.T @ np.linalg.solve(J @ J.T + PINV_DAMPING**2 * np.eye(6), du)
-    return q_d - dq, float(beta.max()), speed
+    e = (q_d - q) + kd / kp * qdot_d
+    JC = J / kp  # J K_p^-1
+    try:  # the drive's force against a rigid contact
+        W = np.linalg.solve(JC @ J.T, J @ e)[:3]
+    except np.linalg.LinAlgError:
+        return q_d, 0.0, speed
+    # Per guarded axis, the speed in the direction in which the drive pushes.
+    ahead = np.where(axes, v * np.sign(W), -np.inf)
+    beta = np.where(axes, np.clip((ahead - v_max) / (ramp * v_max), 0.0, 1.0), 0.0)
+    if not beta.any():
+        return q_d, 0.0, speed
+    return q_d - JC.T @ np.concatenate([beta * W, np.zeros(3)]), float(beta.max()), speed
 
 
 class TcpSpeedGuard(LeafSystem):
@@ -96,10 +107,10 @@ class TcpSpeedGuard(LeafSystem):
         desired_state: (14,) ``[q_d, qdot_d]``, the controller's command.
         robot_state: (14,) ``[q, qdot]`` measured.
         mp_window: the sequencer's :class:`~mpic_drake.messages.MpWindow` (its active MP's
-            ``tcp_speed_max``).
+            ``tcp_speed_max`` and ``force_axes``).
     Output ports:
         desired_state: (14,) the command for the PD.
-        guard: (2,) ``[beta, |v|]`` (:data:`PORT_GUARD`).
+        guard: (2,) ``[beta, speed]`` (:data:`PORT_GUARD`).
 
     Stateless, so at the plant's 1 kHz step it acts in the step after the speed crossed the
     bound. A non-finite robot state passes the command through unchanged (the controller
@@ -116,7 +127,10 @@ class TcpSpeedGuard(LeafSystem):
         super().__init__()
         if not ramp > 0:
             raise ValueError(f"TcpSpeedGuard: ramp must be > 0, got {ramp}")
-        self._kin = kinematics
+        self._chain = chain_constants(kinematics)
+        self._J = np.empty((1, 6, 7))  # the compiled chain's outputs for one configuration
+        self._scratch = (np.empty((1, 3)), np.empty((1, 3, 3)), np.empty((1, 3)),
+                         np.empty((1, 3, 7)))
         self._kp = np.asarray(pp.KP if kp is None else kp, dtype=float).reshape(NQ)
         self._kd = np.asarray(pp.KD if kd is None else kd, dtype=float).reshape(NQ)
         if np.any(self._kp <= 0):
@@ -140,7 +154,9 @@ class TcpSpeedGuard(LeafSystem):
         if not np.all(np.isfinite(x)):
             return x_d, 0.0, float("nan")
         q, qdot = x[:NQ], x[NQ:]
-        J = self._kin.tcp_kinematics(q)[2][0]
+        p, R, p_el, J_el = self._scratch
+        chain_kinematics_into(q[None], *self._chain, p, R, self._J, p_el, J_el)
+        J = self._J[0]
         q_d, beta, speed = guarded_desired(q, qdot, x_d[:NQ], x_d[NQ:], J, self._kp,
                                            self._kd, v_max, axes, self._ramp)
         if beta == 0.0:

@@ -182,15 +182,17 @@ def lift_spec(spec: MpSpec, r: Reaction, cartesian: dict) -> MpSpec:
 def spiral_spec(spec: MpSpec, r: Reaction) -> MpSpec:
     """The ``spiral`` MP after MP ``spec``: the hybrid preset's numbers taken as world axes,
     force control along world z (the spiral presses along world -z), the path in x and y
-    tracked with ``r.spiral_lateral_weight``."""
+    tracked with ``r.spiral_lateral_weight``, the TCP speed bound ``r.spiral_speed_max`` (or
+    the MP's own)."""
     h = PRESETS["hybrid_force_motion"]
     Q_p = np.array(h["Q_p"], dtype=float)
     Q_p[:2] = r.spiral_lateral_weight
+    speed = spec.tcp_speed_max if r.spiral_speed_max is None else float(r.spiral_speed_max)
     return spec.replace(name=f"{spec.name}/spiral", s_start=0.0, s_end=1.0,
                         Q_q=np.zeros(7), Q_p=Q_p, Q_F=np.array(h["Q_F"]),
                         force_axes=np.array([False, False, True, False, False, False]),
                         Q_s=h["Q_s"], sdot_ref=1.0 / r.duration_s, sdot_min=0.0,
-                        sdot_max=max(spec.sdot_max, 2.0 / r.duration_s))
+                        sdot_max=max(spec.sdot_max, 2.0 / r.duration_s), tcp_speed_max=speed)
 
 
 def reaction_window(r: Reaction, i: int, boundaries, specs: list[MpSpec], epoch: int,

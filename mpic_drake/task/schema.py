@@ -237,6 +237,10 @@ class Reaction:
         spiral_lateral_weight: ``Q_p`` of the spiral's path in world x and y (the
             ``hybrid_force_motion`` preset's 1e5 by default); a search tracks it softer, so
             that a tool that dips into the feature is not dragged across its wall.
+        spiral_speed_max: the spiral's TCP speed bound (m/s; None: the MP's own
+            ``tcp_speed_max``). A search that finds the hole drops into it: bounded, the drop
+            is braked by the MPC's speed rows and, on the pressing axis, by the 1 kHz speed
+            guard (docs/architecture.md §4.3).
         relocate: ``spiral`` only: once found, the MPs from the one that goes on move in world
             x and y so that its reference, where it goes on, lies at the TCP (the feature is
             where it was found, not where it was demonstrated; docs/architecture.md §4.2).
@@ -256,6 +260,7 @@ class Reaction:
     spiral_found_dwell_s: float = 0.0
     spiral_force_ramp_s: float = 0.0
     spiral_lateral_weight: float = 1e5
+    spiral_speed_max: float | None = None
     relocate: bool = False
 
 

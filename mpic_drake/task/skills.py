@@ -180,8 +180,8 @@ def hybrid_slide(span, *, segment: int, name: str = "slide", force_limit: float 
 
 
 def hole_search(radius: float = 0.0045, pitch: float = 0.0005, speed: float = 0.006,
-                force: float = 5.0, depth: float = 0.001, lateral_weight: float = 1e4
-                ) -> Reaction:
+                force: float = 5.0, depth: float = 0.001, lateral_weight: float = 1e4,
+                speed_max: float = 0.01) -> Reaction:
     """A search for a hole that is not where it was demonstrated (docs/architecture.md §4.2).
 
     First 1 s of pressing at the centre (the slide that missed may have left the tool lifted:
@@ -190,15 +190,17 @@ def hole_search(radius: float = 0.0045, pitch: float = 0.0005, speed: float = 0.
     twice the clearance of the fit, so that some pass lies within it), pressing with ``force``
     (N); found when the TCP drops by ``depth`` (m). The path is tracked with the soft
     ``lateral_weight`` (``Q_p`` x, y; the hybrid preset's is 1e5): a tool that dips into the
-    hole is not dragged across its wall (measured: docs/architecture.md §8.4). The MPs that
-    follow move to where it was found (``relocate``). Once.
+    hole is not dragged across its wall (measured: docs/architecture.md §8.4). The TCP speed
+    is bounded by ``speed_max`` (m/s), so that a peg that finds the hole drops into it braked
+    (§8.5). The MPs that follow move to where it was found (``relocate``). Once.
     """
     length = np.pi * radius**2 / pitch  # the spiral's length, nearly (m)
     duration = round(float(length / speed) + 1.0, 1)
     return Reaction(kind="spiral", spiral_radius=radius, spiral_pitch=pitch, spiral_force=force,
                     spiral_depth=depth, duration_s=duration, timeout_s=duration + 5.0,
                     max_retries=1, spiral_press_s=1.0, spiral_found_dwell_s=0.03,
-                    spiral_lateral_weight=lateral_weight, relocate=True)
+                    spiral_lateral_weight=lateral_weight, spiral_speed_max=speed_max,
+                    relocate=True)
 
 
 def insert(span, *, segment: int, name: str = "insert", force_limit: float = 30.0,

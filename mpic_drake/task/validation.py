@@ -421,6 +421,8 @@ def _validate_reaction(ck: _Checker, r: Reaction, path: str) -> None:
         ck.number(f"{path}.{name}", getattr(r, name), low=0.0, strict=True)
     for name in ("spiral_press_s", "spiral_found_dwell_s", "spiral_force_ramp_s"):
         ck.number(f"{path}.{name}", getattr(r, name), low=0.0)
+    if r.spiral_speed_max is not None:
+        ck.number(f"{path}.spiral_speed_max", r.spiral_speed_max, low=0.0, strict=True)
     if r.spiral_force_ramp_s >= r.duration_s:
         ck.fail(f"{path}.spiral_force_ramp_s", f"must be under the duration_s = "
                 f"{r.duration_s}", r.spiral_force_ramp_s)
