@@ -105,6 +105,15 @@ def test_controller_outputs_stay_finite_and_the_solver_healthy(peg_run):
     assert report["mpc"]["failures"] <= 0.05 * report["mpc"]["steps"]
 
 
+def test_the_speed_guard_is_on_the_command_and_passes_the_pegs_unbounded_mps(peg_run):
+    # No MP of the nominal peg-in-hole bounds the TCP speed (its hole search, which does, is
+    # not needed here): the guard sends every command as the controller made it.
+    report, log, loop, _ = peg_run
+    assert "tcp_speed_guard" in {s.get_name() for s in loop.diagram.GetSystems()}
+    assert report["speed_guard"] == {"on": True, "active_samples": 0, "beta_max": 0.0,
+                                     "speed_max_m_s": 0.0}
+
+
 
 def test_the_force_is_judged_on_the_plants_truth_which_peaks_over_the_estimate(peg_run):
     report, log, loop, _ = peg_run

@@ -176,3 +176,36 @@ def test_a_released_push_runs_near_the_bound_instead_of_away(peg_station):
     assert aside[True] <= aside[False]
     t, p = runs[True]
     assert p[-1, 2] - p[0, 2] == pytest.approx(-0.008, abs=0.0005)
+
+
+def test_the_report_counts_the_samples_in_which_the_guard_acted():
+    from mpic_drake.execution.report import speed_guard_figures
+    from mpic_drake.execution.run_log import RunLog
+
+    t = np.arange(5) * 0.01
+    z = np.zeros((5, 7))
+    log = RunLog(t=t, q=z, v=z, tcp_pose=z, elbow=z[:, :3], wrench=z[:, :6], progress=z[:, :3],
+                 insertion_depth=t, solve_ms=t, iterations=t,
+                 speed_guard=np.array([[0, 0.01], [0.4, 0.035], [1.0, 0.05], [0, 0.02],
+                                       [0, 0.0]]))
+    assert speed_guard_figures(log, True) == {"on": True, "active_samples": 2, "beta_max": 1.0,
+                                              "speed_max_m_s": 0.05}
+    off = speed_guard_figures(RunLog(t=t, q=z, v=z, tcp_pose=z, elbow=z[:, :3], wrench=z[:, :6],
+                                     progress=z[:, :3], insertion_depth=t, solve_ms=t,
+                                     iterations=t), False)
+    assert off == {"on": False, "active_samples": None, "beta_max": None, "speed_max_m_s": None}
+
+
+def test_the_rj45_plug_that_the_latch_lets_go_is_braked_to_a_safe_stop():
+    # With the converged real-time solver the model's lagging force state predicts a slow plug
+    # when the latch gives; without the guard the plug ran into its stop at 65-82 mm/s, 1.48
+    # times the force bound (docs/architecture.md §8.6). Through the guard it stays safe.
+    from mpic_drake.execution.closed_loop import RunOptions
+    from mpic_drake.execution.showcases import run_showcase
+
+    report, log, _ = run_showcase("snap-ethernet", RunOptions(solver="rti-riccati",
+                                                              progress_bar=False))
+    guard = report["speed_guard"]
+    assert guard["on"] and guard["active_samples"] > 0 and guard["beta_max"] > 0.5
+    assert report["safe"] and report["force_bound_ratio_max"] <= 1.0
+    assert report["success"]

@@ -2,12 +2,14 @@
 
 The Diagram wires every system of the product::
 
-    DmpReference --path_reference--> MpicPfController --desired_state--> station (PD + plant)
-    TaskSequencer --mp_window------>        ^   |                           |
-         ^   ^                              |   +--progress--> TaskSequencer |
-         |   +-- wrench_estimate, tcp_pose -+---- robot_state, wrench -------+
+    DmpReference --path_reference--> MpicPfController --desired_state--> TcpSpeedGuard
+    TaskSequencer --mp_window------>        ^   |                              |
+         ^   ^                              |   +--progress--> TaskSequencer   v
+         |   |                              |                  station (PD + plant)
+         |   +-- wrench_estimate, tcp_pose -+---- robot_state, wrench ---------+
 
-plus a ConstantValueSource of the goal offset and the run's recorders (:mod:`run_log`). With
+(the guard reads the sequencer's ``mp_window`` and the ``robot_state`` too), plus a
+ConstantValueSource of the goal offset and the run's recorders (:mod:`run_log`). With
 wrench faults (:mod:`~mpic_drake.execution.faults`) a ``wrench_faults`` system sits between the
 station's ``wrench_estimate`` and all its consumers (the recorders too).
 :func:`build_closed_loop` builds it for a task and its DMPs on a station; :func:`simulate` runs it
@@ -73,7 +75,7 @@ from mpic_drake.messages import (
 from mpic_drake.mpc.backends import BACKENDS
 from mpic_drake.mpc.controller import MpicPfController
 from mpic_drake.mpc.measurements import STALE_S
-from mpic_drake.mpc.speed_guard import TcpSpeedGuard
+from mpic_drake.mpc.speed_guard import PORT_GUARD, TcpSpeedGuard
 from mpic_drake.sequencer.relocation import rebased
 from mpic_drake.sequencer.system import TaskSequencer
 from mpic_drake.station.build import Station, StationConfig, make_station
@@ -330,6 +332,8 @@ def _add_logger(builder: DiagramBuilder, st, sequencer, controller, wrench,
     vectors[PORT_WRENCH_ESTIMATE] = wrench
     vectors[PORT_PROGRESS] = controller.GetOutputPort(PORT_PROGRESS)
     vectors[PORT_DESIRED_STATE] = (guard or controller).GetOutputPort(PORT_DESIRED_STATE)
+    if guard is not None:
+        vectors["speed_guard"] = guard.GetOutputPort(PORT_GUARD)
     return RunLogger(builder, controller.period, vectors,
                      solver_stats=controller.GetOutputPort(PORT_SOLVER_STATS),
                      task_status=sequencer.GetOutputPort(PORT_TASK_STATUS))

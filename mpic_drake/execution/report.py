@@ -8,8 +8,7 @@ tracking, see :func:`mp_tracking`), ``max_contact_force_N``, ``max_estimated_for
 ``events`` (:func:`task_events`), ``joint_limit_margin_rad``, ``commanded_finite``,
 ``insertion_depth_m``,
 ``insertion_target_m``, ``elbow_z_max_m``, ``elbow_z_max_run_m``, ``elbow_z_limit_m``, the
-perturbations (``faults``, ``board_offset``), ``speed_guard`` (whether the TCP speed guard was on
-the command).
+perturbations (``faults``, ``board_offset``), ``speed_guard`` (:func:`speed_guard_figures`).
 
 The contact force is judged on the truth where there is one: in simulation the plant's contact
 forces and the snap-fit socket's force on the tool (the station's ``true_contact_wrench``, held at
@@ -192,8 +191,8 @@ def joint_limit_margin(log: RunLog) -> float | None:
 
 
 def commanded_finite(log: RunLog) -> bool | None:
-    """Whether every logged command of the controller (``desired_state``) was finite; None
-    when the log has no commands."""
+    """Whether every logged command sent to the station (``desired_state``) was finite;
+    None when the log has no commands."""
     if len(log.desired_state) != len(log.t) or len(log.t) == 0:
         return None
     return bool(np.all(np.isfinite(log.desired_state)))
@@ -299,8 +298,21 @@ def make_report(loop, log: RunLog, timing: dict, options, run_name: str,
         "elbow_z_max_run_m": run_elbow_max,
         "elbow_z_limit_m": None if options.elbow_z_max is None else float(options.elbow_z_max),
         **perturbations_report(options, getattr(loop.controller, "solver", None)),
-        "speed_guard": bool(getattr(options, "speed_guard", True)),
+        "speed_guard": speed_guard_figures(log, bool(getattr(options, "speed_guard", True))),
     })
+
+
+def speed_guard_figures(log: RunLog, on: bool) -> dict:
+    """The speed guard's part of the report: ``on`` (whether it was on the command),
+    ``active_samples`` (the logged samples, every 10 ms, in which it took back part of a
+    push), ``beta_max`` (the largest fraction taken back) and ``speed_max_m_s`` (the largest
+    TCP speed on a guarded axis); the figures are None when nothing was recorded."""
+    g = np.asarray(log.speed_guard, dtype=float).reshape(-1, 2)
+    if not on or len(g) != len(log.t) or not np.any(np.isfinite(g)):
+        return {"on": on, "active_samples": None, "beta_max": None, "speed_max_m_s": None}
+    beta = np.nan_to_num(g[:, 0], nan=0.0)
+    return {"on": on, "active_samples": int(np.count_nonzero(beta > 0.0)),
+            "beta_max": _finite_max(g[:, 0]), "speed_max_m_s": _finite_max(g[:, 1])}
 
 
 def task_events(log: RunLog) -> list[dict]:
@@ -362,6 +374,13 @@ def print_summary(report: dict) -> None:
     if report.get("interrupted"):
         print(f"  interrupted at t = {report['sim_time_s']:.2f} s: the report holds the run "
               f"up to there")
+    guard = report.get("speed_guard") or {}
+    if guard.get("active_samples"):
+        print(f"  speed guard took back a push in {guard['active_samples']} of the 10 ms "
+              f"samples (at most {100 * guard['beta_max']:.0f} %; TCP speed on a guarded axis "
+              f"up to {1e3 * guard['speed_max_m_s']:.0f} mm/s)")
+    elif guard.get("on") is False:
+        print("  speed guard off")
     excess = report["force_bound_excess_N"]
     if excess is not None and excess > 0:
         print(f"  force bound exceeded by {excess:.1f} N "

@@ -57,8 +57,10 @@ class RunLog:
             per component the value of largest magnitude over the simulator steps since the
             previous sample (:class:`PeakHold`); empty or NaN where not recorded.
         true_force_peak: (T,) the largest norm of its force over the same steps (N).
-        desired_state: (T, 14) the controller's command ``[q_d, qdot_d]`` to the station;
-            empty or NaN where not recorded.
+        desired_state: (T, 14) the command ``[q_d, qdot_d]`` sent to the station (through
+            the speed guard, if any); empty or NaN where not recorded.
+        speed_guard: (T, 2) the speed guard's ``[beta, speed]`` (its ``guard`` output,
+            :mod:`~mpic_drake.mpc.speed_guard`); empty or NaN where not recorded.
     """
 
     t: np.ndarray
@@ -81,6 +83,7 @@ class RunLog:
     true_wrench: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
     true_force_peak: np.ndarray = field(default_factory=lambda: np.zeros(0))
     desired_state: np.ndarray = field(default_factory=lambda: np.zeros((0, 2 * NQ)))
+    speed_guard: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
 
     def has_true_force(self) -> bool:
         """Whether the true contact force was recorded (finite in every sample)."""
@@ -253,7 +256,8 @@ class RunLogger:
 
     VECTOR_SIGNALS = {PORT_ROBOT_STATE: 2 * NQ, PORT_TCP_POSE: 7, PORT_ELBOW_POSITION: 3,
                       PORT_WRENCH_ESTIMATE: 6, PORT_PROGRESS: 3, "insertion_depth": 1,
-                      PORT_TRUE_CONTACT_WRENCH: 6, PORT_DESIRED_STATE: 2 * NQ}
+                      PORT_TRUE_CONTACT_WRENCH: 6, PORT_DESIRED_STATE: 2 * NQ,
+                      "speed_guard": 2}
 
     def __init__(self, builder, period: float, vector_sources: dict, solver_stats=None,
                  task_status=None):
@@ -334,7 +338,7 @@ class RunLogger:
             task_reason=[x.reason for x in status],
             reaction=[x.reaction for x in status],
             true_wrench=true[:, :6], true_force_peak=true[:, 6],
-            desired_state=arr(PORT_DESIRED_STATE),
+            desired_state=arr(PORT_DESIRED_STATE), speed_guard=arr("speed_guard"),
         )
 
 
