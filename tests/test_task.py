@@ -225,6 +225,10 @@ def test_window_maps_progress_at_below_and_above_every_boundary():
      "reaction: {kind: spiral, duration_s: 2.0, spiral_force_ramp_s: 2.5}}]}",
      "skills[0].mps[0].conditions.errors[0].reaction.spiral_force_ramp_s", 2.5),
     ("{preset: joint_motion}",
+     "{preset: joint_motion}\n    conditions: {errors: [{kind: stuck, limit: 1.0, "
+     "reaction: {kind: spiral, spiral_speed_max: -0.01}}]}",
+     "skills[0].mps[0].conditions.errors[0].reaction.spiral_speed_max", -0.01),
+    ("{preset: joint_motion}",
      "{preset: joint_motion}\n    conditions: {errors: [{kind: missed}]}",
      "skills[0].mps[0].conditions.errors[0].kind", "missed"),
     ("{preset: joint_motion}",
