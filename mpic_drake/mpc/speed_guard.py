@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from mpic_drake.messages import (
     PORT_DESIRED_STATE,
@@ -140,8 +140,20 @@ class TcpSpeedGuard(LeafSystem):
         self._state = self.DeclareVectorInputPort(PORT_ROBOT_STATE, 2 * NQ)
         unset = MpWindow([0.0, 1.0], [MpSpec("unset", 0.0, 1.0)])
         self._window = self.DeclareAbstractInputPort(PORT_MP_WINDOW, AbstractValue.Make(unset))
-        self.DeclareVectorOutputPort(PORT_DESIRED_STATE, BasicVector(2 * NQ), self._calc_desired)
-        self.DeclareVectorOutputPort(PORT_GUARD, BasicVector(2), self._calc_guard)
+        # Both outputs read one evaluation of the law, a function of the inputs alone (no
+        # time, state or parameters): the PD's 1 kHz read and the recorders' 100 Hz one
+        # share it.
+        inputs = {p.ticket() for p in (self._desired, self._state, self._window)}
+        self._cache = self.DeclareCacheEntry(
+            "guarded_command", ValueProducer(
+                allocate=lambda: AbstractValue.Make((np.zeros(2 * NQ), 0.0, 0.0)),
+                calc=lambda context, value: value.set_value(self._guard(context))),
+            prerequisites_of_calc=inputs)
+        ticket = {self._cache.ticket()}
+        self.DeclareVectorOutputPort(PORT_DESIRED_STATE, BasicVector(2 * NQ), self._calc_desired,
+                                     prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort(PORT_GUARD, BasicVector(2), self._calc_guard,
+                                     prerequisites_of_calc=ticket)
 
     def _guard(self, context) -> tuple[np.ndarray, float, float]:
         x_d = np.asarray(self._desired.Eval(context))
@@ -164,8 +176,8 @@ class TcpSpeedGuard(LeafSystem):
         return np.concatenate([q_d, x_d[NQ:]]), beta, speed
 
     def _calc_desired(self, context, output: BasicVector):
-        output.SetFromVector(self._guard(context)[0])
+        output.SetFromVector(self._cache.Eval(context)[0])
 
     def _calc_guard(self, context, output: BasicVector):
-        _, beta, speed = self._guard(context)
+        _, beta, speed = self._cache.Eval(context)
         output.SetFromVector([beta, speed])
