@@ -197,7 +197,10 @@ class MpSpec:
         tcp_lower, tcp_upper (3): box on the TCP position (world).
         elbow_lower, elbow_upper (3): box on the elbow (origin of panda_link4, world).
         F_max (6): bound on |F| per axis.
-        tcp_speed_max: bound on the TCP speed (m/s).
+        tcp_speed_max: bound on the TCP speed (m/s), in the MPC's plan (rows of the QP on the
+            predicted speed) and kept at 1 kHz by the speed guard (docs/architecture.md §4.3).
+        guard_speed_max: bound on the measured TCP speed (m/s) that only the speed guard keeps:
+            no rows in the MPC's QP. The guard keeps the smaller of the two.
         sdot_min, sdot_max: path speed bounds.
         qdot_d_max (7): input bound |qdot_d|.
         sddot_max: input bound |sddot|.
@@ -224,6 +227,7 @@ class MpSpec:
     elbow_upper: np.ndarray = field(default_factory=lambda: np.full(3, INF))
     F_max: np.ndarray = field(default_factory=lambda: np.full(6, INF))
     tcp_speed_max: float = INF
+    guard_speed_max: float = INF
     sdot_min: float = 0.0
     sdot_max: float = 1.0
     qdot_d_max: np.ndarray = field(default_factory=lambda: np.full(NQ, 0.5))

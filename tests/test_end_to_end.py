@@ -105,13 +105,19 @@ def test_controller_outputs_stay_finite_and_the_solver_healthy(peg_run):
     assert report["mpc"]["failures"] <= 0.05 * report["mpc"]["steps"]
 
 
-def test_the_speed_guard_is_on_the_command_and_passes_the_pegs_unbounded_mps(peg_run):
-    # No MP of the nominal peg-in-hole bounds the TCP speed (its hole search, which does, is
-    # not needed here): the guard sends every command as the controller made it.
+def test_the_speed_guard_is_on_the_command_and_keeps_the_pegs_drop_under_its_bound(peg_run):
+    # The peg's slide and insertion bound the TCP speed for the guard alone (20 mm/s): it acts
+    # in a few samples (the peg's drop into the hole, 64 mm/s without it in a randomised
+    # trial) and the measured speed stays under the end of its ramp.
+    from mpic_drake.mpc.speed_guard import RAMP
+    from mpic_drake.task.skills import PEG_GUARD_SPEED
+
     report, log, loop, _ = peg_run
     assert "tcp_speed_guard" in {s.get_name() for s in loop.diagram.GetSystems()}
-    assert report["speed_guard"] == {"on": True, "active_samples": 0, "beta_max": 0.0,
-                                     "speed_max_m_s": 0.0}
+    guard = report["speed_guard"]
+    assert guard["on"] and 0 < guard["active_samples"] < 0.1 * len(log.t)
+    assert 0.0 < guard["beta_max"] <= 1.0
+    assert guard["speed_max_m_s"] < (1 + RAMP) * PEG_GUARD_SPEED
 
 
 

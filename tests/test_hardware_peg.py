@@ -83,3 +83,10 @@ def test_peg_in_hole_over_lcm_force_within_10_percent_of_the_direct_run(runs, di
     # true peak within 10 %, the slide's RMSE of the estimate within 20 % (docs §2.1).
     assert over_lcm["max_contact_force_N"] <= 1.1 * direct["max_contact_force_N"]
     assert slide <= 1.2 * _mp(direct, "slide")["force_rmse_N"]
+
+
+def test_over_lcm_the_speed_guard_stays_off_the_position_only_link(runs):
+    # A position-only driver turns the guard's per-millisecond q_d step into a velocity
+    # (mpic_drake.execution.closed_loop.uses_speed_guard): the run over LCM has no guard.
+    direct, over_lcm, _ = runs
+    assert direct["speed_guard"]["on"] and not over_lcm["speed_guard"]["on"]

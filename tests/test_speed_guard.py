@@ -9,7 +9,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource, LogVectorOutput
 
 from mpic_drake.messages import MpSpec, MpWindow
-from mpic_drake.mpc.speed_guard import RAMP, TcpSpeedGuard, guarded_desired
+from mpic_drake.mpc.speed_guard import FORCE_ONSET, RAMP, TcpSpeedGuard, guarded_desired
 from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.kinematics import PandaKinematics
 from mpic_drake.robot.panda_params import Q0_ABOVE_BOARD
@@ -101,6 +101,62 @@ def test_between_the_bound_and_the_ramps_end_part_of_the_push_is_taken_back(kin)
                                                        rel=1e-9)
 
 
+def test_a_contact_force_past_the_onset_takes_back_the_push_along_its_axis(kin):
+    # A peg caught on a hole's rim while the search drags it sideways: the arm at rest (no
+    # speed), the estimate pressing along +x against 25 N bounds. The push along x is taken
+    # back in proportion from FORCE_ONSET to the bound, the press down (z) kept.
+    J = kin.tcp_kinematics(Q0)[2][0]
+    zero = np.zeros(7)
+    q_d = Q0 + _joint_offset(J, np.array([0.004, 0.0, -0.003]))
+    before = _push(J, Q0, q_d, zero)
+    assert before[0] > 10.0 and before[2] < -10.0
+    f_max = np.full(3, 25.0)
+    for f_x, beta in ((0.5 * FORCE_ONSET * 25.0, 0.0), (0.5 * (1 + FORCE_ONSET) * 25.0, 0.5),
+                      (30.0, 1.0)):
+        out, b, _ = guarded_desired(Q0, zero, q_d, zero, J, KP, KD, np.inf, np.ones(3, bool),
+                                    force=np.array([f_x, 0.0, -5.0]), f_max=f_max)
+        assert b == pytest.approx(beta, abs=1e-9)
+        after = _push(J, Q0, out, zero)
+        assert after[0] == pytest.approx((1 - beta) * before[0], rel=1e-9)
+        np.testing.assert_allclose(after[1:], before[1:], atol=1e-9 * before[0])
+    # A force against the push (the contact pushes the tool where the PD pulls it away), or on
+    # an axis without a bound: nothing to take back.
+    for force, bound in ((np.array([-30.0, 0.0, 0.0]), f_max),
+                         (np.array([30.0, 0.0, 0.0]), np.array([np.inf, 25.0, 25.0]))):
+        out, b, _ = guarded_desired(Q0, zero, q_d, zero, J, KP, KD, np.inf, np.ones(3, bool),
+                                    force=force, f_max=bound)
+        assert b == 0.0
+        np.testing.assert_array_equal(out, q_d)
+
+
+def test_the_system_reads_the_force_bound_and_a_finite_estimate_only(kin):
+    guard = TcpSpeedGuard(kin)
+    J = kin.tcp_kinematics(Q0)[2][0]
+    zero = np.zeros(7)
+    x_d = np.concatenate([Q0 + _joint_offset(J, np.array([0.004, 0.0, 0.0])), zero])
+    spec = MpSpec("search", 0.0, 1.0, F_max=np.array([25.0, 25.0, 25.0, 5.0, 5.0, 5.0]))
+    context = _guard_context(guard, Q0, zero, x_d, spec)
+    # Unconnected: no force part.
+    np.testing.assert_array_equal(guard.GetOutputPort("desired_state").Eval(context), x_d)
+    port = guard.GetInputPort("wrench_estimate")
+    port.FixValue(context, np.array([30.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    out = guard.GetOutputPort("desired_state").Eval(context)
+    assert guard.GetOutputPort("guard").Eval(context)[0] == 1.0
+    assert abs(_push(J, Q0, out[:7], zero)[0]) < 1e-9
+    # A non-finite estimate is the controller's fault: no force part; nor without a bound, nor
+    # with the force part off.
+    port.FixValue(context, np.full(6, np.nan))
+    np.testing.assert_array_equal(guard.GetOutputPort("desired_state").Eval(context), x_d)
+    port.FixValue(context, np.array([30.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    guard.GetInputPort("mp_window").FixValue(context, MpWindow([0.0, 1.0], [MpSpec(
+        "free", 0.0, 1.0)]))
+    np.testing.assert_array_equal(guard.GetOutputPort("desired_state").Eval(context), x_d)
+    off = TcpSpeedGuard(kin, force_guard=False)
+    context = _guard_context(off, Q0, zero, x_d, spec)
+    off.GetInputPort("wrench_estimate").FixValue(context, np.array([30.0, 0, 0, 0, 0, 0]))
+    np.testing.assert_array_equal(off.GetOutputPort("desired_state").Eval(context), x_d)
+
+
 def _guard_context(guard, q, qdot, x_d, spec):
     context = guard.CreateDefaultContext()
     guard.GetInputPort("robot_state").FixValue(context, np.concatenate([q, qdot]))
@@ -109,27 +165,61 @@ def _guard_context(guard, q, qdot, x_d, spec):
     return context
 
 
-def test_the_system_reads_the_active_mps_bound_and_axes(kin):
+def test_the_system_keeps_the_smaller_of_the_active_mps_two_bounds_on_every_axis(kin):
     guard = TcpSpeedGuard(kin)
     J = kin.tcp_kinematics(Q0)[2][0]
     q_d, qdot = _state(J, 0.005, 3 * V_MAX)
     x_d = np.concatenate([q_d, np.zeros(7)])
     press = MpSpec("press", 0.0, 1.0, tcp_speed_max=V_MAX,
                    force_axes=np.array([False, False, True, False, False, False]))
-    context = _guard_context(guard, Q0, qdot, x_d, press)
-    out = guard.GetOutputPort("desired_state").Eval(context)
-    beta, speed = guard.GetOutputPort("guard").Eval(context)
-    assert beta == 1.0 and speed == pytest.approx(3 * V_MAX, rel=1e-6)
-    assert abs(_push(J, Q0, out[:7], out[7:])[2]) < 1e-9
-    np.testing.assert_array_equal(out[7:], x_d[7:])  # qdot_d is never changed
-    # An MP without a bound, or a bound on motion-controlled axes only: unchanged.
-    for spec in (MpSpec("free", 0.0, 1.0), MpSpec("move", 0.0, 1.0, tcp_speed_max=V_MAX)):
+    # The same bound on a motion-controlled MP, and as the guard's alone (no rows in the QP):
+    # the push is a push whatever stored it (friction's sideways, a press's down).
+    move = MpSpec("move", 0.0, 1.0, tcp_speed_max=V_MAX)
+    guard_only = MpSpec("slide", 0.0, 1.0, guard_speed_max=V_MAX)
+    both = MpSpec("slide", 0.0, 1.0, tcp_speed_max=10 * V_MAX, guard_speed_max=V_MAX)
+    for spec in (press, move, guard_only, both):
+        context = _guard_context(guard, Q0, qdot, x_d, spec)
+        out = guard.GetOutputPort("desired_state").Eval(context)
+        beta, speed = guard.GetOutputPort("guard").Eval(context)
+        assert beta == 1.0 and speed == pytest.approx(3 * V_MAX, rel=1e-6), spec.name
+        assert abs(_push(J, Q0, out[:7], out[7:])[2]) < 1e-9
+        np.testing.assert_array_equal(out[7:], x_d[7:])  # qdot_d is never changed
+    # An MP without a bound, or with bounds above the speed: unchanged.
+    for spec in (MpSpec("free", 0.0, 1.0),
+                 MpSpec("fast", 0.0, 1.0, tcp_speed_max=4 * V_MAX, guard_speed_max=5 * V_MAX)):
         context = _guard_context(guard, Q0, qdot, x_d, spec)
         np.testing.assert_array_equal(guard.GetOutputPort("desired_state").Eval(context), x_d)
+        assert guard.GetOutputPort("guard").Eval(context)[0] == 0.0
     # A non-finite robot state is the controller's fault to handle: passed through as it is.
     context = _guard_context(guard, Q0, np.full(7, np.nan), x_d, press)
     np.testing.assert_array_equal(guard.GetOutputPort("desired_state").Eval(context), x_d)
     assert guard.GetOutputPort("guard").Eval(context)[0] == 0.0
+
+
+def test_a_guard_only_bound_adds_no_rows_to_the_mpcs_qp():
+    from mpic_drake.mpc.qp import GROUP_SPEED, constraint_groups
+
+    assert GROUP_SPEED not in constraint_groups(
+        MpWindow([0.0, 1.0], [MpSpec("slide", 0.0, 1.0, guard_speed_max=V_MAX)]))
+    assert GROUP_SPEED in constraint_groups(
+        MpWindow([0.0, 1.0], [MpSpec("slide", 0.0, 1.0, tcp_speed_max=V_MAX)]))
+
+
+def test_a_sideways_lunge_is_braked_along_its_own_axis(kin):
+    # A peg that stuck on the board while the plan slid on, and slips: the stored push is
+    # sideways (x), and the TCP runs along it. The guard takes back the x push, not the press.
+    guard = TcpSpeedGuard(kin)
+    J = kin.tcp_kinematics(Q0)[2][0]
+    q_d = Q0 + _joint_offset(J, np.array([0.004, 0.0, -0.003]))
+    qdot = _joint_offset(J, np.array([3 * V_MAX, 0.0, 0.0]))
+    x_d = np.concatenate([q_d, np.zeros(7)])
+    context = _guard_context(guard, Q0, qdot, x_d, MpSpec("slide", 0.0, 1.0,
+                                                          guard_speed_max=V_MAX))
+    out = guard.GetOutputPort("desired_state").Eval(context)
+    before, after = _push(J, Q0, q_d, np.zeros(7)), _push(J, Q0, out[:7], np.zeros(7))
+    assert before[0] > 10.0
+    assert abs(after[0]) < 1e-9 * before[0]
+    np.testing.assert_allclose(after[1:], before[1:], atol=1e-9 * before[0])
 
 
 def _released_push(station, guarded: bool, push: float = 0.008, duration: float = 0.6):

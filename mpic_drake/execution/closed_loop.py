@@ -126,8 +126,9 @@ class RunOptions:
             only (``MpicPfController(wrench_delay=...)``); None: over LCM
             ``PandaLcmConfig.wrench_delay_s`` (by default the modelled estimator's), directly 0.
         speed_guard: put the :class:`~mpic_drake.mpc.speed_guard.TcpSpeedGuard` on the
-            command (the running MP's TCP speed bound kept at the PD's rate); False: the
-            controller's command goes to the PD as it is (experiments).
+            command (the running MP's TCP speed and force bounds kept at the PD's rate);
+            False: the controller's command goes to the PD as it is (experiments). Never over
+            LCM (:func:`uses_speed_guard`).
     """
 
     solver: str = "rti"
@@ -153,6 +154,19 @@ class RunOptions:
     speed_guard: bool = True
 
 
+def uses_speed_guard(options: RunOptions) -> bool:
+    """Whether the run has the speed guard: ``options.speed_guard``, and not over LCM.
+
+    The guard's correction is a change of ``q_d`` that the PD must apply in the same
+    millisecond. A position-only link (Franka's position mode, the simulated driver) turns a
+    commanded ``q_d`` step into a velocity, the step over the driver's tick: over the
+    in-process link the guard's first action at the peg's slide start, a 20 mm step of ``q_d``,
+    became 20 m/s of feedforward and a 115 N impact (13.2 N without the guard). On a robot the
+    guard belongs in the driver's 1 kHz loop (docs/architecture.md §4.3).
+    """
+    return bool(options.speed_guard) and options.lcm is None
+
+
 @dataclass
 class ClosedLoop:
     """The built execution Diagram and handles to its systems.
@@ -172,6 +186,8 @@ class ClosedLoop:
         hardware: over LCM, the robot's interface (:class:`~mpic_drake.hardware.interface.
             PandaLcmInterface`) in the station's place; else None.
         driver: on ``memq://``, the in-process simulated driver; else None.
+        guard: the :class:`~mpic_drake.mpc.speed_guard.TcpSpeedGuard` on the command, or None
+            (:func:`uses_speed_guard`).
     """
 
     diagram: object
@@ -187,6 +203,7 @@ class ClosedLoop:
     meshcat: object = None
     hardware: object = None
     driver: object = None
+    guard: object = None
 
     def tracked_reference(self) -> PathReference:
         """The task's reference as the run tracked it: the DMP reference for the run's goal,
@@ -302,14 +319,15 @@ def _connect(builder: DiagramBuilder, st, goal_source, reference, sequencer, con
     robot_state = _delayed(builder, st.GetOutputPort(PORT_ROBOT_STATE),
                            options.measurement_delay_s, "robot_state_delay")
     c(robot_state, controller.GetInputPort(PORT_ROBOT_STATE))
+    measured_wrench = _delayed(builder, wrench, options.measurement_delay_s, "wrench_delay")
+    c(measured_wrench, controller.GetInputPort(PORT_WRENCH_ESTIMATE))
     command = controller.GetOutputPort(PORT_DESIRED_STATE)
     if guard is not None:
         c(robot_state, guard.GetInputPort(PORT_ROBOT_STATE))
         c(sequencer.GetOutputPort(PORT_MP_WINDOW), guard.GetInputPort(PORT_MP_WINDOW))
+        c(measured_wrench, guard.GetInputPort(PORT_WRENCH_ESTIMATE))
         c(command, guard.GetInputPort(PORT_DESIRED_STATE))
         command = guard.GetOutputPort(PORT_DESIRED_STATE)
-    c(_delayed(builder, wrench, options.measurement_delay_s, "wrench_delay"),
-      controller.GetInputPort(PORT_WRENCH_ESTIMATE))
     c(_delayed(builder, command, options.command_delay_s, "command_delay"),
       st.GetInputPort(PORT_DESIRED_STATE))
     c(controller.GetOutputPort(PORT_PROGRESS), sequencer.GetInputPort(PORT_PROGRESS))
@@ -439,7 +457,7 @@ def build_closed_loop(task: Task, dmps: TaskDmps, station_config: StationConfig,
                                     wrench_delay=wrench_delay))
     pd = config.controller  # the guard reads the push with the station PD's own gains
     guard = (builder.AddNamedSystem("tcp_speed_guard", TcpSpeedGuard(
-        station.kinematics(), kp=pd.kp, kd=pd.kd)) if options.speed_guard else None)
+        station.kinematics(), kp=pd.kp, kd=pd.kd)) if uses_speed_guard(options) else None)
     goal_source = builder.AddNamedSystem("goal", ConstantValueSource(AbstractValue.Make(goal)))
     wrench = _add_faults(builder, st, controller, options)
     _connect(builder, st, goal_source, reference, sequencer, controller, guard, wrench, options)
@@ -450,7 +468,7 @@ def build_closed_loop(task: Task, dmps: TaskDmps, station_config: StationConfig,
     return ClosedLoop(diagram=diagram, station=station, reference=reference,
                       sequencer=sequencer, controller=controller, logger=logger, task=task,
                       dmps=dmps, goal=goal, q0=q0, meshcat=meshcat, hardware=hardware,
-                      driver=driver)
+                      driver=driver, guard=guard)
 
 
 def nominal_duration(task: Task) -> float:

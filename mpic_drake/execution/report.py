@@ -298,7 +298,7 @@ def make_report(loop, log: RunLog, timing: dict, options, run_name: str,
         "elbow_z_max_run_m": run_elbow_max,
         "elbow_z_limit_m": None if options.elbow_z_max is None else float(options.elbow_z_max),
         **perturbations_report(options, getattr(loop.controller, "solver", None)),
-        "speed_guard": speed_guard_figures(log, bool(getattr(options, "speed_guard", True))),
+        "speed_guard": speed_guard_figures(log, getattr(loop, "guard", None) is not None),
     })
 
 

@@ -1,16 +1,19 @@
-"""The TCP speed guard: the running MP's TCP speed bound kept at 1 kHz, between the MPC's
-cycles (docs/architecture.md §4.3, "The speed guard").
+"""The TCP speed guard: the running MP's TCP speed bound, and its force bound, kept at 1 kHz
+between the MPC's cycles (docs/architecture.md §4.3, "The speed guard").
 
 The MPC bounds the TCP speed its model *predicts* (``MpSpec.tcp_speed_max``). When the model is
 wrong for a moment the measured speed can run far past it before the next cycle sees it: when a
 snap-fit latch gives, the force the plug pushed against vanishes within a few milliseconds, and
 the PD's stored deflection (``K_p (q_d - q)``, the push) drives the plug into its stop. The
-model's force state still holds the lagging wrench estimate and predicts a slow plug.
+model's force state still holds the lagging wrench estimate and predicts a slow plug. Friction
+does the same sideways: a peg that sticks on a surface while the plan slides on stores a
+lateral push, which it releases as a lunge when it slips. An MP may also state a bound that
+only the guard keeps (``MpSpec.guard_speed_max``), with no rows in the MPC's QP.
 
 The guard sits on the ``desired_state`` wire between the controller and the PD. On each world
-axis ``j`` the active MP controls a force on, while the measured TCP speed along the PD's push,
-``a_j = v_j sign(W_j)`` with ``v = J_v(q) qdot``, exceeds the MP's bound ``v_max``, it takes back
-that axis's push:
+axis ``j``, while the measured TCP speed along the PD's push, ``a_j = v_j sign(W_j)`` with
+``v = J_v(q) qdot``, exceeds the MP's bound ``v_max`` (the smaller of ``tcp_speed_max`` and
+``guard_speed_max``), it takes back that axis's push:
 
     e     = (q_d - q) + K_d K_p^-1 qdot_d           the PD's drive less its damping, as a
                                                     joint deflection (torque K_p e)
@@ -26,10 +29,17 @@ along the axis. The push is judged as a force, not as the TCP offset ``J_v e``: 
 Cartesian stiffness couples the axes, so a sideways offset (the plan dragging a peg against a
 hole's wall) pushes down too (docs/architecture.md §8.6).
 
-Below the bound, on motion-controlled axes (where the deflection is tracking lag, which the
-MPC's own speed rows bound) and in an MP without a bound, ``desired_state`` passes through
-unchanged. ``qdot_d`` is never changed, nor is the MPC's own ``q_d``: once the speed is back
-under the bound the PD tracks the plan again.
+The force part does the same for a contact force the MPC's model cannot see building up (a
+peg caught on a hole's rim and dragged sideways by a search; the model's force state changes
+only along force-controlled axes): on each axis with a force bound, while the estimated contact
+force along the push, ``f_j = F_j sign(W_j)``, exceeds ``FORCE_ONSET F_max,j``, it takes back
+``clip((f_j - FORCE_ONSET F_max,j) / ((1 - FORCE_ONSET) F_max,j), 0, 1)`` of that axis's push
+(the larger of the two fractions acts). It needs the ``wrench_estimate`` input and is off while
+that is non-finite. It acts on what builds up over tens of milliseconds, not on an impact.
+
+Below the bounds and in an MP without bounds ``desired_state`` passes through unchanged, so a
+plan that keeps the bound is tracked as planned. ``qdot_d`` is never changed, nor is the MPC's
+own ``q_d``: once the speed is back under the bound the PD tracks the plan again.
 """
 
 from __future__ import annotations
@@ -42,6 +52,7 @@ from mpic_drake.messages import (
     PORT_DESIRED_STATE,
     PORT_MP_WINDOW,
     PORT_ROBOT_STATE,
+    PORT_WRENCH_ESTIMATE,
     MpSpec,
     MpWindow,
 )
@@ -52,17 +63,27 @@ from mpic_drake.robot import panda_params as pp
 #: taken back (the guard's ramp; 0.5: from ``v_max`` to ``1.5 v_max``).
 RAMP = 0.5
 
+#: The fraction of an axis's force bound above which the guard takes back the push along it,
+#: all of it at the bound (0.8: from 0.8 to 1.0 times ``F_max``).
+FORCE_ONSET = 0.8
+
 #: Output ``guard`` (2): ``[beta, speed]``, the largest fraction of a push taken back and the
-#: largest measured TCP speed over the guarded axes (m/s; 0 in an MP without a speed bound or
-#: force-controlled axes, where it is not computed).
+#: largest measured TCP speed over the world axes (m/s; 0 in an MP without a speed bound, where
+#: it is not computed).
 PORT_GUARD = "guard"
 
 NQ = pp.NUM_JOINTS
 
+# The world axes the system guards: all three (a push stored along a motion-controlled axis,
+# friction's, is released as speed as a force axis's is).
+_ALL_AXES = np.ones(3, dtype=bool)
+
 
 def guarded_desired(q, qdot, q_d, qdot_d, J, kp, kd, v_max: float, axes,
-                    ramp: float = RAMP) -> tuple[np.ndarray, float, float]:
-    """The guard's law (module docstring) for one sample.
+                    ramp: float = RAMP, force=None, f_max=None,
+                    f_onset: float = FORCE_ONSET) -> tuple[np.ndarray, float, float]:
+    """The guard's law (module docstring) for one sample: the speed part, and the force part
+    where ``force`` and ``f_max`` are given.
 
     Args:
         q, qdot: (7,) the measured joint state.
@@ -70,8 +91,12 @@ def guarded_desired(q, qdot, q_d, qdot_d, J, kp, kd, v_max: float, axes,
         J: (6, 7) the TCP Jacobian at ``q``, rows ``[v; omega]``.
         kp, kd: (7,) the PD's gains.
         v_max: the TCP speed bound (m/s; ``inf``: none).
-        axes: (3,) bool, the world axes guarded (the MP's force-controlled ones).
+        axes: (3,) bool, the world axes guarded.
         ramp: see :data:`RAMP`.
+        force: (3,) the contact force estimate (the robot's on the environment, world axes),
+            or None (no force part).
+        f_max: (3,) the MP's force bound per world axis (``inf``: none), or None.
+        f_onset: see :data:`FORCE_ONSET`.
 
     Returns:
         ``(q_d', beta, speed)``: the guarded ``q_d`` (``q_d`` itself when nothing is taken
@@ -80,11 +105,15 @@ def guarded_desired(q, qdot, q_d, qdot_d, J, kp, kd, v_max: float, axes,
         J^T`` cannot be solved (a singular arm) the command passes unchanged.
     """
     axes = np.asarray(axes, dtype=bool)
-    if not np.isfinite(v_max) or not axes.any():
-        return q_d, 0.0, 0.0
-    v = J[:3] @ qdot
-    speed = float(np.abs(v[axes]).max())
-    if speed <= v_max:  # no axis can be over the bound along its push
+    timed = bool(np.isfinite(v_max) and axes.any())
+    speed = float(np.abs(J[:3] @ qdot)[axes].max()) if timed else 0.0
+    fast = timed and speed > v_max  # else no axis can be over the bound along its push
+    pressed = False
+    if force is not None and f_max is not None:
+        force, f_max = np.asarray(force, dtype=float), np.asarray(f_max, dtype=float)
+        limit = f_onset * f_max
+        pressed = bool(np.any(np.abs(force) > limit))  # inf bounds never
+    if not (fast or pressed):
         return q_d, 0.0, speed
     e = (q_d - q) + kd / kp * qdot_d
     JC = J / kp  # J K_p^-1
@@ -92,22 +121,32 @@ def guarded_desired(q, qdot, q_d, qdot_d, J, kp, kd, v_max: float, axes,
         W = np.linalg.solve(JC @ J.T, J @ e)[:3]
     except np.linalg.LinAlgError:
         return q_d, 0.0, speed
-    # Per guarded axis, the speed in the direction in which the drive pushes.
-    ahead = np.where(axes, v * np.sign(W), -np.inf)
-    beta = np.where(axes, np.clip((ahead - v_max) / (ramp * v_max), 0.0, 1.0), 0.0)
+    sign = np.sign(W)
+    beta = np.zeros(3)
+    if fast:  # per guarded axis, the speed in the direction in which the drive pushes
+        ahead = np.where(axes, (J[:3] @ qdot) * sign, -np.inf)
+        beta = np.where(axes, np.clip((ahead - v_max) / (ramp * v_max), 0.0, 1.0), 0.0)
+    if pressed:  # per bounded axis, the contact force in the direction of the push
+        bounded = np.isfinite(f_max)
+        over = np.where(bounded, force * sign - limit, 0.0) / np.where(
+            bounded, (1.0 - f_onset) * f_max, 1.0)
+        beta = np.maximum(beta, np.clip(over, 0.0, 1.0))
     if not beta.any():
         return q_d, 0.0, speed
     return q_d - JC.T @ np.concatenate([beta * W, np.zeros(3)]), float(beta.max()), speed
 
 
 class TcpSpeedGuard(LeafSystem):
-    """The running MP's TCP speed bound at the PD's rate (module docstring).
+    """The running MP's TCP speed and force bounds at the PD's rate (module docstring).
 
     Input ports:
         desired_state: (14,) ``[q_d, qdot_d]``, the controller's command.
         robot_state: (14,) ``[q, qdot]`` measured.
         mp_window: the sequencer's :class:`~mpic_drake.messages.MpWindow` (its active MP's
-            ``tcp_speed_max`` and ``force_axes``).
+            ``tcp_speed_max``, ``guard_speed_max`` and ``F_max``).
+        wrench_estimate: (6,) the contact wrench estimate (docs/architecture.md §3
+            convention), for the force part; unconnected or non-finite: no force part (a
+            non-finite estimate is the controller's fault to hold on).
     Output ports:
         desired_state: (14,) the command for the PD.
         guard: (2,) ``[beta, speed]`` (:data:`PORT_GUARD`).
@@ -121,9 +160,11 @@ class TcpSpeedGuard(LeafSystem):
             included (``station.kinematics()``).
         kp, kd: (7,) the PD's gains (default: the station PD's, ``panda_params.KP / KD``).
         ramp: see :data:`RAMP`.
+        force_guard: whether the force part acts (:data:`FORCE_ONSET`).
     """
 
-    def __init__(self, kinematics, kp=None, kd=None, ramp: float = RAMP):
+    def __init__(self, kinematics, kp=None, kd=None, ramp: float = RAMP,
+                 force_guard: bool = True):
         super().__init__()
         if not ramp > 0:
             raise ValueError(f"TcpSpeedGuard: ramp must be > 0, got {ramp}")
@@ -136,14 +177,16 @@ class TcpSpeedGuard(LeafSystem):
         if np.any(self._kp <= 0):
             raise ValueError(f"TcpSpeedGuard: kp must be positive, got {self._kp}")
         self._ramp = float(ramp)
+        self._force_guard = bool(force_guard)
         self._desired = self.DeclareVectorInputPort(PORT_DESIRED_STATE, 2 * NQ)
         self._state = self.DeclareVectorInputPort(PORT_ROBOT_STATE, 2 * NQ)
         unset = MpWindow([0.0, 1.0], [MpSpec("unset", 0.0, 1.0)])
         self._window = self.DeclareAbstractInputPort(PORT_MP_WINDOW, AbstractValue.Make(unset))
+        self._wrench = self.DeclareVectorInputPort(PORT_WRENCH_ESTIMATE, 6)
         # Both outputs read one evaluation of the law, a function of the inputs alone (no
         # time, state or parameters): the PD's 1 kHz read and the recorders' 100 Hz one
         # share it.
-        inputs = {p.ticket() for p in (self._desired, self._state, self._window)}
+        inputs = {p.ticket() for p in (self._desired, self._state, self._window, self._wrench)}
         self._cache = self.DeclareCacheEntry(
             "guarded_command", ValueProducer(
                 allocate=lambda: AbstractValue.Make((np.zeros(2 * NQ), 0.0, 0.0)),
@@ -159,8 +202,15 @@ class TcpSpeedGuard(LeafSystem):
         x_d = np.asarray(self._desired.Eval(context))
         window = self._window.Eval(context)
         mp = window.mps[window.active]
-        v_max, axes = float(mp.tcp_speed_max), mp.force_axes[:3]
-        if not np.isfinite(v_max) or not axes.any():
+        v_max = min(float(mp.tcp_speed_max), float(mp.guard_speed_max))
+        f_max = mp.F_max[:3]
+        force = None
+        if (self._force_guard and np.isfinite(f_max).any()
+                and self._wrench.HasValue(context)):
+            force = np.asarray(self._wrench.Eval(context))[:3]
+            if not np.all(np.isfinite(force)):
+                force = None
+        if not np.isfinite(v_max) and force is None:
             return x_d, 0.0, 0.0
         x = np.asarray(self._state.Eval(context))
         if not np.all(np.isfinite(x)):
@@ -170,7 +220,7 @@ class TcpSpeedGuard(LeafSystem):
         chain_kinematics_into(q[None], *self._chain, p, R, self._J, p_el, J_el)
         J = self._J[0]
         q_d, beta, speed = guarded_desired(q, qdot, x_d[:NQ], x_d[NQ:], J, self._kp,
-                                           self._kd, v_max, axes, self._ramp)
+                                           self._kd, v_max, _ALL_AXES, self._ramp, force, f_max)
         if beta == 0.0:
             return x_d, 0.0, speed
         return np.concatenate([q_d, x_d[NQ:]]), beta, speed

@@ -166,9 +166,9 @@ def retreat_spec(spec: MpSpec, speed: float) -> MpSpec:
 def lift_spec(spec: MpSpec, r: Reaction, cartesian: dict) -> MpSpec:
     """The ``retreat_up`` MP after MP ``spec``: motion control (``cartesian``'s weights).
 
-    The lift's own path speed bounds the motion away from the contact; the MP's TCP speed bound
-    (an insertion's braking bound on the predicted speed) is not inherited: with force control
-    off it fights the release of the stored PD deflection.
+    The lift's own path speed bounds the motion away from the contact; the MP's TCP speed bounds
+    (an insertion's braking bound on the predicted speed, the guard's) are not inherited: with
+    force control off they fight the release of the stored PD deflection.
     """
     c = cartesian
     return spec.replace(name=f"{spec.name}/retreat_up", s_start=0.0, s_end=1.0,
@@ -176,23 +176,30 @@ def lift_spec(spec: MpSpec, r: Reaction, cartesian: dict) -> MpSpec:
                         force_axes=np.zeros(6, dtype=bool), Q_s=c["Q_s"],
                         sdot_ref=1.0 / r.duration_s, sdot_min=0.0,
                         sdot_max=max(spec.sdot_max, 2.0 / r.duration_s),
-                        tcp_speed_max=float("inf"))
+                        tcp_speed_max=float("inf"), guard_speed_max=float("inf"))
 
 
 def spiral_spec(spec: MpSpec, r: Reaction) -> MpSpec:
     """The ``spiral`` MP after MP ``spec``: the hybrid preset's numbers taken as world axes,
     force control along world z (the spiral presses along world -z), the path in x and y
-    tracked with ``r.spiral_lateral_weight``, the TCP speed bound ``r.spiral_speed_max`` (or
-    the MP's own)."""
+    tracked with ``r.spiral_lateral_weight``, the speed guard's bound ``r.spiral_speed_max``
+    (or the MP's own ``guard_speed_max``; the MP's ``tcp_speed_max`` is kept).
+
+    ``spiral_speed_max`` binds the guard alone, not the plan: rows on the predicted speed,
+    where the peg starts the search caught on a hole's rim (the model holds no contact
+    sideways, so it predicts the stored lateral push as speed), made OSQP take thousands of
+    iterations in the first cycles and command the joint speed bound (docs/architecture.md
+    §8.5)."""
     h = PRESETS["hybrid_force_motion"]
     Q_p = np.array(h["Q_p"], dtype=float)
     Q_p[:2] = r.spiral_lateral_weight
-    speed = spec.tcp_speed_max if r.spiral_speed_max is None else float(r.spiral_speed_max)
+    guard = spec.guard_speed_max if r.spiral_speed_max is None else float(r.spiral_speed_max)
     return spec.replace(name=f"{spec.name}/spiral", s_start=0.0, s_end=1.0,
                         Q_q=np.zeros(7), Q_p=Q_p, Q_F=np.array(h["Q_F"]),
                         force_axes=np.array([False, False, True, False, False, False]),
                         Q_s=h["Q_s"], sdot_ref=1.0 / r.duration_s, sdot_min=0.0,
-                        sdot_max=max(spec.sdot_max, 2.0 / r.duration_s), tcp_speed_max=speed)
+                        sdot_max=max(spec.sdot_max, 2.0 / r.duration_s),
+                        guard_speed_max=guard)
 
 
 def reaction_window(r: Reaction, i: int, boundaries, specs: list[MpSpec], epoch: int,

@@ -143,7 +143,11 @@ class Constraints:
         boxes: Cartesian boxes on the TCP or the elbow (several on one frame intersect).
         F_max (6): bound on ``|F|`` per axis (N, Nm), stated in ``force_frame``.
         force_frame: ``world`` or ``tool``.
-        tcp_speed_max: bound on the TCP speed (m/s).
+        tcp_speed_max: bound on the TCP speed (m/s): in the MPC's plan (rows of its QP) and
+            kept at 1 kHz by the speed guard.
+        guard_speed_max: bound on the TCP speed (m/s) kept by the 1 kHz speed guard alone, with
+            no rows in the MPC's QP (docs/architecture.md §4.3): it brakes a stored push that
+            a contact releases (stick-slip, a peg that drops) without changing the plan.
         sdot_min, sdot_max: path speed bounds (1/s).
         qdot_d_max (7): input bound ``|qdot_d|`` (rad/s).
         sddot_max: input bound ``|sddot|`` (1/s^2).
@@ -155,6 +159,7 @@ class Constraints:
     F_max: list[float] | None = None
     force_frame: str = "world"
     tcp_speed_max: float | None = None
+    guard_speed_max: float | None = None
     sdot_min: float | None = None
     sdot_max: float | None = None
     qdot_d_max: list[float] | None = None
@@ -237,10 +242,10 @@ class Reaction:
         spiral_lateral_weight: ``Q_p`` of the spiral's path in world x and y (the
             ``hybrid_force_motion`` preset's 1e5 by default); a search tracks it softer, so
             that a tool that dips into the feature is not dragged across its wall.
-        spiral_speed_max: the spiral's TCP speed bound (m/s; None: the MP's own
-            ``tcp_speed_max``). A search that finds the hole drops into it: bounded, the drop
-            is braked by the MPC's speed rows and, on the pressing axis, by the 1 kHz speed
-            guard (docs/architecture.md §4.3).
+        spiral_speed_max: the spiral's TCP speed bound, kept by the 1 kHz speed guard (m/s;
+            None: the MP's own ``guard_speed_max``; docs/architecture.md §4.3). A search that
+            finds the hole drops into it: bounded, the drop is braked. It adds no rows to the
+            MPC's QP (``Constraints.guard_speed_max``).
         relocate: ``spiral`` only: once found, the MPs from the one that goes on move in world
             x and y so that its reference, where it goes on, lies at the TCP (the feature is
             where it was found, not where it was demonstrated; docs/architecture.md §4.2).

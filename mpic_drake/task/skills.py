@@ -190,9 +190,9 @@ def hole_search(radius: float = 0.0045, pitch: float = 0.0005, speed: float = 0.
     twice the clearance of the fit, so that some pass lies within it), pressing with ``force``
     (N); found when the TCP drops by ``depth`` (m). The path is tracked with the soft
     ``lateral_weight`` (``Q_p`` x, y; the hybrid preset's is 1e5): a tool that dips into the
-    hole is not dragged across its wall (measured: docs/architecture.md §8.4). The TCP speed
-    is bounded by ``speed_max`` (m/s), so that a peg that finds the hole drops into it braked
-    (§8.5). The MPs that follow move to where it was found (``relocate``). Once.
+    hole is not dragged across its wall (measured: docs/architecture.md §8.4). The speed guard
+    bounds the TCP speed at ``speed_max`` (m/s), so that a peg that finds the hole drops into
+    it braked (§8.5). The MPs that follow move to where it was found (``relocate``). Once.
     """
     length = np.pi * radius**2 / pitch  # the spiral's length, nearly (m)
     duration = round(float(length / speed) + 1.0, 1)
@@ -421,6 +421,8 @@ PEG_DROP_DEPTH = 0.001
 PEG_BOARD_STIFFNESS = 5e4  # N/m, the board's point contact stiffness (models/sdf_writer.py)
 PEG_PROGRESS_WEIGHT = 1e3  # Q_sdot of the approach and the slide
 PEG_INSERT_LATERAL_WEIGHT = 1e3  # Q_p on x, y while the hole guides the peg
+# The speed guard's bound (m/s) in the slide and the insertion (no rows in the MPC's QP).
+PEG_GUARD_SPEED = 0.02
 
 
 def peg_in_hole_task(elbow_z_max: float | None = None) -> Task:
@@ -447,7 +449,12 @@ def peg_in_hole_task(elbow_z_max: float | None = None) -> Task:
     * the hole is where the peg dropped in, not where it was demonstrated: the slide's end on
       the drop moves the insertion's reference by the TCP's x, y offset from the slide's goal
       (``relocate``), and a slide that ends without the drop searches for the hole
-      (:func:`hole_search`, then the same relocation) instead of starting the insertion.
+      (:func:`hole_search`, then the same relocation) instead of starting the insertion;
+    * the slide and the insertion bound the TCP speed at :data:`PEG_GUARD_SPEED` through the
+      1 kHz speed guard alone (``guard_speed_max``): a peg that sticks on the board and slips,
+      or drops into the hole, releases the PD's stored push as a lunge that the 10 ms MPC
+      cannot catch, and rows on the predicted speed in the QP made OSQP stall where the peg
+      touches the hole's rim (docs/architecture.md §8.5).
 
     Args:
         elbow_z_max: if given, the paper's elbow constraint ``z_elbow in [0.1, elbow_z_max]``
@@ -466,9 +473,11 @@ def peg_in_hole_task(elbow_z_max: float | None = None) -> Task:
         smaller=round(PEG_SLIDE_GOAL_DEPTH - PEG_DROP_DEPTH, 6), dwell_s=0.02))
     slide.mps[0].conditions.relocate = ["x", "y"]
     slide.mps[0].conditions.errors.append(ErrorCondition(kind="missed", reaction=hole_search()))
+    slide.mps[0].constraints.guard_speed_max = PEG_GUARD_SPEED
     peg_insert = insert((0.7, 1.0), segment=2, name="insert")
     lateral = PEG_INSERT_LATERAL_WEIGHT
     peg_insert.mps[0].strategy.Q_p = [lateral, lateral, 1e5, 1e4, 1e4, 1e4]
+    peg_insert.mps[0].constraints.guard_speed_max = PEG_GUARD_SPEED
     task = Task(
         name="peg_in_hole",
         description="Square peg into a square hole after sliding on the board (paper §III-B).",

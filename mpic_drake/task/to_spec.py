@@ -126,7 +126,7 @@ def mp_to_spec(mp: MP, axes: AxisMap) -> MpSpec:
     for name in ("q_min", "q_max", "qdot_d_max"):
         if getattr(c, name) is not None:
             kw[name] = np.array(getattr(c, name), dtype=float)
-    for name in ("tcp_speed_max", "sdot_min", "sdot_max", "sddot_max"):
+    for name in ("tcp_speed_max", "guard_speed_max", "sdot_min", "sdot_max", "sddot_max"):
         if getattr(c, name) is not None:
             kw[name] = float(getattr(c, name))
     if c.F_max is not None:

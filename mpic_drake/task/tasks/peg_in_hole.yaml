@@ -26,7 +26,10 @@
 #   z - goal z < 2.4 mm; it moves with the workpiece (and sits deeper than a soft board's
 #   penetration under the slide's force);
 # - insertion Q_p x, y = 1e3 (preset 1e5): the hole guides the peg (0.3 mm clearance), and
-#   stiff tracking of a demonstrated path beside the centre presses the peg into the wall.
+#   stiff tracking of a demonstrated path beside the centre presses the peg into the wall;
+# - slide and insertion: the 1 kHz speed guard keeps the TCP at 20 mm/s (guard_speed_max, no
+#   rows in the MPC's QP): a peg that sticks and slips, or drops into the hole, releases the
+#   PD's stored push as a lunge the 10 ms MPC cannot catch.
 name: peg_in_hole
 description: Square peg into a square hole after sliding on the board (paper §III-B).
 tool_axes: [x, -y, -z]
@@ -70,6 +73,7 @@ skills:
     constraints:
       F_max: [25.0, 25.0, 25.0, 5.0, 5.0, 5.0]
       force_frame: tool
+      guard_speed_max: 0.02
     conditions:
       thresholds:
       - {signal: position, axis: z, frame: goal, smaller: 0.0024, dwell_s: 0.02}
@@ -88,7 +92,7 @@ skills:
       # The hole not where it was demonstrated: 1 s of pressing with 5 N at the centre, then an
       # Archimedean spiral out to 4.5 mm, 0.5 mm apart (under twice the 0.3 mm clearance), at
       # 6 mm/s (22.2 s in all), tracked softly in x, y (Q_p 1e4), the TCP at most 10 mm/s (the
-      # drop into the hole braked); found when the TCP has dropped 1 mm for 30 ms, and the
+      # speed guard's bound: the drop into the hole braked); found when the TCP has dropped 1 mm for 30 ms, and the
       # insertion starts there.
       - kind: missed
         reaction: {kind: spiral, spiral_radius: 0.0045, spiral_pitch: 0.0005, spiral_force: 5.0,
@@ -108,6 +112,7 @@ skills:
     constraints:
       F_max: [30.0, 30.0, 30.0, 5.0, 5.0, 5.0]
       force_frame: tool
+      guard_speed_max: 0.02
     conditions:
       errors:
       - kind: force_exceeded
