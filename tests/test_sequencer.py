@@ -185,6 +185,34 @@ def test_early_transition_on_a_wrench_threshold_keeps_progress_consistent():
     assert rig.state.jump_to is None and rig.window.active == 2
 
 
+def test_progress_stalled_just_before_a_boundary_ends_the_mp_with_a_jump():
+    from mpic_drake.sequencer.logic import STALL_S, STALL_WINDOW
+
+    # The peg's approach touched the board too lightly for its 3 N threshold, and the MPC
+    # stands 1.2e-3 before the slide: after STALL_S the slide starts, s jumping to 0.5.
+    rig = Rig(skills.peg_in_hole_task())
+    rig.run(s=0.3)
+    stall = 0.5 - 0.6 * STALL_WINDOW
+    rig.run(s=stall)
+    rig.run(STALL_S - 0.05, s=stall)
+    assert rig.window.active == 1 and rig.status.state == TaskState.RUNNING
+    rig.run(0.1, s=stall)
+    w = rig.window
+    assert w.active == 2 and w.epoch == 1 and w.s_reset == pytest.approx(0.5)
+    assert "progress stalled at s = 0.4988" in rig.status.reason
+    assert "s jumps to 0.5" in rig.status.reason
+    # Standing before the window, or crossing it within STALL_S (here at a tenth of the
+    # approach's nominal path speed), is no stall.
+    rig = Rig(skills.peg_in_hole_task())
+    rig.run(s=0.3)
+    rig.run(2 * STALL_S, s=0.5 - 2 * STALL_WINDOW)
+    for k in range(1, 10):
+        rig.run(s=0.5 - STALL_WINDOW + k * STALL_WINDOW / 10)
+    assert rig.window.active == 1
+    rig.run(s=0.5)
+    assert rig.window.active == 2 and "progress reached" in rig.status.reason
+
+
 def test_early_transition_on_a_position_threshold_and_on_duration():
     task = _task([_mp("a", (0.0, 0.5), thresholds=[Threshold(
         signal="position", axis="z", frame="tool", greater=-0.15)]),
@@ -495,6 +523,22 @@ def test_spiral_search_resumes_the_mp_when_the_tcp_drops():
     assert rig.status.reaction == "" and w2.reference is None
     assert w2.active == 1 and w2.s_reset == pytest.approx(0.8) and w2.epoch == 2
     assert "found" in rig.status.reason
+
+
+def test_the_spirals_speed_bound_is_the_guards_and_a_lift_drops_both_bounds():
+    from mpic_drake.messages import MpSpec
+    from mpic_drake.sequencer.reactions import lift_spec, spiral_spec
+    from mpic_drake.task.presets import PRESETS
+    from mpic_drake.task.schema import Reaction
+
+    slide = MpSpec("slide", 0.5, 0.7, tcp_speed_max=0.05, guard_speed_max=0.02)
+    bounded = spiral_spec(slide, Reaction(kind="spiral", spiral_speed_max=0.01))
+    # The search's bound binds the guard, not the plan: no new rows in the MPC's QP.
+    assert bounded.guard_speed_max == 0.01 and bounded.tcp_speed_max == 0.05
+    assert spiral_spec(slide, Reaction(kind="spiral")).guard_speed_max == 0.02
+    cartesian = {"Q_p": np.array(PRESETS["cartesian_motion"]["Q_p"]), "Q_s": 10.0}
+    lift = lift_spec(slide, Reaction(kind="retreat_up"), cartesian)
+    assert lift.tcp_speed_max == np.inf and lift.guard_speed_max == np.inf
 
 
 def test_a_press_through_after_the_plan_ran_ahead_resumes_where_the_tcp_is():

@@ -46,6 +46,18 @@ from mpic_drake.task.schema import ControlStrategy, ErrorCondition, Task
 from mpic_drake.task.to_spec import resolve_strategy, to_mp_specs, tool_map
 from mpic_drake.task.validation import validate_task
 
+#: An MP whose ``s`` stands within this of its end (global progress) for :data:`STALL_S`
+#: without reaching it ends as if it had, ``s`` jumping to the end (eq. (12)). The MPC can
+#: stall there: where the next MP controls a force its reference starts at the demonstrated
+#: force, but the model's force state changes only in force-controlled knots, so every knot
+#: that crosses the boundary brings a force error at once, and each cycle's plan crosses it
+#: later (measured: an approach that met the board at 1.3 N, under its 3 N threshold, stood at
+#: s = 0.4988 for 20 s, then lunged; docs/architecture.md §8.5).
+STALL_WINDOW = 2e-3
+#: How long ``s`` must stand in :data:`STALL_WINDOW` (s): over ten MPC cycles, and long after an
+#: MP moving at its nominal speed has crossed it.
+STALL_S = 0.5
+
 
 class SequencerLogic:
     """The step function of the sequencer (docs/architecture.md §4.2); the arguments as
@@ -57,10 +69,14 @@ class SequencerLogic:
             the MP start a ``retreat_path`` goes back to) counts as reached.
         boundary_tolerance: ``s >= s_{i+1} - boundary_tolerance`` ends MP ``i`` on progress.
         fault_timeout_s: how long unusable inputs may last before the task fails, holding.
+        stall_window, stall_s: an MP whose ``s`` has stood within ``stall_window`` of its end
+            for ``stall_s`` without reaching it ends as if it had, with a jump to the end
+            (:data:`STALL_WINDOW`, :data:`STALL_S`).
     """
 
     def __init__(self, task: Task, end_tolerance: float = 1e-3,
-                 boundary_tolerance: float = 1e-9, fault_timeout_s: float = 0.5):
+                 boundary_tolerance: float = 1e-9, fault_timeout_s: float = 0.5,
+                 stall_window: float | None = None, stall_s: float | None = None):
         if not fault_timeout_s > 0:
             raise ValueError(f"TaskSequencer: fault_timeout_s must be > 0, got "
                              f"{float(fault_timeout_s)}")
@@ -69,6 +85,8 @@ class SequencerLogic:
         self._task = task
         self._end_tol = float(end_tolerance)
         self._boundary_tol = float(boundary_tolerance)
+        self._stall_window = STALL_WINDOW if stall_window is None else float(stall_window)
+        self._stall_s = STALL_S if stall_s is None else float(stall_s)
         self._axes = tool_map(task)
         mps = task.mps()
         self._names = [mp.name for mp in mps]
@@ -236,10 +254,13 @@ class SequencerLogic:
         end = float(self._b[i + 1])
         reached = (s >= 1.0 - self._end_tol) if i == self._last else (
             s >= end - self._boundary_tol)
+        state, stalled = self._stall(t, state, s, end, reached)
         # A threshold met in the step where s also reaches the boundary is an ordinary transition
         # on progress: there is nothing to skip, so no jump (a jump from s >= end back to end
         # would never be seen as made, and would hold the conditions at the boundary).
-        if not reached:
+        if not (reached or stalled):
+            return self._early_end(t, state, s, met, pose, reference)
+        if stalled and met:  # a threshold is the better reason to end
             return self._early_end(t, state, s, met, pose, reference)
         if cond.missed is not None and not met:
             return self._react(t, state, s, cond.missed,
@@ -250,11 +271,30 @@ class SequencerLogic:
             return self._react(t, state, s, cond.errors[k], f"MP '{cond.name}': no contact: "
                                f"the span ended without |f| >= {cond.contact[k].contact_force:g}"
                                " N", pose, wrench=wrench)
+        if stalled:
+            why = (f"MP '{cond.name}': progress stalled at s = {s:.4f}, {end - s:.4f} before "
+                   f"its end, for {self._stall_s:g} s")
+            if i == self._last:
+                return self._finish(t, state, why, s_reset=1.0)
+            window = self._task_window(state, active=i + 1, epoch=state.window.epoch + 1,
+                                       s_reset=end)
+            return self._enter(t, state, i + 1, f"{why}: s jumps to {end:g}", window,
+                               jump=(s, end))
         if i == self._last:
             return self._finish(t, state, f"MP '{cond.name}': progress reached s = {s:.4f}")
         window = self._task_window(state, active=i + 1, epoch=state.window.epoch)
         return self._enter(t, state, i + 1, f"MP '{cond.name}': progress reached s_{i + 1} = "
                            f"{end:g}", window)
+
+    def _stall(self, t, state, s: float, end: float, reached: bool):
+        """``(state, stalled)``: the stall bookkeeping of :data:`STALL_WINDOW` updated, and
+        whether ``s`` has now stood in it for :data:`STALL_S`."""
+        if reached or s < end - self._stall_window:
+            return (state if state.near_end_since is None
+                    else state.replace(near_end_since=None)), False
+        if state.near_end_since is None:
+            return state.replace(near_end_since=t), False
+        return state, t - state.near_end_since >= self._stall_s
 
     def _relocated(self, state, reference, origin: int, i: int, s: float, mask: np.ndarray,
                    pose) -> tuple[SequencerState | None, str]:
@@ -458,7 +498,8 @@ class SequencerLogic:
             anchor_s=s_anchor, anchor_t=t, path_near=s_anchor,
             jump_from=None if jump is None else jump[0],
             jump_to=None if jump is None else jump[1],
-            reaction=reaction, met_since=(), violated=(), contact_seen=False)
+            reaction=reaction, met_since=(), violated=(), contact_seen=False,
+            near_end_since=None)
 
     def _finish(self, t, state, reason, s_reset=None) -> SequencerState:
         last = self._last

@@ -51,6 +51,8 @@ class SequencerState:
         contact_seen: the active MP has read contact (its ``no_contact`` conditions).
         relocated: the task's reference moved to where features were found (None: as the
             ``path_reference`` input has it; :mod:`~mpic_drake.sequencer.relocation`).
+        near_end_since: since when ``s`` has stood within the stall window of the active
+            MP's end without reaching it (None: not there).
     """
 
     mode: Mode
@@ -71,6 +73,7 @@ class SequencerState:
     contact_seen: bool = False
     relocated: RelocatedPathReference | None = None
     path_near: float = 0.0
+    near_end_since: float | None = None
 
     def __deepcopy__(self, memo):
         # Drake deep-copies abstract state values on every update. The state is immutable, so

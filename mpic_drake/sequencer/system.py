@@ -62,12 +62,17 @@ class TaskSequencer(LeafSystem):
             limits of the error conditions count it as violated (docs/architecture.md §4.2).
             The controller holds position meanwhile
             (:class:`~mpic_drake.mpc.controller.MpicPfController`).
+        stall_window, stall_s: an MP whose ``s`` has stood within ``stall_window`` of its end
+            for ``stall_s`` without reaching it ends as if it had, with a jump to the end
+            (:data:`~mpic_drake.sequencer.logic.STALL_WINDOW`, ``STALL_S``).
     """
 
     def __init__(self, task: Task, period: float = 0.01, end_tolerance: float = 1e-3,
-                 boundary_tolerance: float = 1e-9, fault_timeout_s: float = 0.5):
+                 boundary_tolerance: float = 1e-9, fault_timeout_s: float = 0.5,
+                 stall_window: float | None = None, stall_s: float | None = None):
         super().__init__()
-        self._logic = SequencerLogic(task, end_tolerance, boundary_tolerance, fault_timeout_s)
+        self._logic = SequencerLogic(task, end_tolerance, boundary_tolerance, fault_timeout_s,
+                                     stall_window, stall_s)
         self._declare_ports(float(period))
 
     def _declare_ports(self, period: float) -> None:
