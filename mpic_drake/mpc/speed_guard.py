@@ -79,6 +79,12 @@ NQ = pp.NUM_JOINTS
 _ALL_AXES = np.ones(3, dtype=bool)
 
 
+def over_onset(force, f_max, f_onset: float = FORCE_ONSET) -> bool:
+    """Whether a contact force component exceeds ``f_onset`` times its bound (either sign;
+    ``inf`` bounds never): the force part may act."""
+    return bool(np.any(np.abs(force) > f_onset * np.asarray(f_max, dtype=float)))
+
+
 def guarded_desired(q, qdot, q_d, qdot_d, J, kp, kd, v_max: float, axes,
                     ramp: float = RAMP, force=None, f_max=None,
                     f_onset: float = FORCE_ONSET) -> tuple[np.ndarray, float, float]:
@@ -106,13 +112,10 @@ def guarded_desired(q, qdot, q_d, qdot_d, J, kp, kd, v_max: float, axes,
     """
     axes = np.asarray(axes, dtype=bool)
     timed = bool(np.isfinite(v_max) and axes.any())
-    speed = float(np.abs(J[:3] @ qdot)[axes].max()) if timed else 0.0
+    v = J[:3] @ qdot if timed else None
+    speed = float(np.abs(v)[axes].max()) if timed else 0.0
     fast = timed and speed > v_max  # else no axis can be over the bound along its push
-    pressed = False
-    if force is not None and f_max is not None:
-        force, f_max = np.asarray(force, dtype=float), np.asarray(f_max, dtype=float)
-        limit = f_onset * f_max
-        pressed = bool(np.any(np.abs(force) > limit))  # inf bounds never
+    pressed = force is not None and f_max is not None and over_onset(force, f_max, f_onset)
     if not (fast or pressed):
         return q_d, 0.0, speed
     e = (q_d - q) + kd / kp * qdot_d
@@ -124,9 +127,11 @@ def guarded_desired(q, qdot, q_d, qdot_d, J, kp, kd, v_max: float, axes,
     sign = np.sign(W)
     beta = np.zeros(3)
     if fast:  # per guarded axis, the speed in the direction in which the drive pushes
-        ahead = np.where(axes, (J[:3] @ qdot) * sign, -np.inf)
+        ahead = np.where(axes, v * sign, -np.inf)
         beta = np.where(axes, np.clip((ahead - v_max) / (ramp * v_max), 0.0, 1.0), 0.0)
     if pressed:  # per bounded axis, the contact force in the direction of the push
+        force, f_max = np.asarray(force, dtype=float), np.asarray(f_max, dtype=float)
+        limit = f_onset * f_max
         bounded = np.isfinite(f_max)
         over = np.where(bounded, force * sign - limit, 0.0) / np.where(
             bounded, (1.0 - f_onset) * f_max, 1.0)
@@ -208,7 +213,9 @@ class TcpSpeedGuard(LeafSystem):
         if (self._force_guard and np.isfinite(f_max).any()
                 and self._wrench.HasValue(context)):
             force = np.asarray(self._wrench.Eval(context))[:3]
-            if not np.all(np.isfinite(force)):
+            # Non-finite, or under the onset: no force part, and (without a speed bound) no
+            # kinematics in this 1 kHz step.
+            if not (np.all(np.isfinite(force)) and over_onset(force, f_max)):
                 force = None
         if not np.isfinite(v_max) and force is None:
             return x_d, 0.0, 0.0

@@ -76,7 +76,7 @@ class SequencerLogic:
 
     def __init__(self, task: Task, end_tolerance: float = 1e-3,
                  boundary_tolerance: float = 1e-9, fault_timeout_s: float = 0.5,
-                 stall_window: float | None = None, stall_s: float | None = None):
+                 stall_window: float = STALL_WINDOW, stall_s: float = STALL_S):
         if not fault_timeout_s > 0:
             raise ValueError(f"TaskSequencer: fault_timeout_s must be > 0, got "
                              f"{float(fault_timeout_s)}")
@@ -85,8 +85,8 @@ class SequencerLogic:
         self._task = task
         self._end_tol = float(end_tolerance)
         self._boundary_tol = float(boundary_tolerance)
-        self._stall_window = STALL_WINDOW if stall_window is None else float(stall_window)
-        self._stall_s = STALL_S if stall_s is None else float(stall_s)
+        self._stall_window = float(stall_window)
+        self._stall_s = float(stall_s)
         self._axes = tool_map(task)
         mps = task.mps()
         self._names = [mp.name for mp in mps]
@@ -258,9 +258,7 @@ class SequencerLogic:
         # A threshold met in the step where s also reaches the boundary is an ordinary transition
         # on progress: there is nothing to skip, so no jump (a jump from s >= end back to end
         # would never be seen as made, and would hold the conditions at the boundary).
-        if not (reached or stalled):
-            return self._early_end(t, state, s, met, pose, reference)
-        if stalled and met:  # a threshold is the better reason to end
+        if not reached and (met or not stalled):  # a met threshold beats a stall as a reason
             return self._early_end(t, state, s, met, pose, reference)
         if cond.missed is not None and not met:
             return self._react(t, state, s, cond.missed,

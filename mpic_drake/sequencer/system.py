@@ -23,7 +23,7 @@ from mpic_drake.messages import (
     PathReference,
     TaskStatus,
 )
-from mpic_drake.sequencer.logic import SequencerLogic
+from mpic_drake.sequencer.logic import STALL_S, STALL_WINDOW, SequencerLogic
 from mpic_drake.sequencer.state import Mode, SequencerState
 from mpic_drake.task.schema import Task
 
@@ -69,7 +69,7 @@ class TaskSequencer(LeafSystem):
 
     def __init__(self, task: Task, period: float = 0.01, end_tolerance: float = 1e-3,
                  boundary_tolerance: float = 1e-9, fault_timeout_s: float = 0.5,
-                 stall_window: float | None = None, stall_s: float | None = None):
+                 stall_window: float = STALL_WINDOW, stall_s: float = STALL_S):
         super().__init__()
         self._logic = SequencerLogic(task, end_tolerance, boundary_tolerance, fault_timeout_s,
                                      stall_window, stall_s)

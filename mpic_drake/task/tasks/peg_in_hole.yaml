@@ -92,8 +92,8 @@ skills:
       # The hole not where it was demonstrated: 1 s of pressing with 5 N at the centre, then an
       # Archimedean spiral out to 4.5 mm, 0.5 mm apart (under twice the 0.3 mm clearance), at
       # 6 mm/s (22.2 s in all), tracked softly in x, y (Q_p 1e4), the TCP at most 10 mm/s (the
-      # speed guard's bound: the drop into the hole braked); found when the TCP has dropped 1 mm for 30 ms, and the
-      # insertion starts there.
+      # speed guard's bound: the drop into the hole braked); found when the TCP has dropped 1 mm
+      # for 30 ms, and the insertion starts there.
       - kind: missed
         reaction: {kind: spiral, spiral_radius: 0.0045, spiral_pitch: 0.0005, spiral_force: 5.0,
                    spiral_depth: 0.001, duration_s: 22.2, timeout_s: 27.2, max_retries: 1,
