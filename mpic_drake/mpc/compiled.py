@@ -247,7 +247,9 @@ def reference_tables(reference: PathReference) -> _RefTables | None:
     m, g = r._q.shape[0], r._grid
     tab = np.concatenate([r._q, r._p, r._quat, r._w, r._dq, r._dp, r._omega, r._dw], axis=2)
     has = np.stack([r._has_q, r._has_pose, r._has_wrench], axis=1).astype(float)
-    return _RefTables(boundaries=np.ascontiguousarray(r.boundaries, dtype=float),
+    # Fresh writable copies: numba compiles a read-only array as another type, so a
+    # reference whose boundaries are frozen would compile the kernel again inside a cycle.
+    return _RefTables(boundaries=np.array(r.boundaries, dtype=float),
                       rows=np.ascontiguousarray(tab.reshape(m * g, NREF)), grid=int(g),
                       inv_span=np.ascontiguousarray(1.0 / r._span),
                       has=np.ascontiguousarray(has),

@@ -418,8 +418,10 @@ def warm_up(model) -> None:
     tiny = MpicModel(model.kin, OcpConfig(N=2, T=0.025))
     qp = MultipleShootingQp(tiny, (GROUP_Q, GROUP_PROGRESS))
     qp.Px[qp.P_pos["Hw"]] = 1.0
-    RiccatiAdmmSolver(qp, AdmmSettings(max_iter=5, cold_max_iter=5)).solve(
-        np.zeros(qp.n), None, None)
+    solver = RiccatiAdmmSolver(qp, AdmmSettings(max_iter=5, cold_max_iter=5))
+    res = solver.solve(np.zeros(qp.n), None, None)
+    # A warm-started solve too: it reads the duals into the stages (a cold one does not).
+    solver.solve(res.x, np.ones(qp.m), res.state)
 
 
 def ruiz_scaling(qp: MultipleShootingQp, iterations: int = 10) -> tuple[np.ndarray, np.ndarray]:

@@ -177,6 +177,9 @@ class TcpSpeedGuard(LeafSystem):
         self._J = np.empty((1, 6, 7))  # the compiled chain's outputs for one configuration
         self._scratch = (np.empty((1, 3)), np.empty((1, 3, 3)), np.empty((1, 3)),
                          np.empty((1, 3, 7)))
+        # Compiled (or loaded from numba's cache) here, not in the first guarded 1 kHz step.
+        chain_kinematics_into(np.zeros((1, NQ)), *self._chain, *self._scratch[:2], self._J,
+                              *self._scratch[2:])
         self._kp = np.asarray(pp.KP if kp is None else kp, dtype=float).reshape(NQ)
         self._kd = np.asarray(pp.KD if kd is None else kd, dtype=float).reshape(NQ)
         if np.any(self._kp <= 0):
