@@ -12,7 +12,12 @@ import pytest
 
 from mpic_drake.cli.main import main
 from mpic_drake.execution.closed_loop import RunOptions
-from mpic_drake.execution.report import force_bound_excess, json_safe
+from mpic_drake.execution.report import (
+    force_bound_excess,
+    force_bound_ratio_max,
+    force_bound_ratio_peak,
+    json_safe,
+)
 from mpic_drake.execution.run import check_output_paths
 from mpic_drake.execution.run_log import RunLog
 from mpic_drake.files import OutputPathError, atomic_write, check_writable
@@ -152,6 +157,28 @@ def test_the_bound_excess_is_per_axis_on_the_true_force_and_null_without_bounds(
     excess = force_bound_excess(_running_log(estimate, true), unbounded)
     assert excess is None
     assert json.dumps({"force_bound_excess_N": excess}) == '{"force_bound_excess_N": null}'
+
+
+def test_the_largest_ratio_is_located_in_time_axis_and_mp():
+    task_window = to_window(skills.peg_in_hole_task())
+    f_max = np.array([10.0, 20.0, 25.0])
+    window = MpWindow(task_window.boundaries, [
+        replace(mp, F_max=np.concatenate([f_max, np.full(3, np.inf)]))
+        for mp in task_window.mps])
+    true = np.zeros((5, 6))
+    true[1, 2] = -30.0  # 1.2 x on z
+    true[3, 0] = 13.0  # 1.3 x on x, the largest ratio though not the largest force
+    log = _running_log(np.zeros((5, 6)), true)
+    log.active_mp = np.array([0, 1, 1, 2, 2])
+    log.reaction = ["", "", "", "spiral", ""]
+    log.progress[:, 0] = np.linspace(0.0, 0.4, 5)
+    at = force_bound_ratio_peak(log, window)
+    assert force_bound_ratio_max(log, window) == pytest.approx(1.3)
+    assert at == {"t": pytest.approx(0.03), "axis": "x", "force_N": 13.0, "bound_N": 10.0,
+                  "mp": window.mps[2].name, "reaction": "spiral", "s": pytest.approx(0.3)}
+    unbounded = MpWindow(task_window.boundaries, [replace(mp, F_max=np.full(6, np.inf))
+                                                  for mp in task_window.mps])
+    assert force_bound_ratio_peak(log, unbounded) is None
 
 
 def test_json_safe_turns_every_non_finite_figure_into_null():

@@ -16,7 +16,7 @@ from mpic_drake.sweep import sampling
 from mpic_drake.sweep.executors import SequentialExecutor
 from mpic_drake.sweep.runner import SweepError, SweepSettings, run_sweep, trial_path
 from mpic_drake.sweep.sampling import FACTORS, TrialParams, sample_trial
-from mpic_drake.sweep.summary import factor_bins
+from mpic_drake.sweep.summary import factor_bins, format_table
 from mpic_drake.sweep.trial import TrainedModel
 
 TARGET = 0.027
@@ -91,7 +91,10 @@ def _report(success=True, state="succeeded", depth=0.028, ratio=0.8, finite=True
 CANNED = {
     0: _report(),
     1: _report(depth=0.010),  # the report says success, the plant says no
-    2: _report(success=False, depth=0.010, ratio=1.3),  # the sequencer says success; unsafe
+    # The sequencer says success; unsafe, its peak in a search.
+    2: {**_report(success=False, depth=0.010, ratio=1.3),
+        "force_bound_ratio_at": {"t": 12.9, "axis": "z", "force_N": -32.5, "bound_N": 25.0,
+                                 "mp": "slide", "reaction": "spiral", "s": 0.07}},
     3: RuntimeError("the QP blew up"),
     4: _report(success=False, state="failed", finite=False),
     5: _report(success=False, state="failed", margin=-0.01),
@@ -122,6 +125,10 @@ def test_the_summary_of_four_trials_counts_successes_safety_and_false_successes(
     assert s["trials"] == 4 and s["errors"] == 1
     assert s["successes"] == 1 and s["success_rate"] == 0.25  # a false success is none
     assert s["safe"] == 2 and s["unsafe_trials"] == [2, 3]
+    # Where they peaked: trial 3 raised (no report).
+    assert s["unsafe_peaks"] == {"spiral (slide)": [2], "unknown": [3]}
+    assert ("peg-in-hole: unsafe trials by where the force peaked: spiral (slide) 1, unknown 1"
+            in format_table(summary).splitlines())
     assert s["false_successes"] == 1 and s["sequencer_false_successes"] == 2
     assert s["max_true_force_ratio"] == pytest.approx(1.3)
     assert s["sim_time_s"] == 30.0 and s["wall_time_s"] == 60.0

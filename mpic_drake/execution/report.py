@@ -4,7 +4,8 @@ The report's keys: ``scenario``, ``success``, ``task_state``, ``task_reason``, `
 ``wall_time_s``, ``realtime_factor``, ``interrupted``, ``goal_offset_m``, ``mpc``
 (``solver``, ``steps``, ``solve_ms`` as median/p95/p99/max, ``failures``), ``mps`` (per-MP
 tracking, see :func:`mp_tracking`), ``max_contact_force_N``, ``max_estimated_force_N``,
-``contact_force_source``, ``force_bound_excess_N``, ``force_bound_ratio_max``, ``safe``,
+``contact_force_source``, ``force_bound_excess_N``, ``force_bound_ratio_max``,
+``force_bound_ratio_at`` (:func:`force_bound_ratio_peak`), ``safe``,
 ``events`` (:func:`task_events`), ``joint_limit_margin_rad``, ``commanded_finite``,
 ``insertion_depth_m``,
 ``insertion_target_m``, ``elbow_z_max_m``, ``elbow_z_max_run_m``, ``elbow_z_limit_m``, the
@@ -127,9 +128,10 @@ def contact_force(log: RunLog) -> tuple[np.ndarray, str]:
     return log.wrench[:, :3], "estimate"
 
 
-def _force_against_bound(log: RunLog, window: MpWindow) -> tuple[np.ndarray, np.ndarray] | None:
+def _force_against_bound(log: RunLog, window: MpWindow, where: bool = False):
     """(|F_i|, F_max_i) per running sample and bounded world axis (flat arrays), the samples of
-    :func:`force_bound_excess`; None when the task never ran or no running MP bounds an axis."""
+    :func:`force_bound_excess`; None when the task never ran or no running MP bounds an axis.
+    With ``where``, also each pair's sample index and axis (flat arrays)."""
     running = np.array([st == "running" for st in log.task_state], dtype=bool)
     if not np.any(running):
         return None
@@ -140,7 +142,11 @@ def _force_against_bound(log: RunLog, window: MpWindow) -> tuple[np.ndarray, np.
     bounded = np.isfinite(bound)
     if not np.any(bounded):
         return None
-    return np.abs(force[running])[bounded], bound[bounded]
+    pairs = np.abs(force[running])[bounded], bound[bounded]
+    if not where:
+        return pairs
+    sample, axis = np.nonzero(bounded)
+    return (*pairs, np.flatnonzero(running)[sample], axis)
 
 
 #: The true contact force may exceed the running MP's bound by this fraction in a run that
@@ -178,6 +184,28 @@ def force_bound_ratio_max(log: RunLog, window: MpWindow) -> float | None:
     force, bound = pairs
     positive = bound > 0
     return _finite_max(force[positive] / bound[positive]) if np.any(positive) else None
+
+
+def force_bound_ratio_peak(log: RunLog, window: MpWindow) -> dict | None:
+    """Where :func:`force_bound_ratio_max` was reached: ``t`` (s, the sample's time; the peak
+    lies in the period before it), ``axis`` (``x``, ``y``, ``z``, world), ``force_N`` (signed),
+    ``bound_N``, ``mp`` (the MP running), ``reaction`` (the sequencer's reaction running, or
+    null) and ``s``; None where the ratio is."""
+    pairs = _force_against_bound(log, window, where=True)
+    if pairs is None:
+        return None
+    force, bound, sample, axis = pairs
+    ratio = np.where(bound > 0, force / np.where(bound > 0, bound, 1.0), -np.inf)
+    ratio = np.where(np.isfinite(ratio), ratio, -np.inf)
+    if not np.any(ratio > -np.inf):
+        return None
+    j = int(np.argmax(ratio))
+    i, a = int(sample[j]), int(axis[j])
+    signed, _ = contact_force(log)
+    reaction = log.reaction[i] if i < len(log.reaction) else ""
+    return {"t": float(log.t[i]), "axis": "xyz"[a], "force_N": float(signed[i, a]),
+            "bound_N": float(bound[j]), "mp": window.mps[int(log.active_mp[i])].name,
+            "reaction": reaction or None, "s": float(log.progress[i, 0])}
 
 
 def joint_limit_margin(log: RunLog) -> float | None:
@@ -287,6 +315,7 @@ def make_report(loop, log: RunLog, timing: dict, options, run_name: str,
         "contact_force_source": source,
         "force_bound_excess_N": excess,
         "force_bound_ratio_max": ratio,
+        "force_bound_ratio_at": force_bound_ratio_peak(log, window),
         "safe": bool(safe),
         "events": task_events(log),
         "joint_limit_margin_rad": margin,
@@ -383,8 +412,13 @@ def print_summary(report: dict) -> None:
         print("  speed guard off")
     excess = report["force_bound_excess_N"]
     if excess is not None and excess > 0:
+        at = report.get("force_bound_ratio_at") or {}
+        where = (f", at most {report['force_bound_ratio_max']:.2f} x on {at['axis']} "
+                 f"({at['force_N']:.1f} N against {at['bound_N']:.1f} N) at t = {at['t']:.2f} s "
+                 f"in MP '{at['mp']}'" + (f" ({at['reaction']})" if at.get("reaction") else "")
+                 if at else "")
         print(f"  force bound exceeded by {excess:.1f} N "
-              f"({report.get('contact_force_source', 'estimate')} force)")
+              f"({report.get('contact_force_source', 'estimate')} force{where})")
     elbow = ("-" if report["elbow_z_max_m"] is None else f"{report['elbow_z_max_m']:.4f} m")
     if report["elbow_z_limit_m"] is not None and report["elbow_z_max_run_m"] is not None:
         elbow += (f" under the bound {report['elbow_z_limit_m']} m (whole run, the move to the "

@@ -2,7 +2,8 @@
 
 Per showcase: the trials, their success and safe rates, the false successes (both kinds, see
 :mod:`mpic_drake.sweep.trial`), the failed trials (errors), the largest ratio of the true
-contact force to the running MP's bound, and the simulated and wall time. Per factor (the
+contact force to the running MP's bound, where the unsafe trials' force peaked (the MP or
+reaction running, :func:`unsafe_peaks`), and the simulated and wall time. Per factor (the
 values of :meth:`~mpic_drake.sweep.sampling.TrialParams.factor_values`): the success rate in
 bins, the quartiles of the sampled values for a number (one bin when it did not vary), one
 bin per value for a name (the demonstration's seed, the fault's kind).
@@ -51,8 +52,29 @@ def showcase_summary(records: list[dict]) -> dict:
         "sim_time_s": float(sum(r["sim_time_s"] for r in reports)),
         "wall_time_s": float(sum(r["wall_time_s"] for r in reports)),
         "unsafe_trials": [r["trial"] for r in records if not r["verdict"]["safe"]],
+        "unsafe_peaks": unsafe_peaks(records),
         "failed_trials": [r["trial"] for r in records if not r["verdict"]["success"]],
     }
+
+
+def _peak_place(report: dict | None) -> str:
+    """Where a run's largest force ratio was: its MP, or the reaction and the MP it reacts
+    for (``force_bound_ratio_at``); ``unknown`` without one (a report from before it, or no
+    report)."""
+    at = (report or {}).get("force_bound_ratio_at")
+    if not at:
+        return "unknown"
+    return f"{at['reaction']} ({at['mp']})" if at.get("reaction") else at["mp"]
+
+
+def unsafe_peaks(records: list[dict]) -> dict[str, list[int]]:
+    """The unsafe trials by where their largest force ratio was (:func:`_peak_place`), the
+    places with most trials first."""
+    places: dict[str, list[int]] = {}
+    for r in records:
+        if not r["verdict"]["safe"]:
+            places.setdefault(_peak_place(r["report"]), []).append(r["trial"])
+    return dict(sorted(places.items(), key=lambda kv: (-len(kv[1]), kv[0])))
 
 
 def factor_bins(values: list, successes: list[bool], categorical: bool = False) -> list[dict]:
@@ -139,6 +161,11 @@ def format_table(summary: dict) -> str:
                      f"{_percent(s['safe_rate']):>6} {s['false_successes']:>11} "
                      f"{s['sequencer_false_successes']:>10} {s['errors']:>6} {ratio:>11} "
                      f"{s['sim_time_s']:>8.1f} {s['wall_time_s']:>8.1f}")
+    for name, s in summary["showcases"].items():
+        if s.get("unsafe_peaks"):
+            places = ", ".join(f"{place} {len(trials)}"
+                               for place, trials in s["unsafe_peaks"].items())
+            lines.append(f"{name}: unsafe trials by where the force peaked: {places}")
     for name, factors in summary["factors"].items():
         lines.append(f"{name}: success rate per factor bin (trials)")
         for factor, table in factors.items():
