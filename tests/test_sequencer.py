@@ -536,6 +536,13 @@ def test_the_spirals_speed_bound_is_the_guards_and_a_lift_drops_both_bounds():
     # The search's bound binds the guard, not the plan: no new rows in the MPC's QP.
     assert bounded.guard_speed_max == 0.01 and bounded.tcp_speed_max == 0.05
     assert spiral_spec(slide, Reaction(kind="spiral")).guard_speed_max == 0.02
+    # Its lateral force bound lowers the MP's in world x and y only (the guard's force part
+    # reads it); without one the MP's own holds.
+    pressed = slide.replace(F_max=np.array([25.0, 25.0, 25.0, 5.0, 5.0, 5.0]))
+    soft = spiral_spec(pressed, Reaction(kind="spiral", spiral_lateral_force_max=10.0))
+    np.testing.assert_array_equal(soft.F_max, [10.0, 10.0, 25.0, 5.0, 5.0, 5.0])
+    np.testing.assert_array_equal(spiral_spec(pressed, Reaction(kind="spiral")).F_max,
+                                  pressed.F_max)
     cartesian = {"Q_p": np.array(PRESETS["cartesian_motion"]["Q_p"]), "Q_s": 10.0}
     lift = lift_spec(slide, Reaction(kind="retreat_up"), cartesian)
     assert lift.tcp_speed_max == np.inf and lift.guard_speed_max == np.inf

@@ -5,6 +5,7 @@ search for a missed feature (a ``missed`` condition whose spiral starts the next
 import numpy as np
 import pytest
 
+from mpic_drake.dmp.tabulated import MpTable, TabulatedPathReference
 from mpic_drake.messages import TaskState
 from mpic_drake.sequencer.reactions import spiral_reference
 from mpic_drake.sequencer.relocation import ENTRY_BLEND_S, EntryBlend, RelocatedPathReference
@@ -154,7 +155,10 @@ def test_retreat_path_goes_back_along_the_relocated_path():
     relocated = rig.window.reference
     rig.run(0.1, s=0.6)
     w = rig.window
-    assert rig.status.reaction == "retreat_path" and w.reference is relocated
+    # The relocated path (its entry blend, passed at s = 0.6, dropped: it weighs nothing there).
+    assert rig.status.reaction == "retreat_path" and w.reference is rig.state.relocated
+    np.testing.assert_array_equal(w.reference.offsets, relocated.offsets)
+    assert relocated.entry is not None and w.reference.entry is None
 
 
 def test_the_mps_behind_a_missed_gate_carry_the_gates_weights_until_it_opens():
@@ -310,3 +314,77 @@ def test_an_entry_blend_fades_smoothly_within_its_mp_only():
     np.testing.assert_allclose(ref.evaluate(grid).dp_ds, fd, atol=1e-5)
     with pytest.raises(ValueError, match="s1 > s0"):
         EntryBlend(1, 0.5, 0.5, (0.0, 0.0, 0.0))
+
+
+def _approach_and_slide(slide_press=-8.8, force_entry="blend"):
+    """An approach on [0, 0.5] (contact at tool f_z > 3 N) and a hybrid slide on [0.5, 1]
+    whose wrench reference presses ``slide_press`` N along world z, tool down at POSE."""
+    approach = _mp("approach", (0.0, 0.5), thresholds=[Threshold(
+        signal="wrench", axis="fz", frame="tool", greater=3.0)])
+    slide = _mp("slide", (0.5, 1.0), preset="hybrid_force_motion")
+    slide.strategy.force_entry = force_entry
+    task = _task([approach, slide])
+    p, g = POSE[:3], 11
+    wrench = np.tile([0.0, 0.0, slide_press, 0.0, 0.0, 0.0], (g, 1))
+    tables = [MpTable(p=np.tile(p, (g, 1)), dp=np.zeros((g, 3)), quat=np.tile(POSE[3:], (g, 1)),
+                      omega=np.zeros((g, 3))),
+              MpTable(p=np.tile(p, (g, 1)), dp=np.zeros((g, 3)), quat=np.tile(POSE[3:], (g, 1)),
+                      omega=np.zeros((g, 3)), wrench=wrench, dwrench=np.zeros((g, 6)))]
+    return task, TabulatedPathReference([0.0, 0.5, 1.0], tables)
+
+
+def test_a_force_controlled_mp_starts_from_the_force_it_meets():
+    """Bumpless entry: the slide's wrench reference starts at the contact force measured when
+    it starts (on its force-controlled axes) and joins the demonstrated one over
+    ENTRY_BLEND_S at its sdot_ref; the pose and the other axes are the task's."""
+    task, base = _approach_and_slide()
+    rig = Rig(task, reference=base)
+    met = np.array([0.4, -0.3, -3.5, 0.01, 0.0, 0.0])  # 3.5 N down, some friction
+    rig.run(s=0.3, wrench=met)
+    w = rig.window
+    assert w.active == 1 and isinstance(w.reference, RelocatedPathReference)
+    entry = w.reference.entry
+    sdot_ref = rig.seq._logic._specs[1].sdot_ref
+    assert entry.mp == 1 and entry.s0 == 0.5
+    assert entry.s1 == pytest.approx(0.5 + ENTRY_BLEND_S * sdot_ref)
+    s = np.array([0.5, 0.5 * (entry.s0 + entry.s1), entry.s1, 0.9])
+    blended, plain = w.reference.evaluate(s), base.evaluate(s)
+    axes = rig.seq._logic._specs[1].force_axes
+    np.testing.assert_allclose(blended.wrench[0][axes], met[axes], atol=1e-12)
+    np.testing.assert_allclose(blended.wrench[0][~axes], plain.wrench[0][~axes], atol=1e-12)
+    np.testing.assert_allclose(blended.wrench[1], 0.5 * (blended.wrench[0] + plain.wrench[1]),
+                               atol=1e-12)
+    np.testing.assert_allclose(blended.wrench[2:], plain.wrench[2:], atol=1e-12)
+    np.testing.assert_allclose(blended.p, plain.p, atol=1e-15)
+    np.testing.assert_allclose(w.reference.offsets, 0.0)
+    # Its slope is the blended wrench's derivative (finite differences).
+    grid = np.linspace(entry.s0 + 1e-4, entry.s1 - 1e-4, 20)
+    eps = 1e-7
+    fd = (w.reference.evaluate(grid + eps).wrench - w.reference.evaluate(grid - eps).wrench) / (
+        2 * eps)
+    np.testing.assert_allclose(w.reference.evaluate(grid).dwrench_ds, fd, atol=1e-4)
+    # Passed, the blend is dropped (the MPC's compiled linearisation interpolates the rest).
+    rig.run(s=entry.s1 + 1e-3, wrench=met)
+    # Nothing was moved: the window is on the task's own reference again (the controller
+    # keeps its duals as on any window of the task's, docs/architecture.md §4.3).
+    assert rig.window.active == 1 and rig.window.reference is None
+
+
+def test_an_entry_without_contact_blends_from_zero_and_a_motion_mp_is_not_blended():
+    task, base = _approach_and_slide()
+    rig = Rig(task, reference=base)
+    rig.run(s=0.5, wrench=np.zeros(6))  # the approach's span ended in the air: from 0 N
+    assert rig.window.active == 1
+    np.testing.assert_allclose(rig.window.reference.evaluate(np.array([0.5])).wrench[0, 2], 0.0,
+                               atol=1e-12)
+    # Nor with the strategy's default, force_entry: step (the demonstrated force at once).
+    task, base = _approach_and_slide(force_entry="step")
+    rig = Rig(task, reference=base)
+    rig.run(s=0.3, wrench=np.array([0.0, 0.0, -3.5, 0.0, 0.0, 0.0]))
+    assert rig.window.active == 1 and rig.window.reference is None
+    # Into a motion MP nothing is blended (the peg task's insert after its slide, here 'b').
+    rig = Rig(_task([_mp("a", (0.0, 0.5)), _mp("b", (0.5, 1.0))]), reference=base)
+    rig.run(s=0.5, wrench=PRESS)
+    assert rig.window.active == 1 and rig.window.reference is None
+    with pytest.raises(ValueError, match="wrench 6"):
+        EntryBlend(1, 0.5, 0.6, (0.0, 0.0, 0.0), (0.0, 1.0))

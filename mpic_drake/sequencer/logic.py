@@ -35,8 +35,10 @@ from mpic_drake.sequencer.reactions import (
 from mpic_drake.sequencer.relocation import (
     ENTRY_BLEND_S,
     EntryBlend,
+    RelocatedPathReference,
     axes_mask,
     format_mm,
+    offsets_of,
     rebased,
     relocate,
     without_entry,
@@ -158,6 +160,16 @@ class SequencerLogic:
                 window = (state.window.with_changes(reference=moved)
                           if state.window.reference is state.relocated else state.window)
                 state = state.replace(relocated=moved, window=window)
+        entry = getattr(state.relocated, "entry", None)
+        if entry is not None and s >= entry.s1:
+            # Passed: the blend weighs nothing from here on, and a reference without one is
+            # interpolated in the MPC's compiled linearisation (not sampled in Python).
+            plain = without_entry(state.relocated)
+            if not np.any(plain.offsets):  # nothing moved: the task's own reference again
+                plain = None
+            window = (state.window.with_changes(reference=plain)
+                      if state.window.reference is state.relocated else state.window)
+            state = state.replace(relocated=plain, window=window)
         if state.mode == Mode.REACTION:
             return self._step_reaction(t, state, s, wrench, pose, reference)
         return self._step_nominal(t, state, s, wrench, pose, reference)
@@ -259,7 +271,7 @@ class SequencerLogic:
         # on progress: there is nothing to skip, so no jump (a jump from s >= end back to end
         # would never be seen as made, and would hold the conditions at the boundary).
         if not reached and (met or not stalled):  # a met threshold beats a stall as a reason
-            return self._early_end(t, state, s, met, pose, reference)
+            return self._early_end(t, state, s, met, pose, reference, wrench)
         if cond.missed is not None and not met:
             return self._react(t, state, s, cond.missed,
                                f"MP '{cond.name}': span ended without a threshold met", pose,
@@ -274,12 +286,14 @@ class SequencerLogic:
                    f"its end, for {self._stall_s:g} s")
             if i == self._last:
                 return self._finish(t, state, why, s_reset=1.0)
+            state = self._bumpless(state, reference, i + 1, end, wrench)
             window = self._task_window(state, active=i + 1, epoch=state.window.epoch + 1,
                                        s_reset=end)
             return self._enter(t, state, i + 1, f"{why}: s jumps to {end:g}", window,
                                jump=(s, end))
         if i == self._last:
             return self._finish(t, state, f"MP '{cond.name}': progress reached s = {s:.4f}")
+        state = self._bumpless(state, reference, i + 1, end, wrench)
         window = self._task_window(state, active=i + 1, epoch=state.window.epoch)
         return self._enter(t, state, i + 1, f"MP '{cond.name}': progress reached s_{i + 1} = "
                            f"{end:g}", window)
@@ -325,6 +339,37 @@ class SequencerLogic:
             text += f", MP '{self._names[i]}' starts at the TCP, {format_mm(rest)} off its path"
         return state.replace(relocated=moved), text
 
+    def _bumpless(self, state, reference, i: int, s0: float, wrench) -> SequencerState:
+        """``state`` with MP ``i``'s wrench reference blended, on its force-controlled axes,
+        from the contact force measured as it starts at ``s0`` to the demonstrated one over
+        :data:`~mpic_drake.sequencer.relocation.ENTRY_BLEND_S` at its ``sdot_ref`` (the
+        entry's :class:`~mpic_drake.sequencer.relocation.EntryBlend`, joined to a position
+        blend of the same MP; docs/architecture.md §4.2), if its strategy asks for it
+        (``force_entry: blend``). ``state`` itself for another MP, an MP without force control,
+        without a finite estimate or without a reference."""
+        spec = self._specs[i]
+        axes = np.asarray(spec.force_axes, dtype=bool)
+        if (self._task.mps()[i].strategy.force_entry != "blend" or reference is None
+                or not axes.any() or wrench is None
+                or not np.all(np.isfinite(wrench))):
+            return state
+        current = self._task_reference(state, reference, i)
+        sample = current.evaluate(np.array([s0]))
+        if not sample.has_wrench[0]:
+            return state
+        s1 = min(float(s0) + ENTRY_BLEND_S * spec.sdot_ref, float(self._b[i + 1]))
+        if not s1 > s0:
+            return state
+        dW = np.where(axes, np.asarray(wrench, dtype=float) - sample.wrench[0], 0.0) + 0.0
+        old = current.entry if isinstance(current, RelocatedPathReference) else None
+        if old is not None and old.mp == i:
+            entry = dataclasses.replace(old, wrench=tuple(float(v) for v in dW))
+        else:
+            entry = EntryBlend(i, float(s0), s1, (0.0, 0.0, 0.0), tuple(float(v) for v in dW))
+        base = current.base if isinstance(current, RelocatedPathReference) else current
+        moved = RelocatedPathReference(base, offsets_of(current, base.num_mps), entry)
+        return state.replace(relocated=moved)
+
     def _goal(self, state, reference, i: int) -> tuple[SequencerState, np.ndarray | None]:
         """MP ``i``'s goal position, if a threshold of it needs one (else None), from the task's
         reference (relocated, if so), and ``state`` with the goal memo of that reference."""
@@ -336,7 +381,7 @@ class SequencerLogic:
                                                            self._names)))
         return state, state.goals[1][i]
 
-    def _early_end(self, t, state, s, met: list[str], pose, reference
+    def _early_end(self, t, state, s, met: list[str], pose, reference, wrench=None
                    ) -> SequencerState:
         """Before the MP's end: the next MP early (a threshold met, or the MP's duration over),
         with a progress jump to its start (eq. (12)); else ``state``. A threshold's end
@@ -356,6 +401,7 @@ class SequencerLogic:
             if moved is None:
                 return self._fail(t, state, f"MP '{cond.name}': {why} at s = {s:.4f}, {text}")
             state, why = moved, why + text
+        state = self._bumpless(state, reference, i + 1, end, wrench)
         window = self._task_window(state, active=i + 1, epoch=state.window.epoch + 1,
                                    s_reset=end)
         return self._enter(t, state, i + 1, f"MP '{cond.name}': {why} at s = {s:.4f}: early "

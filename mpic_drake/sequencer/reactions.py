@@ -183,7 +183,8 @@ def spiral_spec(spec: MpSpec, r: Reaction) -> MpSpec:
     """The ``spiral`` MP after MP ``spec``: the hybrid preset's numbers taken as world axes,
     force control along world z (the spiral presses along world -z), the path in x and y
     tracked with ``r.spiral_lateral_weight``, the speed guard's bound ``r.spiral_speed_max``
-    (or the MP's own ``guard_speed_max``; the MP's ``tcp_speed_max`` is kept).
+    (or the MP's own ``guard_speed_max``; the MP's ``tcp_speed_max`` is kept), and the MP's
+    force bound, lowered in x and y to ``r.spiral_lateral_force_max`` if given.
 
     ``spiral_speed_max`` binds the guard alone, not the plan: rows on the predicted speed,
     where the peg starts the search caught on a hole's rim (the model holds no contact
@@ -194,7 +195,10 @@ def spiral_spec(spec: MpSpec, r: Reaction) -> MpSpec:
     Q_p = np.array(h["Q_p"], dtype=float)
     Q_p[:2] = r.spiral_lateral_weight
     guard = spec.guard_speed_max if r.spiral_speed_max is None else float(r.spiral_speed_max)
-    return spec.replace(name=f"{spec.name}/spiral", s_start=0.0, s_end=1.0,
+    F_max = np.array(spec.F_max, dtype=float)
+    if r.spiral_lateral_force_max is not None:
+        F_max[:2] = np.minimum(F_max[:2], float(r.spiral_lateral_force_max))
+    return spec.replace(name=f"{spec.name}/spiral", s_start=0.0, s_end=1.0, F_max=F_max,
                         Q_q=np.zeros(7), Q_p=Q_p, Q_F=np.array(h["Q_F"]),
                         force_axes=np.array([False, False, True, False, False, False]),
                         Q_s=h["Q_s"], sdot_ref=1.0 / r.duration_s, sdot_min=0.0,

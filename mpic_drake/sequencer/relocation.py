@@ -12,6 +12,11 @@ and the sequencer's own goal checks follow the same moved path. The axes a reloc
 move (a peg found 1 mm down in a hole whose insertion was demonstrated from 3.4 mm down) keep a
 transient offset, :class:`EntryBlend`: the next MP starts at the TCP and joins its demonstrated
 path within :data:`ENTRY_BLEND_S` at its nominal path speed, instead of stepping to it.
+
+The same blend carries a force-controlled MP's wrench reference from the contact force measured
+at its entry to the demonstrated one (``EntryBlend.wrench``; the sequencer's bumpless entry,
+docs/architecture.md §4.2): a slide that starts from an approach's 2 N of contact, or from none,
+is not asked for the demonstrated 8.8 N at once.
 """
 
 from __future__ import annotations
@@ -40,18 +45,24 @@ class EntryBlend:
         mp: the MP.
         s0, s1: the global progress over which it fades (``s0 < s1``).
         delta: (3,) the translation at ``s0`` in world (m).
+        wrench: (6,) the offset of the wrench reference at ``s0`` (docs/architecture.md §3
+            convention), fading with the same weight (zeros: none).
     """
 
     mp: int
     s0: float
     s1: float
     delta: tuple[float, float, float]
+    wrench: tuple[float, ...] = (0.0,) * 6
 
     def __post_init__(self):
         d = np.asarray(self.delta, dtype=float)
-        if d.shape != (3,) or not np.all(np.isfinite(d)) or not self.s1 > self.s0:
-            raise ValueError(f"EntryBlend: delta must be 3 finite numbers and s1 > s0, got "
-                             f"delta {d.tolist()}, s0 {self.s0}, s1 {self.s1}")
+        w = np.asarray(self.wrench, dtype=float)
+        if (d.shape != (3,) or w.shape != (6,) or not np.all(np.isfinite(d))
+                or not np.all(np.isfinite(w)) or not self.s1 > self.s0):
+            raise ValueError(f"EntryBlend: delta must be 3 and wrench 6 finite numbers and "
+                             f"s1 > s0, got delta {d.tolist()}, wrench {w.tolist()}, "
+                             f"s0 {self.s0}, s1 {self.s1}")
 
     def weights(self, s: np.ndarray, mp_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(K,) the blend's weight ``w`` (1 at ``s0``, 0 from ``s1`` on, 0 outside MP ``mp``)
@@ -66,11 +77,12 @@ class EntryBlend:
 
 class RelocatedPathReference(PathReference):
     """``base`` with the TCP position of MP ``i`` translated by ``offsets[i]``, and optionally
-    the entry of one MP blended from where the TCP was (``entry``, an :class:`EntryBlend`).
+    the entry of one MP blended from where the TCP was, and from the force it met
+    (``entry``, an :class:`EntryBlend`).
 
-    Orientation, wrench and joint references stay as they are (a feature found elsewhere is
-    reached by translation; a joint reference has no TCP position to move). Immutable: a new
-    relocation is a new object.
+    Orientation, wrench (but for the entry's blend) and joint references stay as they are (a
+    feature found elsewhere is reached by translation; a joint reference has no TCP position to
+    move). Immutable: a new relocation is a new object.
 
     Args:
         base: the task's path reference.
@@ -114,9 +126,13 @@ class RelocatedPathReference(PathReference):
         w, dw = self._entry.weights(sample.s, sample.mp_index)
         pose = sample.has_pose[:, None]
         delta = np.asarray(self._entry.delta)
-        return dataclasses.replace(sample, p=sample.p + shift + np.where(pose, w[:, None] * delta,
-                                                                          0.0),
-                                   dp_ds=sample.dp_ds + np.where(pose, dw[:, None] * delta, 0.0))
+        force = sample.has_wrench[:, None]
+        dW = np.asarray(self._entry.wrench)
+        return dataclasses.replace(
+            sample, p=sample.p + shift + np.where(pose, w[:, None] * delta, 0.0),
+            dp_ds=sample.dp_ds + np.where(pose, dw[:, None] * delta, 0.0),
+            wrench=sample.wrench + np.where(force, w[:, None] * dW, 0.0),
+            dwrench_ds=sample.dwrench_ds + np.where(force, dw[:, None] * dW, 0.0))
 
 
 def offsets_of(reference: PathReference | None, num_mps: int) -> np.ndarray:

@@ -61,6 +61,7 @@ GENERATED_PATHS = ("to_next_start", "lift")
 THRESHOLD_SIGNALS = ("wrench", "position")
 ERROR_KINDS = ("force_exceeded", "stuck", "timeout", "missed", "no_contact")
 FORCE_LIMIT_AXES = ("force", "torque") + WRENCH_AXES
+FORCE_ENTRIES = ("step", "blend")
 REACTION_KINDS = ("hold", "retreat_path", "retreat_up", "restart_mp", "restart_skill", "spiral",
                   "probe")
 
@@ -109,6 +110,11 @@ class ControlStrategy:
         sdot_ref: nominal path speed (1/s of global progress).
         K_e (6): environment stiffness (N/m, Nm/rad) of the force dynamics.
         force_axes: force-controlled axes, names from ``fx fy fz mx my mz``.
+        force_entry: how the MP's wrench reference starts when the sequencer enters it from
+            the MP before: ``step`` (the demonstrated wrench at once) or ``blend`` (on its
+            force-controlled axes from the contact force measured then, joining the
+            demonstrated one over the entry blend; docs/architecture.md §4.2, "Bumpless
+            entry").
     """
 
     preset: str = "cartesian_motion"
@@ -123,6 +129,7 @@ class ControlStrategy:
     sdot_ref: float | None = None
     K_e: list[float] | None = None
     force_axes: list[str] | None = None
+    force_entry: str = "step"
 
 
 @dataclass
@@ -246,6 +253,11 @@ class Reaction:
             None: the MP's own ``guard_speed_max``; docs/architecture.md §4.3). A search that
             finds the hole drops into it: bounded, the drop is braked. It adds no rows to the
             MPC's QP (``Constraints.guard_speed_max``).
+        spiral_lateral_force_max: the spiral's bound on the contact force in world x and y
+            (N; None: the MP's own ``F_max``). The 1 kHz speed guard's force part takes back
+            the lateral push beyond 0.8 times it (docs/architecture.md §4.3), so that a tool
+            that dips into the feature's rim is not dragged over it; the MP's own bound is
+            still the one the run is judged on and the force errors read.
         relocate: ``spiral`` only: once found, the MPs from the one that goes on move in world
             x and y so that its reference, where it goes on, lies at the TCP (the feature is
             where it was found, not where it was demonstrated; docs/architecture.md §4.2).
@@ -266,6 +278,7 @@ class Reaction:
     spiral_force_ramp_s: float = 0.0
     spiral_lateral_weight: float = 1e5
     spiral_speed_max: float | None = None
+    spiral_lateral_force_max: float | None = None
     relocate: bool = False
 
 

@@ -181,7 +181,7 @@ def hybrid_slide(span, *, segment: int, name: str = "slide", force_limit: float 
 
 def hole_search(radius: float = 0.0045, pitch: float = 0.0005, speed: float = 0.006,
                 force: float = 5.0, depth: float = 0.001, lateral_weight: float = 1e4,
-                speed_max: float = 0.01) -> Reaction:
+                speed_max: float = 0.01, lateral_force_max: float = 10.0) -> Reaction:
     """A search for a hole that is not where it was demonstrated (docs/architecture.md §4.2).
 
     First 1 s of pressing at the centre (the slide that missed may have left the tool lifted:
@@ -192,7 +192,9 @@ def hole_search(radius: float = 0.0045, pitch: float = 0.0005, speed: float = 0.
     ``lateral_weight`` (``Q_p`` x, y; the hybrid preset's is 1e5): a tool that dips into the
     hole is not dragged across its wall (measured: docs/architecture.md §8.4). The speed guard
     bounds the TCP speed at ``speed_max`` (m/s), so that a peg that finds the hole drops into
-    it braked (§8.5). The MPs that follow move to where it was found (``relocate``). Once.
+    it braked (§8.5), and its force part the lateral push over 0.8 x ``lateral_force_max``
+    (N): a peg whose tip dips into the hole's rim is not dragged over it (§8.5). The MPs that
+    follow move to where it was found (``relocate``). Once.
     """
     length = np.pi * radius**2 / pitch  # the spiral's length, nearly (m)
     duration = round(float(length / speed) + 1.0, 1)
@@ -200,7 +202,7 @@ def hole_search(radius: float = 0.0045, pitch: float = 0.0005, speed: float = 0.
                     spiral_depth=depth, duration_s=duration, timeout_s=duration + 5.0,
                     max_retries=1, spiral_press_s=1.0, spiral_found_dwell_s=0.03,
                     spiral_lateral_weight=lateral_weight, spiral_speed_max=speed_max,
-                    relocate=True)
+                    spiral_lateral_force_max=lateral_force_max, relocate=True)
 
 
 def insert(span, *, segment: int, name: str = "insert", force_limit: float = 30.0,
@@ -468,9 +470,10 @@ def peg_in_hole_task(elbow_z_max: float | None = None) -> Task:
     slide = hybrid_slide((0.5, 0.7), segment=1, name="slide")
     slide.mps[0].strategy.Q_sdot = PEG_PROGRESS_WEIGHT
     slide.mps[0].strategy.K_e = [1e4, 1e4, PEG_BOARD_STIFFNESS, 1e2, 1e2, 1e2]
+    slide.mps[0].strategy.force_entry = "blend"
     slide.mps[0].conditions.thresholds.append(Threshold(
         signal="position", axis="z", frame="goal",
-        smaller=round(PEG_SLIDE_GOAL_DEPTH - PEG_DROP_DEPTH, 6), dwell_s=0.02))
+        smaller=round(PEG_SLIDE_GOAL_DEPTH - PEG_DROP_DEPTH, 6)))
     slide.mps[0].conditions.relocate = ["x", "y"]
     slide.mps[0].conditions.errors.append(ErrorCondition(kind="missed", reaction=hole_search()))
     slide.mps[0].constraints.guard_speed_max = PEG_GUARD_SPEED

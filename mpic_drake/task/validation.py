@@ -39,6 +39,7 @@ from mpic_drake.task.presets import PRESETS
 from mpic_drake.task.schema import (
     BOX_FRAMES,
     ERROR_KINDS,
+    FORCE_ENTRIES,
     FORCE_LIMIT_AXES,
     FRAMES,
     GENERATED_PATHS,
@@ -265,6 +266,7 @@ def _validate_strategy(ck: _Checker, s: ControlStrategy, o: Objective, path: str
     the MP tracks (checked on the resolved, world-aligned numbers)."""
     ck.choice(f"{path}.preset", s.preset, tuple(PRESETS))
     ck.choice(f"{path}.frame", s.frame, FRAMES)
+    ck.choice(f"{path}.force_entry", s.force_entry, FORCE_ENTRIES)
     too_large = "larger weights make the QP ill-conditioned, see mpic_drake.task.validation"
     for name, n in (("Q_q", NQ), ("Q_p", 6), ("Q_F", 6), ("R", NQ)):
         ck.vector(f"{path}.{name}", getattr(s, name), n, low=0.0)
@@ -422,8 +424,9 @@ def _validate_reaction(ck: _Checker, r: Reaction, path: str) -> None:
         ck.number(f"{path}.{name}", getattr(r, name), low=0.0, strict=True)
     for name in ("spiral_press_s", "spiral_found_dwell_s", "spiral_force_ramp_s"):
         ck.number(f"{path}.{name}", getattr(r, name), low=0.0)
-    if r.spiral_speed_max is not None:
-        ck.number(f"{path}.spiral_speed_max", r.spiral_speed_max, low=0.0, strict=True)
+    for name in ("spiral_speed_max", "spiral_lateral_force_max"):
+        if getattr(r, name) is not None:
+            ck.number(f"{path}.{name}", getattr(r, name), low=0.0, strict=True)
     if r.spiral_force_ramp_s >= r.duration_s:
         ck.fail(f"{path}.spiral_force_ramp_s", f"must be under the duration_s = "
                 f"{r.duration_s}", r.spiral_force_ramp_s)

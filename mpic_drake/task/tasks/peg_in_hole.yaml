@@ -21,10 +21,14 @@
 #   horizon reaches into the force-controlled slide, nor over the slide's last 1 %, where the
 #   demonstrated force falls to 0 (the demonstrator's peg tipped in);
 # - slide K_e z = 5e4 N/m, the board's contact stiffness (the preset's 1e4 overshoots);
-# - the slide ends when the TCP is 1 mm below the entrance for 20 ms, stated relative to the
-#   slide's goal (frame: goal), the demonstrated peg dropped 3.4 mm into the hole:
-#   z - goal z < 2.4 mm; it moves with the workpiece (and sits deeper than a soft board's
-#   penetration under the slide's force);
+# - the slide's force reference starts from the contact the approach met (force_entry:
+#   blend): the demonstrated 8.8 N at once, from 0-3 N on a soft or stiff board, landed the
+#   peg with 28-32 N;
+# - the slide ends when the TCP is 1 mm below the entrance, stated relative to the slide's
+#   goal (frame: goal), the demonstrated peg dropped 3.4 mm into the hole: z - goal z <
+#   2.4 mm; it moves with the workpiece (and sits deeper than a soft board's penetration under
+#   the slide's force). No dwell: the TCP's z is no noisy signal, and each 10 ms more of the
+#   slide carries the dropping peg on into the hole's wall;
 # - insertion Q_p x, y = 1e3 (preset 1e5): the hole guides the peg (0.3 mm clearance), and
 #   stiff tracking of a demonstrated path beside the centre presses the peg into the wall;
 # - slide and insertion: the 1 kHz speed guard keeps the TCP at 20 mm/s (guard_speed_max, no
@@ -70,13 +74,14 @@ skills:
       sdot_ref: 0.05
       Q_sdot: 1000.0
       K_e: [10000.0, 10000.0, 50000.0, 100.0, 100.0, 100.0]  # tool frame (the preset's)
+      force_entry: blend
     constraints:
       F_max: [25.0, 25.0, 25.0, 5.0, 5.0, 5.0]
       force_frame: tool
       guard_speed_max: 0.02
     conditions:
       thresholds:
-      - {signal: position, axis: z, frame: goal, smaller: 0.0024, dwell_s: 0.02}
+      - {signal: position, axis: z, frame: goal, smaller: 0.0024}
       errors:
       - kind: force_exceeded
         limit: 31.25
@@ -92,13 +97,15 @@ skills:
       # The hole not where it was demonstrated: 1 s of pressing with 5 N at the centre, then an
       # Archimedean spiral out to 4.5 mm, 0.5 mm apart (under twice the 0.3 mm clearance), at
       # 6 mm/s (22.2 s in all), tracked softly in x, y (Q_p 1e4), the TCP at most 10 mm/s (the
-      # speed guard's bound: the drop into the hole braked); found when the TCP has dropped 1 mm
-      # for 30 ms, and the insertion starts there.
+      # speed guard's bound: the drop into the hole braked) and the lateral push taken back
+      # over 8 N (the guard's force part at 0.8 x 10 N: a peg caught on the rim is not dragged
+      # over it); found when the TCP has dropped 1 mm for 30 ms, and the insertion starts there.
       - kind: missed
         reaction: {kind: spiral, spiral_radius: 0.0045, spiral_pitch: 0.0005, spiral_force: 5.0,
                    spiral_depth: 0.001, duration_s: 22.2, timeout_s: 27.2, max_retries: 1,
                    spiral_press_s: 1.0, spiral_found_dwell_s: 0.03,
-                   spiral_lateral_weight: 10000.0, spiral_speed_max: 0.01, relocate: true}
+                   spiral_lateral_weight: 10000.0, spiral_speed_max: 0.01,
+                   spiral_lateral_force_max: 10.0, relocate: true}
       relocate: [x, y]
 - name: insert
   mps:
