@@ -138,12 +138,20 @@ def _running_log(wrench: np.ndarray, true: np.ndarray | None) -> RunLog:
     return log
 
 
-def test_the_bound_excess_is_per_axis_on_the_true_force_and_null_without_bounds():
+def _peg_window(f_max=None) -> MpWindow:
+    """The peg-in-hole task's window with every MP's force bound ``f_max`` (3,) in world x, y,
+    z (None: unbounded)."""
     task_window = to_window(skills.peg_in_hole_task())
+    bound = np.full(6, np.inf)
+    if f_max is not None:
+        bound[:3] = f_max
+    return MpWindow(task_window.boundaries, [replace(mp, F_max=bound)
+                                             for mp in task_window.mps])
+
+
+def test_the_bound_excess_is_per_axis_on_the_true_force_and_null_without_bounds():
     f_max = np.array([10.0, 12.0, 25.0])
-    window = MpWindow(task_window.boundaries, [
-        replace(mp, F_max=np.concatenate([f_max, np.full(3, np.inf)]))
-        for mp in task_window.mps])
+    window = _peg_window(f_max)
     estimate = np.zeros((4, 6))
     true = np.zeros((4, 6))
     true[2, 2] = -(f_max[2] + 3.0)  # 3 N over on z; the estimate saw nothing
@@ -152,19 +160,13 @@ def test_the_bound_excess_is_per_axis_on_the_true_force_and_null_without_bounds(
     # Without the truth (a log from hardware) the estimate is judged.
     assert force_bound_excess(_running_log(estimate, None), window) == pytest.approx(
         -float(np.min(f_max)))
-    unbounded = MpWindow(task_window.boundaries, [replace(mp, F_max=np.full(6, np.inf))
-                                                  for mp in task_window.mps])
-    excess = force_bound_excess(_running_log(estimate, true), unbounded)
+    excess = force_bound_excess(_running_log(estimate, true), _peg_window())
     assert excess is None
     assert json.dumps({"force_bound_excess_N": excess}) == '{"force_bound_excess_N": null}'
 
 
 def test_the_largest_ratio_is_located_in_time_axis_and_mp():
-    task_window = to_window(skills.peg_in_hole_task())
-    f_max = np.array([10.0, 20.0, 25.0])
-    window = MpWindow(task_window.boundaries, [
-        replace(mp, F_max=np.concatenate([f_max, np.full(3, np.inf)]))
-        for mp in task_window.mps])
+    window = _peg_window(np.array([10.0, 20.0, 25.0]))
     true = np.zeros((5, 6))
     true[1, 2] = -30.0  # 1.2 x on z
     true[3, 0] = 13.0  # 1.3 x on x, the largest ratio though not the largest force
@@ -176,9 +178,7 @@ def test_the_largest_ratio_is_located_in_time_axis_and_mp():
     assert force_bound_ratio_max(log, window) == pytest.approx(1.3)
     assert at == {"t": pytest.approx(0.03), "axis": "x", "force_N": 13.0, "bound_N": 10.0,
                   "mp": window.mps[2].name, "reaction": "spiral", "s": pytest.approx(0.3)}
-    unbounded = MpWindow(task_window.boundaries, [replace(mp, F_max=np.full(6, np.inf))
-                                                  for mp in task_window.mps])
-    assert force_bound_ratio_peak(log, unbounded) is None
+    assert force_bound_ratio_peak(log, _peg_window()) is None
 
 
 def test_json_safe_turns_every_non_finite_figure_into_null():

@@ -173,17 +173,30 @@ def force_bound_excess(log: RunLog, window: MpWindow) -> float | None:
     return None if pairs is None else _finite_max(pairs[0] - pairs[1])
 
 
+def _largest_ratio(log: RunLog, window: MpWindow) -> tuple[float, int, int, float] | None:
+    """The largest finite ``|F_i| / F_max_i`` over the samples and axes of
+    :func:`force_bound_excess` whose bound is > 0, with its sample index, axis and bound; None
+    when there is none."""
+    pairs = _force_against_bound(log, window, where=True)
+    if pairs is None:
+        return None
+    force, bound, sample, axis = pairs
+    positive = bound > 0
+    ratio = np.where(positive, force / np.where(positive, bound, 1.0), -np.inf)
+    ratio = np.where(np.isfinite(ratio), ratio, -np.inf)
+    if not np.any(ratio > -np.inf):
+        return None
+    j = int(np.argmax(ratio))
+    return float(ratio[j]), int(sample[j]), int(axis[j]), float(bound[j])
+
+
 def force_bound_ratio_max(log: RunLog, window: MpWindow) -> float | None:
     """Largest ratio ``|F_i| / F_max_i`` of the contact force to the bound of the MP running at
     that moment, over the samples and axes of :func:`force_bound_excess` whose bound is > 0;
     <= 1 when every bound held, None when nothing is bounded. A run is safe only if it stays
     at or under ``1 +`` :data:`FORCE_BOUND_TOLERANCE`."""
-    pairs = _force_against_bound(log, window)
-    if pairs is None:
-        return None
-    force, bound = pairs
-    positive = bound > 0
-    return _finite_max(force[positive] / bound[positive]) if np.any(positive) else None
+    largest = _largest_ratio(log, window)
+    return None if largest is None else largest[0]
 
 
 def force_bound_ratio_peak(log: RunLog, window: MpWindow) -> dict | None:
@@ -191,20 +204,14 @@ def force_bound_ratio_peak(log: RunLog, window: MpWindow) -> dict | None:
     lies in the period before it), ``axis`` (``x``, ``y``, ``z``, world), ``force_N`` (signed),
     ``bound_N``, ``mp`` (the MP running), ``reaction`` (the sequencer's reaction running, or
     null) and ``s``; None where the ratio is."""
-    pairs = _force_against_bound(log, window, where=True)
-    if pairs is None:
+    largest = _largest_ratio(log, window)
+    if largest is None:
         return None
-    force, bound, sample, axis = pairs
-    ratio = np.where(bound > 0, force / np.where(bound > 0, bound, 1.0), -np.inf)
-    ratio = np.where(np.isfinite(ratio), ratio, -np.inf)
-    if not np.any(ratio > -np.inf):
-        return None
-    j = int(np.argmax(ratio))
-    i, a = int(sample[j]), int(axis[j])
+    _, i, a, bound = largest
     signed, _ = contact_force(log)
     reaction = log.reaction[i] if i < len(log.reaction) else ""
     return {"t": float(log.t[i]), "axis": "xyz"[a], "force_N": float(signed[i, a]),
-            "bound_N": float(bound[j]), "mp": window.mps[int(log.active_mp[i])].name,
+            "bound_N": bound, "mp": window.mps[int(log.active_mp[i])].name,
             "reaction": reaction or None, "s": float(log.progress[i, 0])}
 
 
