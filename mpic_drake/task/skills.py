@@ -210,7 +210,9 @@ def insert(span, *, segment: int, name: str = "insert", force_limit: float = 30.
     """Peg insertion in Cartesian motion control (the paper's last peg-in-hole MP, §III-B).
 
     Stuck (the peg jams on the rim): a spiral search around the current position, pressing
-    down, once; then hold. Too much force: retreat up.
+    down, its lateral push taken back over 8 N (``spiral_lateral_force_max`` 10 N: a peg
+    jammed in the hole is not dragged across its wall), once; then hold. Too much force:
+    retreat up.
 
     Args:
         span: (start, end) of the global progress.
@@ -224,7 +226,8 @@ def insert(span, *, segment: int, name: str = "insert", force_limit: float = 30.
     Returns:
         A one-MP skill.
     """
-    stuck = (Reaction(kind="spiral", max_retries=1, duration_s=8.0, timeout_s=12.0)
+    stuck = (Reaction(kind="spiral", max_retries=1, duration_s=8.0, timeout_s=12.0,
+                      spiral_lateral_force_max=10.0)
              if spiral_search else Reaction(kind="hold"))
     mp = MP(name=name, span=_span(span),
             objective=Objective(segment=segment, pose=True),

@@ -127,7 +127,10 @@ skills:
         axis: force
         reaction: {kind: retreat_up, distance: 0.03}
       # The peg jams on the rim: an Archimedean spiral (4 mm, 1 mm per turn, 8 s) pressing
-      # down with 5 N, once; it succeeds when the TCP drops 2 mm, and the insertion resumes.
+      # down with 5 N, its lateral push taken back over 8 N (a jammed peg dragged across the
+      # hole's wall took 50 N), once; it succeeds when the TCP drops 2 mm, and the insertion
+      # resumes.
       - kind: stuck
         limit: 2.0
-        reaction: {kind: spiral, duration_s: 8.0, timeout_s: 12.0, max_retries: 1}
+        reaction: {kind: spiral, duration_s: 8.0, timeout_s: 12.0, max_retries: 1,
+                   spiral_lateral_force_max: 10.0}
