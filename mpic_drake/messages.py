@@ -201,6 +201,8 @@ class MpSpec:
             predicted speed) and kept at 1 kHz by the speed guard (docs/architecture.md §4.3).
         guard_speed_max: bound on the measured TCP speed (m/s) that only the speed guard keeps:
             no rows in the MPC's QP. The guard keeps the smaller of the two.
+        guard_axis_speed_max (3): bounds of the speed guard alone per world axis (m/s), on top
+            of the two above (the smallest acts on each axis).
         sdot_min, sdot_max: path speed bounds.
         qdot_d_max (7): input bound |qdot_d|.
         sddot_max: input bound |sddot|.
@@ -228,6 +230,7 @@ class MpSpec:
     F_max: np.ndarray = field(default_factory=lambda: np.full(6, INF))
     tcp_speed_max: float = INF
     guard_speed_max: float = INF
+    guard_axis_speed_max: np.ndarray = field(default_factory=lambda: np.full(3, INF))
     sdot_min: float = 0.0
     sdot_max: float = 1.0
     qdot_d_max: np.ndarray = field(default_factory=lambda: np.full(NQ, 0.5))
@@ -235,7 +238,7 @@ class MpSpec:
 
     _VECTORS = {"Q_q": NQ, "Q_p": 6, "Q_F": 6, "R": NQ, "K_e": 6, "q_min": NQ, "q_max": NQ,
                 "tcp_lower": 3, "tcp_upper": 3, "elbow_lower": 3, "elbow_upper": 3,
-                "F_max": 6, "qdot_d_max": NQ}
+                "F_max": 6, "qdot_d_max": NQ, "guard_axis_speed_max": 3}
 
     def __post_init__(self):
         for name, n in self._VECTORS.items():

@@ -222,6 +222,34 @@ def test_a_sideways_lunge_is_braked_along_its_own_axis(kin):
     np.testing.assert_allclose(after[1:], before[1:], atol=1e-9 * before[0])
 
 
+def test_a_bound_on_one_world_axis_brakes_that_axis_alone(kin):
+    # guard_axis_speed_max [inf, inf, V_MAX]: a drop along z is braked, the same speed
+    # sideways is not (a slide's lateral motion), and the smallest bound acts on each axis.
+    guard = TcpSpeedGuard(kin)
+    J = kin.tcp_kinematics(Q0)[2][0]
+    q_d, qdot_down = _state(J, 0.005, 3 * V_MAX)
+    q_side = Q0 + _joint_offset(J, np.array([0.004, 0.0, -0.003]))
+    qdot_side = _joint_offset(J, np.array([3 * V_MAX, 0.0, 0.0]))
+    z_only = MpSpec("slide", 0.0, 1.0, guard_axis_speed_max=[np.inf, np.inf, V_MAX])
+    x_d = np.concatenate([q_d, np.zeros(7)])
+    context = _guard_context(guard, Q0, qdot_down, x_d, z_only)
+    out = guard.GetOutputPort("desired_state").Eval(context)
+    beta, speed = guard.GetOutputPort("guard").Eval(context)
+    assert beta == 1.0 and speed == pytest.approx(3 * V_MAX, rel=1e-6)
+    assert abs(_push(J, Q0, out[:7], out[7:])[2]) < 1e-9
+    x_side = np.concatenate([q_side, np.zeros(7)])
+    context = _guard_context(guard, Q0, qdot_side, x_side, z_only)
+    np.testing.assert_array_equal(guard.GetOutputPort("desired_state").Eval(context), x_side)
+    assert guard.GetOutputPort("guard").Eval(context)[0] == 0.0
+    # With a looser bound on all axes too, z keeps its own; x is braked by the common one.
+    both = z_only.replace(guard_speed_max=2 * V_MAX)
+    context = _guard_context(guard, Q0, qdot_side, x_side, both)
+    assert guard.GetOutputPort("guard").Eval(context)[0] == pytest.approx(
+        (3 * V_MAX - 2 * V_MAX) / (RAMP * 2 * V_MAX), rel=1e-6)
+    with pytest.raises(ValueError, match="guard_axis_speed_max must be 3"):
+        MpSpec("bad", 0.0, 1.0, guard_axis_speed_max=[V_MAX, V_MAX])
+
+
 def _released_push(station, guarded: bool, push: float = 0.008, duration: float = 0.6):
     """The arm at rest at q0 commanded ``push`` below itself along z (a press whose resistance
     has vanished), through the guard or not. Returns (times, TCP positions (K, 3))."""

@@ -12,8 +12,8 @@ only the guard keeps (``MpSpec.guard_speed_max``), with no rows in the MPC's QP.
 
 The guard sits on the ``desired_state`` wire between the controller and the PD. On each world
 axis ``j``, while the measured TCP speed along the PD's push, ``a_j = v_j sign(W_j)`` with
-``v = J_v(q) qdot``, exceeds the MP's bound ``v_max`` (the smaller of ``tcp_speed_max`` and
-``guard_speed_max``), it takes back that axis's push:
+``v = J_v(q) qdot``, exceeds the MP's bound ``v_max`` (the smallest of ``tcp_speed_max``,
+``guard_speed_max`` and the axis's ``guard_axis_speed_max``), it takes back that axis's push:
 
     e     = (q_d - q) + K_d K_p^-1 qdot_d           the PD's drive less its damping, as a
                                                     joint deflection (torque K_p e)
@@ -85,7 +85,7 @@ def over_onset(force, f_max, f_onset: float = FORCE_ONSET) -> bool:
     return bool(np.any(np.abs(force) > f_onset * np.asarray(f_max, dtype=float)))
 
 
-def guarded_desired(q, qdot, q_d, qdot_d, J, kp, kd, v_max: float, axes,
+def guarded_desired(q, qdot, q_d, qdot_d, J, kp, kd, v_max, axes,
                     ramp: float = RAMP, force=None, f_max=None,
                     f_onset: float = FORCE_ONSET) -> tuple[np.ndarray, float, float]:
     """The guard's law (module docstring) for one sample: the speed part, and the force part
@@ -96,7 +96,8 @@ def guarded_desired(q, qdot, q_d, qdot_d, J, kp, kd, v_max: float, axes,
         q_d, qdot_d: (7,) the controller's command.
         J: (6, 7) the TCP Jacobian at ``q``, rows ``[v; omega]``.
         kp, kd: (7,) the PD's gains.
-        v_max: the TCP speed bound (m/s; ``inf``: none).
+        v_max: the TCP speed bound (m/s; ``inf``: none), one for all axes or (3,) per world
+            axis.
         axes: (3,) bool, the world axes guarded.
         ramp: see :data:`RAMP`.
         force: (3,) the contact force estimate (the robot's on the environment, world axes),
@@ -107,14 +108,18 @@ def guarded_desired(q, qdot, q_d, qdot_d, J, kp, kd, v_max: float, axes,
     Returns:
         ``(q_d', beta, speed)``: the guarded ``q_d`` (``q_d`` itself when nothing is taken
         back); the largest fraction of an axis's push taken back; the largest TCP speed over
-        the guarded axes, ``max_j |v_j|`` (m/s; 0 when nothing is guarded). Where ``J K_p^-1
+        the guarded axes (those with a finite bound), ``max_j |v_j|`` (m/s; 0 when nothing is
+        guarded). Where ``J K_p^-1
         J^T`` cannot be solved (a singular arm) the command passes unchanged.
     """
     axes = np.asarray(axes, dtype=bool)
-    timed = bool(np.isfinite(v_max) and axes.any())
+    v_max = np.broadcast_to(np.asarray(v_max, dtype=float), (3,))
+    axes = axes & np.isfinite(v_max)
+    timed = bool(axes.any())
     v = J[:3] @ qdot if timed else None
     speed = float(np.abs(v)[axes].max()) if timed else 0.0
-    fast = timed and speed > v_max  # else no axis can be over the bound along its push
+    # Else no axis can be over its bound along its push.
+    fast = timed and bool(np.any(np.abs(v)[axes] > v_max[axes]))
     pressed = force is not None and f_max is not None and over_onset(force, f_max, f_onset)
     if not (fast or pressed):
         return q_d, 0.0, speed
@@ -127,8 +132,9 @@ def guarded_desired(q, qdot, q_d, qdot_d, J, kp, kd, v_max: float, axes,
     sign = np.sign(W)
     beta = np.zeros(3)
     if fast:  # per guarded axis, the speed in the direction in which the drive pushes
+        bound = np.where(axes, v_max, 1.0)
         ahead = np.where(axes, v * sign, -np.inf)
-        beta = np.where(axes, np.clip((ahead - v_max) / (ramp * v_max), 0.0, 1.0), 0.0)
+        beta = np.where(axes, np.clip((ahead - bound) / (ramp * bound), 0.0, 1.0), 0.0)
     if pressed:  # per bounded axis, the contact force in the direction of the push
         force, f_max = np.asarray(force, dtype=float), np.asarray(f_max, dtype=float)
         limit = f_onset * f_max
@@ -148,7 +154,7 @@ class TcpSpeedGuard(LeafSystem):
         desired_state: (14,) ``[q_d, qdot_d]``, the controller's command.
         robot_state: (14,) ``[q, qdot]`` measured.
         mp_window: the sequencer's :class:`~mpic_drake.messages.MpWindow` (its active MP's
-            ``tcp_speed_max``, ``guard_speed_max`` and ``F_max``).
+            ``tcp_speed_max``, ``guard_speed_max``, ``guard_axis_speed_max`` and ``F_max``).
         wrench_estimate: (6,) the contact wrench estimate (docs/architecture.md §3
             convention), for the force part; unconnected or non-finite: no force part (a
             non-finite estimate is the controller's fault to hold on).
@@ -210,7 +216,8 @@ class TcpSpeedGuard(LeafSystem):
         x_d = np.asarray(self._desired.Eval(context))
         window = self._window.Eval(context)
         mp = window.mps[window.active]
-        v_max = min(float(mp.tcp_speed_max), float(mp.guard_speed_max))
+        v_max = np.minimum(min(float(mp.tcp_speed_max), float(mp.guard_speed_max)),
+                           mp.guard_axis_speed_max)
         f_max = mp.F_max[:3]
         force = None
         if (self._force_guard and np.isfinite(f_max).any()
@@ -220,7 +227,7 @@ class TcpSpeedGuard(LeafSystem):
             # kinematics in this 1 kHz step.
             if not (np.all(np.isfinite(force)) and over_onset(force, f_max)):
                 force = None
-        if not np.isfinite(v_max) and force is None:
+        if not np.isfinite(v_max).any() and force is None:
             return x_d, 0.0, 0.0
         x = np.asarray(self._state.Eval(context))
         if not np.all(np.isfinite(x)):

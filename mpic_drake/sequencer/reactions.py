@@ -176,7 +176,8 @@ def lift_spec(spec: MpSpec, r: Reaction, cartesian: dict) -> MpSpec:
                         force_axes=np.zeros(6, dtype=bool), Q_s=c["Q_s"],
                         sdot_ref=1.0 / r.duration_s, sdot_min=0.0,
                         sdot_max=max(spec.sdot_max, 2.0 / r.duration_s),
-                        tcp_speed_max=float("inf"), guard_speed_max=float("inf"))
+                        tcp_speed_max=float("inf"), guard_speed_max=float("inf"),
+                        guard_axis_speed_max=np.full(3, np.inf))
 
 
 def spiral_spec(spec: MpSpec, r: Reaction) -> MpSpec:

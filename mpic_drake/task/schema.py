@@ -155,6 +155,9 @@ class Constraints:
         guard_speed_max: bound on the TCP speed (m/s) kept by the 1 kHz speed guard alone, with
             no rows in the MPC's QP (docs/architecture.md §4.3): it brakes a stored push that
             a contact releases (stick-slip, a peg that drops) without changing the plan.
+        guard_axis_speed_max (3): the same per world axis x, y, z (m/s; ``.inf``: none), on
+            top of ``guard_speed_max``: a slide whose peg drops into the hole braked along z
+            alone.
         sdot_min, sdot_max: path speed bounds (1/s).
         qdot_d_max (7): input bound ``|qdot_d|`` (rad/s).
         sddot_max: input bound ``|sddot|`` (1/s^2).
@@ -167,6 +170,7 @@ class Constraints:
     force_frame: str = "world"
     tcp_speed_max: float | None = None
     guard_speed_max: float | None = None
+    guard_axis_speed_max: list[float] | None = None
     sdot_min: float | None = None
     sdot_max: float | None = None
     qdot_d_max: list[float] | None = None

@@ -53,6 +53,8 @@ def _describe_mp(index: int, mp: MP, axes: AxisMap) -> list[str]:
         b.append(f"tcp speed <= {spec.tcp_speed_max:g}")
     if c.guard_speed_max is not None:
         b.append(f"tcp speed guarded <= {spec.guard_speed_max:g}")
+    if c.guard_axis_speed_max is not None:
+        b.append(f"tcp speed guarded <= {_fmt(spec.guard_axis_speed_max)} along world x, y, z")
     b.append(f"sdot in [{spec.sdot_min:g}, {spec.sdot_max:g}]")
     lines.append(f"      constraints: {'; '.join(b)}")
     cond = mp.conditions

@@ -123,7 +123,7 @@ def mp_to_spec(mp: MP, axes: AxisMap) -> MpSpec:
     q = resolve_strategy(mp.strategy, axes)
     c = mp.constraints
     kw = dict(name=mp.name, s_start=float(mp.span[0]), s_end=float(mp.span[1]), **q)
-    for name in ("q_min", "q_max", "qdot_d_max"):
+    for name in ("q_min", "q_max", "qdot_d_max", "guard_axis_speed_max"):
         if getattr(c, name) is not None:
             kw[name] = np.array(getattr(c, name), dtype=float)
     for name in ("tcp_speed_max", "guard_speed_max", "sdot_min", "sdot_max", "sddot_max"):

@@ -308,6 +308,8 @@ def _validate_constraints(ck: _Checker, c: Constraints, path: str) -> None:
     ck.choice(f"{path}.force_frame", c.force_frame, FRAMES)
     ck.number(f"{path}.tcp_speed_max", c.tcp_speed_max, low=0.0, strict=True, finite=False)
     ck.number(f"{path}.guard_speed_max", c.guard_speed_max, low=0.0, strict=True, finite=False)
+    ck.vector(f"{path}.guard_axis_speed_max", c.guard_axis_speed_max, 3, low=0.0, strict=True,
+              finite=False)
     ck.number(f"{path}.sdot_min", c.sdot_min, low=0.0)
     ck.number(f"{path}.sdot_max", c.sdot_max, low=0.0, strict=True)
     ck.vector(f"{path}.qdot_d_max", c.qdot_d_max, NQ, low=0.0, strict=True)
