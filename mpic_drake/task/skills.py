@@ -108,13 +108,12 @@ def move_to(span, *, name: str = "move_to_start", segment: int | None = None,
 
 
 def approach_until_contact(span, *, segment: int, name: str = "approach",
-                           contact_force: float = 3.0, contact_dwell_s: float = 0.0,
-                           force_limit: float = 20.0, require_contact: bool = False,
-                           sdot_ref: float = 0.1) -> Skill:
+                           contact_force: float = 3.0, force_limit: float = 20.0,
+                           require_contact: bool = False, sdot_ref: float = 0.1) -> Skill:
     """Cartesian approach along a segment that ends early when contact is felt.
 
-    Contact: tool-frame ``f_z > contact_force`` (the tool pushes into the workpiece) for
-    ``contact_dwell_s``. The MP then ends (early transition). Too much force: retreat up. With
+    Contact: tool-frame ``f_z > contact_force`` (the tool pushes into the workpiece). The MP
+    then ends at once (early transition). Too much force: retreat up. With
     ``require_contact``, reaching the end of the span without contact is an error: a probe on
     down by 5 mm at 2 mm/s finds the contact (and the next MP starts) or fails the task; the
     MPC does not preview the next MP meanwhile (the gate of a ``missed`` condition).
@@ -124,7 +123,6 @@ def approach_until_contact(span, *, segment: int, name: str = "approach",
         segment: demonstration segment.
         name: the MP's name.
         contact_force: contact threshold (N).
-        contact_dwell_s: how long the threshold must hold (s).
         force_limit: force bound of the MP and the error threshold (N).
         require_contact: whether a missed contact is probed for (else the next MP starts).
         sdot_ref: nominal path speed (1/s).
@@ -142,7 +140,7 @@ def approach_until_contact(span, *, segment: int, name: str = "approach",
             constraints=_tool_force_bound(force_limit),
             conditions=Conditions(
                 thresholds=[Threshold(signal="wrench", axis="fz", frame="tool",
-                                      greater=contact_force, dwell_s=contact_dwell_s)],
+                                      greater=contact_force)],
                 errors=errors))
     return Skill(name=name, mps=[mp])
 
@@ -430,12 +428,6 @@ PEG_PROGRESS_WEIGHT = 1e3  # Q_sdot of the approach and the slide
 PEG_INSERT_LATERAL_WEIGHT = 1e3  # Q_p on x, y while the hole guides the peg
 # The speed guard's bound (m/s) in the slide and the insertion (no rows in the MPC's QP).
 PEG_GUARD_SPEED = 0.02
-# The approach ends on contact: tool f_z above this (N) for PEG_CONTACT_DWELL_S (s), over
-# three times the worst F/T bias of the randomised trials (0.49 N) in free air. A soft board
-# otherwise carried the peg at 1.5-2.6 N, under a 3 N threshold, to the approach's end, and the
-# slide's first cycles drove it into the board (docs/architecture.md §8.5, stop 26).
-PEG_CONTACT_FORCE = 1.5
-PEG_CONTACT_DWELL_S = 0.02
 
 
 def peg_in_hole_task(elbow_z_max: float | None = None) -> Task:
@@ -451,11 +443,8 @@ def peg_in_hole_task(elbow_z_max: float | None = None) -> Task:
       the last 1 % of the slide (the demonstrator's peg tipped in);
     * the slide's force model uses the board's stiffness (``K_e`` z =
       :data:`PEG_BOARD_STIFFNESS`);
-    * the approach ends on a light contact (:data:`PEG_CONTACT_FORCE` for
-      :data:`PEG_CONTACT_DWELL_S`), and the slide starts from it (``force_entry: blend``: its
-      wrench and its position references start at the contact force and at the TCP);
     * the slide ends early when the peg has dropped in (TCP :data:`PEG_DROP_DEPTH` below the
-      entrance, no dwell): the insertion's reference then starts over the hole, instead of the
+      entrance for 20 ms): the insertion's reference then starts over the hole, instead of the
       slide's reference pulling the peg back against the hole's wall. The threshold is stated
       relative to the slide's goal (``frame: goal``), the demonstrated peg dropped
       :data:`PEG_SLIDE_GOAL_DEPTH` into the hole: TCP less than ``PEG_SLIDE_GOAL_DEPTH -
@@ -479,9 +468,7 @@ def peg_in_hole_task(elbow_z_max: float | None = None) -> Task:
     Returns:
         The validated task.
     """
-    approach = approach_until_contact((0.2, 0.5), segment=0, name="approach",
-                                      contact_force=PEG_CONTACT_FORCE,
-                                      contact_dwell_s=PEG_CONTACT_DWELL_S)
+    approach = approach_until_contact((0.2, 0.5), segment=0, name="approach")
     approach.mps[0].strategy.Q_sdot = PEG_PROGRESS_WEIGHT
     slide = hybrid_slide((0.5, 0.7), segment=1, name="slide")
     slide.mps[0].strategy.Q_sdot = PEG_PROGRESS_WEIGHT

@@ -6,7 +6,7 @@
 # MPs over the global progress s (eq. (12)):
 #   [0, 0.2]   move to the start of the demonstration (generated joint path, joint motion)
 #   [0.2, 0.5] approach and contact, Cartesian motion along segment 0; ends early on contact
-#              (tool-frame f_z > 1.5 N for 20 ms: the tool pushes into the board)
+#              (tool-frame f_z > 3 N: the tool pushes into the board)
 #   [0.5, 0.7] hybrid slide towards the hole along segment 1, force along the tool's z axis;
 #              ends early when the peg has dropped into the hole, and the insertion then
 #              follows the hole where the peg found it (relocate: x, y); a slide that ends
@@ -21,13 +21,9 @@
 #   horizon reaches into the force-controlled slide, nor over the slide's last 1 %, where the
 #   demonstrated force falls to 0 (the demonstrator's peg tipped in);
 # - slide K_e z = 5e4 N/m, the board's contact stiffness (the preset's 1e4 overshoots);
-# - the approach ends on a light contact, 1.5 N for 20 ms (over three times the worst F/T bias
-#   of the randomised trials in free air): a soft board carried the peg at 1.5-2.6 N, under a
-#   3 N threshold, to the approach's end, where the slide's first cycles drove it into the
-#   board;
 # - the slide's force reference starts from the contact the approach met (force_entry:
-#   blend), and its position reference from the TCP: the demonstrated 8.8 N at once, from
-#   0-3 N on a soft or stiff board, landed the peg with 28-32 N;
+#   blend): the demonstrated 8.8 N at once, from 0-3 N on a soft or stiff board, landed the
+#   peg with 28-32 N;
 # - the slide ends when the TCP is 1 mm below the entrance, stated relative to the slide's
 #   goal (frame: goal), the demonstrated peg dropped 3.4 mm into the hole: z - goal z <
 #   2.4 mm; it moves with the workpiece (and sits deeper than a soft board's penetration under
@@ -62,7 +58,7 @@ skills:
       force_frame: tool
     conditions:
       thresholds:
-      - {signal: wrench, axis: fz, frame: tool, greater: 1.5, dwell_s: 0.02}
+      - {signal: wrench, axis: fz, frame: tool, greater: 3.0}
       errors:
       - kind: force_exceeded
         limit: 20.0
