@@ -370,33 +370,6 @@ def test_a_force_controlled_mp_starts_from_the_force_it_meets():
     assert rig.window.active == 1 and rig.window.reference is None
 
 
-def test_a_force_controlled_mp_entered_early_starts_at_the_tcp():
-    """The approach's contact threshold met 0.4 mm short of where the slide starts (and 0.2 mm
-    aside): the slide's position reference starts at the TCP, not with a step to its path,
-    and joins the path at the blend's end, with the wrench blend's span."""
-    task, base = _approach_and_slide()
-    rig = Rig(task, reference=base)
-    off = np.array([0.0002, 0.0, 0.0004])
-    pose = POSE.copy()
-    pose[:3] += off
-    rig.run(s=0.3, wrench=np.array([0.0, 0.0, -3.5, 0.0, 0.0, 0.0]), pose=pose)
-    w = rig.window
-    assert w.active == 1 and w.s_reset == 0.5
-    entry = w.reference.entry
-    np.testing.assert_allclose(entry.delta, off, atol=1e-15)
-    s = np.array([entry.s0, 0.5 * (entry.s0 + entry.s1), entry.s1, 0.9])
-    d = w.reference.evaluate(s).p - base.evaluate(s).p
-    np.testing.assert_allclose(d[0], off, atol=1e-15)
-    np.testing.assert_allclose(d[1], 0.5 * off, atol=1e-15)
-    np.testing.assert_allclose(d[2:], 0.0, atol=1e-15)
-    np.testing.assert_allclose(w.reference.offsets, 0.0)
-    # Without the TCP pose input only the wrench is blended.
-    rig = Rig(task, reference=base, connect_pose=False)
-    rig.run(s=0.3, wrench=np.array([0.0, 0.0, -3.5, 0.0, 0.0, 0.0]))
-    assert rig.window.active == 1
-    np.testing.assert_allclose(rig.window.reference.entry.delta, 0.0)
-
-
 def test_an_entry_without_contact_blends_from_zero_and_a_motion_mp_is_not_blended():
     task, base = _approach_and_slide()
     rig = Rig(task, reference=base)

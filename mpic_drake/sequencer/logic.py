@@ -286,14 +286,14 @@ class SequencerLogic:
                    f"its end, for {self._stall_s:g} s")
             if i == self._last:
                 return self._finish(t, state, why, s_reset=1.0)
-            state = self._bumpless(state, reference, i + 1, end, wrench, pose)
+            state = self._bumpless(state, reference, i + 1, end, wrench)
             window = self._task_window(state, active=i + 1, epoch=state.window.epoch + 1,
                                        s_reset=end)
             return self._enter(t, state, i + 1, f"{why}: s jumps to {end:g}", window,
                                jump=(s, end))
         if i == self._last:
             return self._finish(t, state, f"MP '{cond.name}': progress reached s = {s:.4f}")
-        state = self._bumpless(state, reference, i + 1, end, wrench, pose)
+        state = self._bumpless(state, reference, i + 1, end, wrench)
         window = self._task_window(state, active=i + 1, epoch=state.window.epoch)
         return self._enter(t, state, i + 1, f"MP '{cond.name}': progress reached s_{i + 1} = "
                            f"{end:g}", window)
@@ -339,18 +339,14 @@ class SequencerLogic:
             text += f", MP '{self._names[i]}' starts at the TCP, {format_mm(rest)} off its path"
         return state.replace(relocated=moved), text
 
-    def _bumpless(self, state, reference, i: int, s0: float, wrench, pose=None
-                  ) -> SequencerState:
+    def _bumpless(self, state, reference, i: int, s0: float, wrench) -> SequencerState:
         """``state`` with MP ``i``'s wrench reference blended, on its force-controlled axes,
         from the contact force measured as it starts at ``s0`` to the demonstrated one over
         :data:`~mpic_drake.sequencer.relocation.ENTRY_BLEND_S` at its ``sdot_ref`` (the
-        entry's :class:`~mpic_drake.sequencer.relocation.EntryBlend`; docs/architecture.md
-        §4.2), if its strategy asks for it (``force_entry: blend``). Its TCP position starts
-        at the TCP (``pose``) too, joining the demonstrated path over the same span: an MP
-        entered early (the approach's contact threshold met before its end) or after a stall
-        does not step to where its path starts. A relocation's entry keeps its own position
-        blend. ``state`` itself for another MP, an MP without force control, without a finite
-        estimate or without a reference."""
+        entry's :class:`~mpic_drake.sequencer.relocation.EntryBlend`, joined to a position
+        blend of the same MP; docs/architecture.md §4.2), if its strategy asks for it
+        (``force_entry: blend``). ``state`` itself for another MP, an MP without force control,
+        without a finite estimate or without a reference."""
         spec = self._specs[i]
         axes = np.asarray(spec.force_axes, dtype=bool)
         if (self._task.mps()[i].strategy.force_entry != "blend" or reference is None
@@ -369,12 +365,7 @@ class SequencerLogic:
         if old is not None and old.mp == i:
             entry = dataclasses.replace(old, wrench=tuple(float(v) for v in dW))
         else:
-            delta = np.zeros(3)
-            if (pose is not None and sample.has_pose[0]
-                    and np.all(np.isfinite(np.asarray(pose[:3], dtype=float)))):
-                delta = np.asarray(pose[:3], dtype=float) - sample.p[0] + 0.0
-            entry = EntryBlend(i, float(s0), s1, tuple(float(v) for v in delta),
-                               tuple(float(v) for v in dW))
+            entry = EntryBlend(i, float(s0), s1, (0.0, 0.0, 0.0), tuple(float(v) for v in dW))
         base = current.base if isinstance(current, RelocatedPathReference) else current
         moved = RelocatedPathReference(base, offsets_of(current, base.num_mps), entry)
         return state.replace(relocated=moved)
@@ -410,7 +401,7 @@ class SequencerLogic:
             if moved is None:
                 return self._fail(t, state, f"MP '{cond.name}': {why} at s = {s:.4f}, {text}")
             state, why = moved, why + text
-        state = self._bumpless(state, reference, i + 1, end, wrench, pose)
+        state = self._bumpless(state, reference, i + 1, end, wrench)
         window = self._task_window(state, active=i + 1, epoch=state.window.epoch + 1,
                                    s_reset=end)
         return self._enter(t, state, i + 1, f"MP '{cond.name}': {why} at s = {s:.4f}: early "
