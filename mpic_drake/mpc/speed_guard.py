@@ -109,8 +109,8 @@ def guarded_desired(q, qdot, q_d, qdot_d, J, kp, kd, v_max, axes,
         ``(q_d', beta, speed)``: the guarded ``q_d`` (``q_d`` itself when nothing is taken
         back); the largest fraction of an axis's push taken back; the largest TCP speed over
         the guarded axes (those with a finite bound), ``max_j |v_j|`` (m/s; 0 when nothing is
-        guarded). Where ``J K_p^-1
-        J^T`` cannot be solved (a singular arm) the command passes unchanged.
+        guarded). Where ``J K_p^-1 J^T`` cannot be solved (a singular arm) the command passes
+        unchanged.
     """
     axes = np.asarray(axes, dtype=bool)
     v_max = np.broadcast_to(np.asarray(v_max, dtype=float), (3,))

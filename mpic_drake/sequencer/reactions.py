@@ -184,8 +184,9 @@ def spiral_spec(spec: MpSpec, r: Reaction) -> MpSpec:
     """The ``spiral`` MP after MP ``spec``: the hybrid preset's numbers taken as world axes,
     force control along world z (the spiral presses along world -z), the path in x and y
     tracked with ``r.spiral_lateral_weight``, the speed guard's bound ``r.spiral_speed_max``
-    (or the MP's own ``guard_speed_max``; the MP's ``tcp_speed_max`` is kept), and the MP's
-    force bound, lowered in x and y to ``r.spiral_lateral_force_max`` if given.
+    (or the MP's own ``guard_speed_max``; the MP's ``tcp_speed_max`` and
+    ``guard_axis_speed_max`` are kept), and the MP's force bound, lowered in x and y to
+    ``r.spiral_lateral_force_max`` if given.
 
     ``spiral_speed_max`` binds the guard alone, not the plan: rows on the predicted speed,
     where the peg starts the search caught on a hole's rim (the model holds no contact

@@ -156,7 +156,7 @@ class Constraints:
             no rows in the MPC's QP (docs/architecture.md §4.3): it brakes a stored push that
             a contact releases (stick-slip, a peg that drops) without changing the plan.
         guard_axis_speed_max (3): the same per world axis x, y, z (m/s; ``.inf``: none), on
-            top of ``guard_speed_max``: a slide whose peg drops into the hole braked along z
+            top of ``guard_speed_max`` (the smallest acts on each axis), e.g. a bound along z
             alone.
         sdot_min, sdot_max: path speed bounds (1/s).
         qdot_d_max (7): input bound ``|qdot_d|`` (rad/s).
