@@ -192,6 +192,7 @@ class TcpSpeedGuard(LeafSystem):
             raise ValueError(f"TcpSpeedGuard: kp must be positive, got {self._kp}")
         self._ramp = float(ramp)
         self._force_guard = bool(force_guard)
+        self._bounds = (None, np.full(3, np.inf))  # (MpSpec, its per-axis v_max), see _v_max
         self._desired = self.DeclareVectorInputPort(PORT_DESIRED_STATE, 2 * NQ)
         self._state = self.DeclareVectorInputPort(PORT_ROBOT_STATE, 2 * NQ)
         unset = MpWindow([0.0, 1.0], [MpSpec("unset", 0.0, 1.0)])
@@ -216,8 +217,7 @@ class TcpSpeedGuard(LeafSystem):
         x_d = np.asarray(self._desired.Eval(context))
         window = self._window.Eval(context)
         mp = window.mps[window.active]
-        v_max = np.minimum(min(float(mp.tcp_speed_max), float(mp.guard_speed_max)),
-                           mp.guard_axis_speed_max)
+        v_max = self._v_max(mp)
         f_max = mp.F_max[:3]
         force = None
         if (self._force_guard and np.isfinite(f_max).any()
@@ -241,6 +241,17 @@ class TcpSpeedGuard(LeafSystem):
         if beta == 0.0:
             return x_d, 0.0, speed
         return np.concatenate([q_d, x_d[NQ:]]), beta, speed
+
+    def _v_max(self, mp: MpSpec) -> np.ndarray:
+        """(3,) the bound on each world axis: the smallest of ``mp``'s ``tcp_speed_max``,
+        ``guard_speed_max`` and ``guard_axis_speed_max``. Computed when the running MP's spec
+        changes, not in every 1 kHz step (an MpSpec is immutable: its identity is the key)."""
+        spec, v_max = self._bounds
+        if spec is not mp:
+            v_max = np.minimum(min(float(mp.tcp_speed_max), float(mp.guard_speed_max)),
+                               mp.guard_axis_speed_max)
+            self._bounds = (mp, v_max)
+        return v_max
 
     def _calc_desired(self, context, output: BasicVector):
         output.SetFromVector(self._cache.Eval(context)[0])

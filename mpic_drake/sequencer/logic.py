@@ -330,7 +330,7 @@ class SequencerLogic:
                           f"{1e3 * limit:g} mm) -> hold")
         rest = (1.0 - mask) * (tcp - sample.p[0]) + 0.0  # + 0.0: no -0.0 in the text
         entry = None
-        s1 = min(float(s) + ENTRY_BLEND_S * self._specs[i].sdot_ref, float(self._b[i + 1]))
+        s1 = self._entry_end(i, s)
         if sample.has_pose[0] and np.any(rest != 0.0) and s1 > s:
             entry = EntryBlend(i, float(s), s1, tuple(float(v) for v in rest))
         moved = relocate(reference, state.relocated, i, delta, entry)
@@ -338,6 +338,12 @@ class SequencerLogic:
         if entry is not None:
             text += f", MP '{self._names[i]}' starts at the TCP, {format_mm(rest)} off its path"
         return state.replace(relocated=moved), text
+
+    def _entry_end(self, i: int, s0: float) -> float:
+        """Where an entry blend of MP ``i`` that starts at ``s0`` ends: after
+        :data:`~mpic_drake.sequencer.relocation.ENTRY_BLEND_S` at its ``sdot_ref``, at most at
+        the MP's end."""
+        return min(float(s0) + ENTRY_BLEND_S * self._specs[i].sdot_ref, float(self._b[i + 1]))
 
     def _bumpless(self, state, reference, i: int, s0: float, wrench) -> SequencerState:
         """``state`` with MP ``i``'s wrench reference blended, on its force-controlled axes,
@@ -357,7 +363,7 @@ class SequencerLogic:
         sample = current.evaluate(np.array([s0]))
         if not sample.has_wrench[0]:
             return state
-        s1 = min(float(s0) + ENTRY_BLEND_S * spec.sdot_ref, float(self._b[i + 1]))
+        s1 = self._entry_end(i, s0)
         if not s1 > s0:
             return state
         dW = np.where(axes, np.asarray(wrench, dtype=float) - sample.wrench[0], 0.0) + 0.0
