@@ -8,6 +8,7 @@ from mpic_drake.messages import INF
 from mpic_drake.mpc.backends import make_solver
 from mpic_drake.mpc.cost import plan_cost
 from mpic_drake.mpc.linearize import MpcProblem
+from mpic_drake.mpc.nlp import NlpOptions
 from mpic_drake.mpc.ocp import IS, NU, NX, MpicModel, OcpConfig, Trajectory
 from mpic_drake.mpc.osqp_workspace import OsqpQpSolver, OsqpSettings
 from mpic_drake.mpc.problems import single_line
@@ -231,3 +232,9 @@ def test_structured_nlp_values_are_the_models(force_cycle):
     assert nlp.max_violation(box) < 1e-9
     box[nlp.qp.z_cols[7, 2]] += 1e-3
     assert nlp.max_violation(box) == pytest.approx(1e-3, rel=1e-6)
+
+
+@pytest.mark.parametrize("field, value", [("qp_solver", "LU"), ("linear_scaling", "mc77")])
+def test_nlp_options_reject_unknown_solver_settings(field, value):
+    with pytest.raises(ValueError, match=f"NlpOptions.{field} .*{value}"):
+        NlpOptions(**{field: value})

@@ -125,6 +125,16 @@ class NlpOptions:
             limited-memory Hessian).
         scaling: scale each variable by ``1 / sqrt(H_ii)`` of the Gauss-Newton Hessian at the
             warm start, clipped to ``scaling_range`` (Drake's ``SetVariableScaling``; SNOPT).
+        qp_solver: SNOPT ``QPSolver``: ``"QN"`` (default), ``"Cholesky"`` or ``"CG"``. With
+            ``"Cholesky"`` (SNOPT's default) every major iteration refactorises the reduced
+            Hessian over its ~220 superbasic variables from the limited-memory pairs; ``"QN"``
+            keeps a quasi-Newton factor of it across the iterations instead, which halved the
+            bench's solve time (docs/architecture.md §8.6).
+        linear_scaling: IPOPT ``spral_scaling``, the scaling of the KKT matrix by IPOPT's
+            linear solver (SPRAL in Drake's build): ``"none"`` (default) or SPRAL's own
+            ``"matching"``, ``"mc64"``, ``"auction"``. SPRAL's default matching-based scaling
+            took 90 % of a solve's time, about 480 ms per factorisation of a 2400-row system
+            (docs/architecture.md §8.6).
     """
 
     tolerance: float = 1e-5
@@ -136,6 +146,16 @@ class NlpOptions:
     scaling: bool = True
     scaling_range: tuple[float, float] = (1e-3, 1e2)
     hessian_updates: int | None = None
+    qp_solver: str = "QN"
+    linear_scaling: str = "none"
+
+    def __post_init__(self):
+        if self.qp_solver not in ("QN", "Cholesky", "CG"):
+            raise ValueError("NlpOptions.qp_solver must be 'QN', 'Cholesky' or 'CG', "
+                             f"got {self.qp_solver!r}")
+        if self.linear_scaling not in ("none", "matching", "mc64", "auction"):
+            raise ValueError("NlpOptions.linear_scaling must be 'none', 'matching', 'mc64' or "
+                             f"'auction', got {self.linear_scaling!r}")
 
 
 class NlpSolver:
@@ -189,6 +209,7 @@ class NlpSolver:
                            else "Hessian limited memory", 1)
             if o.hessian_updates is not None:
                 opts.SetOption(sid, "Hessian updates", int(o.hessian_updates))
+            opts.SetOption(sid, "QPSolver", o.qp_solver)
         else:
             # IPOPT's own warm-start option (warm_start_init_point) needs initial multipliers,
             # which Drake does not pass; a smaller mu_init and bound_push measured worse
@@ -197,7 +218,8 @@ class NlpSolver:
             for name, value in (("tol", o.tolerance), ("constr_viol_tol", o.feasibility),
                                 ("acceptable_tol", 10.0 * o.tolerance), ("acceptable_iter", 3),
                                 ("max_iter", o.max_iterations), ("print_level", 0),
-                                ("mu_strategy", "adaptive")):
+                                ("mu_strategy", "adaptive"),
+                                ("spral_scaling", o.linear_scaling)):
                 opts.SetOption(sid, name, value)
             if o.time_limit_s is not None:
                 opts.SetOption(sid, "max_wall_time", float(o.time_limit_s))
@@ -209,7 +231,8 @@ class NlpSolver:
             o = self.nlp_options
             self._programs[groups] = StructuredNlp(
                 self.model, groups, o.knots_per_block,
-                scaling_range=o.scaling_range if o.scaling else None)
+                scaling_range=o.scaling_range if o.scaling else None,
+                scaling_mode="drake" if self.name == "snopt" else "program")
         return self._programs[groups]
 
     def solve(self, problem: MpcProblem, guess: Trajectory, state=None) -> SolveResult:
@@ -221,9 +244,9 @@ class NlpSolver:
         # Drake's SNOPT seeds each binding's variables with their scaling, its IPOPT with the
         # identity (solvers/snopt_solver.cc, ipopt_solver_internal.cc).
         nlp.seed_diagonal = nlp.scales.copy() if self.name == "snopt" else np.ones(nlp.qp.n)
-        result = self._solver.Solve(nlp.prog, x0, self.options)
+        result = self._solver.Solve(nlp.prog, x0 / nlp.var_scale, self.options)
         self.last_result = result
-        xs = result.GetSolution(nlp.x)
+        xs = result.GetSolution(nlp.x) * nlp.var_scale
         finite = bool(np.all(np.isfinite(xs)))
         violation = nlp.max_violation(xs) if finite else float("inf")
         self.last_violation = violation
@@ -253,12 +276,22 @@ class StructuredNlp:
         model: the §4.3 model.
         groups: the soft-constraint groups (:func:`~mpic_drake.mpc.qp.constraint_groups`).
         knots_per_block: knots per Python evaluator.
+        scaling_range: the clip of the variable scaling (:meth:`_set_scaling`; None: none).
+        scaling_mode: ``"drake"``: the scaling is Drake's ``SetVariableScaling`` (SNOPT);
+            ``"program"``: the program's own variables are the scaled ones,
+            ``x = var_scale * x_program``, with the scaling folded into the boxes, the linear
+            rows, the quadratic costs and the evaluators (IPOPT, for which Drake implements no
+            variable scaling).
     """
 
     def __init__(self, model: MpicModel, groups: tuple[int, ...], knots_per_block: int = 5,
-                 scaling_range: tuple[float, float] | None = (1e-3, 1e2)):
+                 scaling_range: tuple[float, float] | None = (1e-3, 1e2),
+                 scaling_mode: str = "drake"):
         if knots_per_block < 1:
             raise ValueError(f"knots_per_block must be >= 1, got {knots_per_block}")
+        if scaling_mode not in ("drake", "program"):
+            raise ValueError(f"scaling_mode must be 'drake' or 'program', got {scaling_mode!r}")
+        self.scaling_mode = scaling_mode
         self.model, self.cfg, self.groups = model, model.cfg, tuple(groups)
         self.qp = qp = MultipleShootingQp(model, self.groups)
         N = self.N = self.cfg.N
@@ -274,6 +307,8 @@ class StructuredNlp:
         self.seed_diagonal: np.ndarray | None = None
         warm_up()
         self.scales = np.ones(qp.n)
+        # x = var_scale * (the program's variables): ones unless scaling_mode is "program".
+        self.var_scale = np.ones(qp.n)
         ng = len(self.groups)
         self.slack_of = {g: (qp.slack_cols[:, j], qp.slack_cols[:, ng + j])
                          for j, g in enumerate(self.groups)}
@@ -318,8 +353,8 @@ class StructuredNlp:
             cols += [z1[ISD], z0[ISD], w[NQ]]
             vals += [1.0, -1.0, -h]
             r += 1
-        A = sp.csc_matrix((vals, (rows, cols)), shape=(r, qp.n))
-        self.prog.AddLinearEqualityConstraint(A, np.zeros(r), self.x)
+        self._A_dyn = sp.csc_matrix((vals, (rows, cols)), shape=(r, qp.n))
+        self._dyn = self.prog.AddLinearEqualityConstraint(self._A_dyn, np.zeros(r), self.x)
 
     def _add_linear_soft_rows(self) -> None:
         """``c - sigma^+ + sigma^- in [lower, upper]`` for the groups linear in the variables."""
@@ -343,8 +378,8 @@ class StructuredNlp:
             self._lin_rows[g] = np.arange(start, r).reshape(self.N, -1)
         self._lin = None
         if r:
-            A = sp.csc_matrix((vals, (rows, cols)), shape=(r, qp.n))
-            self._lin = self.prog.AddLinearConstraint(A, np.full(r, -np.inf),
+            self._A_lin = sp.csc_matrix((vals, (rows, cols)), shape=(r, qp.n))
+            self._lin = self.prog.AddLinearConstraint(self._A_lin, np.full(r, -np.inf),
                                                       np.full(r, np.inf), self.x)
         self._lin_m = r
 
@@ -354,9 +389,10 @@ class StructuredNlp:
         qp, cfg = self.qp, self.cfg
         lin = np.array([cfg.slack_penalty[GROUP_NAMES[g]][0] for g in self.groups] * 2)
         quad = np.array([cfg.slack_penalty[GROUP_NAMES[g]][1] for g in self.groups] * 2)
-        self._qcosts = []
+        self._qcosts, self._qcols = [], []
         for k in range(self.N):
             cols = np.concatenate([qp.z_cols[k + 1, IQD], qp.w_cols[k], qp.slack_cols[k]])
+            self._qcols.append(cols)
             diag = np.concatenate([np.full(NQ, cfg.qd_reg), np.zeros(qp.w_cols.shape[1]), quad])
             b = np.concatenate([np.zeros(NQ + qp.w_cols.shape[1]), lin])
             self._qcosts.append(self.prog.AddQuadraticCost(np.diag(diag), b, self.x[cols],
@@ -384,6 +420,9 @@ class StructuredNlp:
             kd1_table=knot_table(kd1), s_sel1=np.ascontiguousarray(s_sel[1:], dtype=float),
             ref_tables=self._ref_tables.get(problem.reference, reference_tables))
         self._set_model_constants()
+        if self.scaling_range is not None:
+            self._set_scaling(problem, guess, s_sel)
+        d = self.var_scale
         now, nxt = slice(0, -1), slice(1, None)
         # Bounding boxes.
         lb = np.full(qp.n, -np.inf)
@@ -394,7 +433,7 @@ class StructuredNlp:
         w_max = np.concatenate([kd.qdot_d_max[now], kd.sddot_max[now][:, None]], axis=1)
         lb[qp.w_cols], ub[qp.w_cols] = -w_max, w_max
         lb[qp.slack_cols] = 0.0
-        self._box.evaluator().set_bounds(lb, ub)
+        self._box.evaluator().set_bounds(lb / d, ub / d)
         self._lb, self._ub = lb, ub
         # Linear soft rows.
         if self._lin is not None:
@@ -409,13 +448,13 @@ class StructuredNlp:
         for k, c in enumerate(self._qcosts):
             diag = self._qdiag_base[k].copy()
             diag[NQ:NQ + R_w.shape[1]] = R_w[k]
-            c.evaluator().UpdateCoefficients(np.diag(diag), self._qb[k], 0.0, is_convex=True)
+            dk = d[self._qcols[k]]
+            c.evaluator().UpdateCoefficients(np.diag(diag * dk * dk), self._qb[k] * dk, 0.0,
+                                             is_convex=True)
         # Nonlinear rows' bounds.
         for b in self.blocks:
             lower, upper = b.bounds(kd)
             b.binding.evaluator().set_bounds(lower, upper)
-        if self.scaling_range is not None:
-            self._set_scaling(problem, guess, s_sel)
         for c in self.cost_blocks:
             c.gradient_calls = 0
         x0 = qp.pack(guess)
@@ -449,9 +488,21 @@ class StructuredNlp:
         lo, hi = self.scaling_range
         scales = np.clip(1.0 / np.sqrt(np.maximum(d, 1e-300)), lo, hi)
         changed = np.flatnonzero(np.abs(np.log(scales / self.scales)) > np.log(1.5))
-        for i in changed:
-            self.prog.SetVariableScaling(self.x[i], float(scales[i]))
         self.scales[changed] = scales[changed]
+        if self.scaling_mode == "drake":
+            for i in changed:
+                self.prog.SetVariableScaling(self.x[i], float(scales[i]))
+        elif len(changed):
+            # The linear rows in the program's variables: A diag(var_scale) (the boxes and
+            # the quadratic costs are written with it every cycle).
+            self.var_scale = self.scales.copy()
+            D = sp.diags(self.var_scale)
+            self._dyn.evaluator().UpdateCoefficients(sp.csc_matrix(self._A_dyn @ D),
+                                                     np.zeros(self._A_dyn.shape[0]))
+            if self._lin is not None:
+                m = self._A_lin.shape[0]
+                self._lin.evaluator().UpdateCoefficients(sp.csc_matrix(self._A_lin @ D),
+                                                         np.full(m, -np.inf), np.full(m, np.inf))
 
     def _feasible_slacks(self, x: np.ndarray) -> np.ndarray:
         """(N, n_g) the smallest slacks that make the soft rows of ``x`` hold."""
@@ -557,14 +608,18 @@ class _Evaluator:
     gradient_calls: int = 0
 
     def evaluate(self, x):
+        """The rows at the program's variables ``x`` (``var_scale`` times them are the
+        natural ones, :class:`StructuredNlp`)."""
+        scale = self.nlp.var_scale[self.cols]
         if x.dtype == object:
             self.gradient_calls += 1
             v = ExtractValue(x).ravel()
-            val, J = self._compute(v)
+            val, J = self._compute(v * scale)
             d = self._seed_diagonal(x)
+            J = J * scale
             J = J * d if d is not None else _chain(J, ExtractGradient(x))
             return self._output(InitializeAutoDiff(val.reshape(-1, 1), J).ravel())
-        return self._output(self.value(np.asarray(x, dtype=float)))
+        return self._output(self.value(np.asarray(x, dtype=float) * scale))
 
     def _seed_diagonal(self, x):
         """The diagonal of Drake's seed of ``x`` where the program knows it
