@@ -106,6 +106,13 @@ FEASIBLE_TOL = 1e-5
 # SNOPT's INFO codes of a solve stopped at a cap: iteration limit, major iteration limit
 # (SNOPT 7 user's guide, "EXIT 30 -- resource limit error").
 SNOPT_CAPPED = (31, 32)
+# The optimality tolerance of each solver when NlpOptions.tolerance is None. SNOPT at 1e-5 and
+# IPOPT at 1e-2 both kept the bench's plans within +0.5 % (median) of the converged cost; IPOPT's
+# limited-memory Hessian leaves its dual infeasibility near 1e-2, so at 1e-5 it ran into its
+# iteration cap in every cycle with the same plans (docs/architecture.md §8.6).
+DEFAULT_TOLERANCE = {"snopt": 1e-5, "ipopt": 1e-2}
+# IPOPT's ``spral_nemin``: the smallest supernode SPRAL keeps without merging it into its parent.
+SPRAL_NEMIN = 4
 
 
 @dataclass
@@ -113,7 +120,8 @@ class NlpOptions:
     """Options of the exact NLP backends.
 
     Attributes:
-        tolerance: optimality tolerance (SNOPT ``Major optimality tolerance``, IPOPT ``tol``).
+        tolerance: optimality tolerance (SNOPT ``Major optimality tolerance``, IPOPT ``tol``,
+            on its scaled NLP error); None: the solver's :data:`DEFAULT_TOLERANCE`.
         feasibility: SNOPT ``Major feasibility tolerance`` (IPOPT: ``constr_viol_tol``).
         max_iterations: SNOPT major iterations / IPOPT iterations per solve (the cycle's cap).
         time_limit_s: IPOPT ``max_wall_time`` per solve (None: none). Drake's SNOPT (7.4)
@@ -137,7 +145,7 @@ class NlpOptions:
             (docs/architecture.md §8.6).
     """
 
-    tolerance: float = 1e-5
+    tolerance: float | None = None
     feasibility: float = 1e-7
     max_iterations: int = 100
     time_limit_s: float | None = None
@@ -196,8 +204,9 @@ class NlpSolver:
         """The solver's options (SNOPT spec-file names: misspellings pass silently)."""
         o, opts = self.nlp_options, SolverOptions()
         sid = self._solver.solver_id()
+        tol = DEFAULT_TOLERANCE[self.name] if o.tolerance is None else float(o.tolerance)
         if self.name == "snopt":
-            for name, value in (("Major optimality tolerance", o.tolerance),
+            for name, value in (("Major optimality tolerance", tol),
                                 ("Major feasibility tolerance", o.feasibility),
                                 ("Minor feasibility tolerance", o.feasibility),
                                 ("Major iterations limit", o.max_iterations),
@@ -215,11 +224,15 @@ class NlpSolver:
             # which Drake does not pass; a smaller mu_init and bound_push measured worse
             # (docs/architecture.md §8.6). The "acceptable" stop ends the slow tail of its
             # limited-memory Hessian.
-            for name, value in (("tol", o.tolerance), ("constr_viol_tol", o.feasibility),
-                                ("acceptable_tol", 10.0 * o.tolerance), ("acceptable_iter", 3),
+            for name, value in (("tol", tol), ("constr_viol_tol", o.feasibility),
+                                ("acceptable_tol", 10.0 * tol), ("acceptable_iter", 3),
                                 ("max_iter", o.max_iterations), ("print_level", 0),
                                 ("mu_strategy", "adaptive"),
-                                ("spral_scaling", o.linear_scaling)):
+                                ("spral_scaling", o.linear_scaling),
+                                # SPRAL's supernode amalgamation (default 32): smaller
+                                # supernodes halved the factorisation of these sparse KKT
+                                # systems, with the same iterates (docs/architecture.md §8.6).
+                                ("spral_nemin", SPRAL_NEMIN)):
                 opts.SetOption(sid, name, value)
             if o.time_limit_s is not None:
                 opts.SetOption(sid, "max_wall_time", float(o.time_limit_s))
