@@ -12,6 +12,7 @@ from mpic_drake.mpc.nlp import NlpOptions
 from mpic_drake.mpc.ocp import IS, NU, NX, MpicModel, OcpConfig, Trajectory
 from mpic_drake.mpc.osqp_workspace import OsqpQpSolver, OsqpSettings
 from mpic_drake.mpc.problems import single_line
+from mpic_drake.mpc.qp import constraint_groups
 from mpic_drake.mpc.sqp import SqpSolver
 from mpic_drake.robot import panda_params as pp
 from mpic_drake.robot.kinematics import PandaKinematics
@@ -74,8 +75,8 @@ def test_rti_converged_and_snopt_agree_on_the_cost(frozen_problem):
 
 
 def test_ipopt_reaches_the_converged_cost_on_a_short_horizon():
-    """IPOPT (limited-memory Hessian through Drake) on the frozen cycle with N = 4: a KKT
-    point at the converged RTI's cost. The full horizon takes it minutes (docs §8.6)."""
+    """IPOPT (limited-memory Hessian through Drake) on the frozen cycle with N = 4, at a tight
+    tolerance: a KKT point at the converged RTI's cost."""
     from pydrake.solvers import IpoptSolver
 
     if not IpoptSolver().available():
@@ -87,6 +88,24 @@ def test_ipopt_reaches_the_converged_cost_on_a_short_horizon():
     assert r_rti.ok and r_nlp.ok and r_nlp.converged, r_nlp.status
     assert ipopt.last_violation < 1e-6
     assert r_nlp.cost == pytest.approx(r_rti.cost, rel=0.005)
+
+
+def test_ipopt_at_its_default_tolerance_converges_on_the_full_horizon(frozen_problem):
+    """IPOPT with its own default tolerance (1e-2 on its scaled NLP error, the variables
+    scaled in the program) on the frozen cycle, N = 40: converged, feasible to 1e-6, within
+    0.5 % of the converged RTI's cost."""
+    from pydrake.solvers import IpoptSolver
+
+    if not IpoptSolver().available():
+        pytest.skip("IPOPT not in this Drake build")
+    model, problem, guess = frozen_problem
+    r_rti = _converged_rti(model, problem, guess)
+    ipopt = make_solver("ipopt", model)
+    r_nlp = ipopt.solve(problem, guess)
+    assert r_rti.ok and r_nlp.ok and r_nlp.converged, r_nlp.status
+    assert ipopt.last_violation < 1e-6
+    assert r_nlp.cost == pytest.approx(r_rti.cost, rel=0.005)
+    assert ipopt.program_for(constraint_groups(problem.window)).var_scale.max() > 10.0
 
 
 def test_nlp_rejects_unknown_solver(frozen_problem):
