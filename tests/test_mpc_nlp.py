@@ -257,3 +257,45 @@ def test_structured_nlp_values_are_the_models(force_cycle):
 def test_nlp_options_reject_unknown_solver_settings(field, value):
     with pytest.raises(ValueError, match=f"NlpOptions.{field} .*{value}"):
         NlpOptions(**{field: value})
+
+
+def test_program_scaled_nlp_is_the_natural_one_in_scaled_variables(force_cycle):
+    """IPOPT's program (scaling_mode "program", x = var_scale * x_program) evaluates every cost
+    and constraint row at x / var_scale as the unscaled program does at x, with gradients
+    chained by var_scale."""
+    from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiff
+
+    from mpic_drake.mpc.nlp import StructuredNlp
+
+    model, problem, guess = force_cycle
+    groups = constraint_groups(problem.window)
+    natural = StructuredNlp(model, groups, scaling_range=None)
+    scaled = StructuredNlp(model, groups, scaling_mode="program")
+    x = natural.update(problem, guess)
+    np.testing.assert_array_equal(scaled.update(problem, guess), x)
+    d = scaled.var_scale
+    assert d.min() < 0.1 and d.max() > 10.0  # the scaling is not the identity
+    rng = np.random.default_rng(4)
+    x = x + 1e-3 * rng.standard_normal(x.shape)  # off the guess: slacks and rows nonzero
+    xt = x / d
+
+    def rows(nlp, bindings, v):
+        return [np.atleast_1d(nlp.prog.EvalBinding(b, v)) for b in bindings]
+
+    for get in ("GetAllCosts", "GetAllConstraints"):
+        a, b = getattr(natural.prog, get)(), getattr(scaled.prog, get)()
+        assert len(a) == len(b) > 0
+        for ra, rb, ba in zip(rows(natural, a, x), rows(scaled, b, xt), a, strict=True):
+            if ba in natural.prog.bounding_box_constraints():
+                continue  # the box's values are the variables themselves
+            np.testing.assert_allclose(rb, ra, rtol=1e-9, atol=1e-9)
+    lb, ub = scaled._box.evaluator().lower_bound(), scaled._box.evaluator().upper_bound()
+    np.testing.assert_allclose(lb * d, natural._box.evaluator().lower_bound(), rtol=1e-12)
+    np.testing.assert_allclose(ub * d, natural._box.evaluator().upper_bound(), rtol=1e-12)
+    # Gradients of a dynamics block and a cost block: J_scaled = J_natural diag(var_scale).
+    scaled.seed_diagonal = natural.seed_diagonal = None
+    for bn, bs in ((natural.blocks[2], scaled.blocks[2]),
+                   (natural.cost_blocks[1], scaled.cost_blocks[1])):
+        ga = ExtractGradient(np.atleast_1d(bn.evaluate(InitializeAutoDiff(x[bn.cols]).ravel())))
+        gb = ExtractGradient(np.atleast_1d(bs.evaluate(InitializeAutoDiff(xt[bs.cols]).ravel())))
+        np.testing.assert_allclose(gb, ga * d[bs.cols], rtol=1e-9, atol=1e-12)

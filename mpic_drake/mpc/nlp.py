@@ -132,7 +132,8 @@ class NlpOptions:
         hessian_updates: SNOPT ``Hessian updates`` (None: SNOPT's default, 10 with the
             limited-memory Hessian).
         scaling: scale each variable by ``1 / sqrt(H_ii)`` of the Gauss-Newton Hessian at the
-            warm start, clipped to ``scaling_range`` (Drake's ``SetVariableScaling``; SNOPT).
+            warm start, clipped to ``scaling_range`` (SNOPT: Drake's ``SetVariableScaling``;
+            IPOPT: in the program's own variables, :class:`StructuredNlp`).
         qp_solver: SNOPT ``QPSolver``: ``"QN"`` (default), ``"Cholesky"`` or ``"CG"``. With
             ``"Cholesky"`` (SNOPT's default) every major iteration refactorises the reduced
             Hessian over its ~220 superbasic variables from the limited-memory pairs; ``"QN"``
