@@ -43,8 +43,9 @@ skills:
       F_max: [30.0, 30.0, 30.0, 5.0, 5.0, 5.0]
       force_frame: tool
       # Bounds the TCP speed the MPC predicts (stored PD deflection included), which brakes
-      # the plug's run to the stop once the detent gives (see mpic_drake.task.skills.snap_insert).
-      tcp_speed_max: 0.015
+      # the plug's run to the stop once the detent gives (see mpic_drake.task.skills.snap_insert):
+      # at 15 mm/s the plug met its stop at 17 mm/s with 46 N (seed 0), at 10 mm/s with 25 N.
+      tcp_speed_max: 0.010
     conditions:
       # Seated: the TCP within 0.5 mm of the MP's goal height (frame: goal, world axes), the
       # demonstrated plug at its stop, for 50 ms. Moves with the workpiece (--goal-offset).
