@@ -1,0 +1,33 @@
+"""End to end: the 3.5 mm snap assembly of paper §III-A taught, trained and executed.
+
+The plug's run to its stop after the detent gives is sensitive to small differences: with the
+earlier 15 mm/s bound the same nominal command gave 1.54 and 0.82 times the force bound at two
+times of one session (docs/architecture.md §8.4, "The 3.5 mm plug at 10 mm/s"). This run checks
+the outcome a user of ``mpic-drake demo snap-audio`` is promised: the plug seated, safely.
+"""
+
+import pytest
+
+from mpic_drake.execution.closed_loop import RunOptions
+from mpic_drake.execution.showcases import run_showcase
+
+
+@pytest.fixture(scope="module")
+def audio_run():
+    report, _, _ = run_showcase("snap-audio", RunOptions(progress_bar=False))
+    return report
+
+
+def test_the_audio_plug_is_seated(audio_run):
+    assert audio_run["success"], audio_run["task_reason"]
+    assert "threshold position z - goal z" in audio_run["task_reason"]  # seated, not timed out
+    assert audio_run["insertion_depth_m"] >= 0.0135  # of the 14 mm to the stop
+
+
+def test_the_audio_plug_stays_within_its_force_bound(audio_run):
+    """Judged on the plant's true contact force, per world axis against the running MP's
+    bound: at most 1.1 times (the sweep's safety criterion)."""
+    assert audio_run["contact_force_source"] == "plant"
+    assert audio_run["safe"]
+    assert audio_run["force_bound_ratio_max"] <= 1.1, audio_run["force_bound_ratio_at"]
+    assert audio_run["commanded_finite"]
