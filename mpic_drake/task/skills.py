@@ -383,7 +383,7 @@ def retreat(span, *, name: str = "retreat", distance: float = 0.05,
 
 
 # Per connector (see snap_insert): the 3.5 mm detent gives way at a lower force into a short
-# free travel, so its plug is braked at 15 mm/s (the RJ45's at snap_insert's 30 mm/s). Both
+# free travel, so its plug is braked at 10 mm/s (the RJ45's at snap_insert's 30 mm/s). Both
 # plugs count as seated within SNAP_SEATED_TOLERANCE of the demonstrated seated height, the
 # insertion MP's goal. Measured reasons: docs/architecture.md §8.4.
 _SNAP_SETTINGS = {"ethernet": {}, "audio": {"tcp_speed_max": 0.010}}
