@@ -624,16 +624,18 @@ class _Evaluator:
     def evaluate(self, x):
         """The rows at the program's variables ``x`` (``var_scale`` times them are the
         natural ones, :class:`StructuredNlp`)."""
-        scale = self.nlp.var_scale[self.cols]
+        scale = self.nlp.var_scale[self.cols] if self.nlp.scaling_mode == "program" else None
         if x.dtype == object:
             self.gradient_calls += 1
             v = ExtractValue(x).ravel()
-            val, J = self._compute(v * scale)
+            val, J = self._compute(v if scale is None else v * scale)
+            if scale is not None:
+                J = J * scale  # derivatives with respect to the program's variables
             d = self._seed_diagonal(x)
-            J = J * scale
             J = J * d if d is not None else _chain(J, ExtractGradient(x))
             return self._output(InitializeAutoDiff(val.reshape(-1, 1), J).ravel())
-        return self._output(self.value(np.asarray(x, dtype=float) * scale))
+        v = np.asarray(x, dtype=float)
+        return self._output(self.value(v if scale is None else v * scale))
 
     def _seed_diagonal(self, x):
         """The diagonal of Drake's seed of ``x`` where the program knows it
