@@ -1,9 +1,9 @@
 """End to end: the 3.5 mm snap assembly of paper §III-A taught, trained and executed.
 
-The plug's run to its stop after the detent gives is sensitive to small differences: with the
-earlier 15 mm/s bound the same nominal command gave 1.54 and 0.82 times the force bound at two
-times of one session (docs/architecture.md §8.4, "The 3.5 mm plug at 10 mm/s"). This run checks
-the outcome a user of ``mpic-drake demo snap-audio`` is promised: the plug seated, safely.
+The plug's run to its stop after the detent gives is sensitive to the contact's details: with a
+rounded pin tip the nominal run at the earlier 15 mm/s bound met its stop with 1.54 times the
+force bound (docs/architecture.md §8.4, "The 3.5 mm plug at 10 mm/s"). This run checks the
+outcome a user of ``mpic-drake demo snap-audio`` is promised: the plug seated, safely.
 """
 
 import pytest

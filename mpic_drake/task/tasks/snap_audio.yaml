@@ -44,8 +44,8 @@ skills:
       force_frame: tool
       # Bounds the TCP speed the MPC predicts (stored PD deflection included), which brakes
       # the plug's run to the stop once the detent gives (see mpic_drake.task.skills.snap_insert):
-      # at 15 mm/s one of two kinds of run of the nominal demo met the stop at 17 mm/s with
-      # 46 N, 1.54 x the bound (docs/architecture.md §8.4); at 10 mm/s at most 25 N.
+      # with a rounded pin tip, at 15 mm/s the nominal run met the stop at 17 mm/s with 46 N,
+      # 1.54 x the bound, at 10 mm/s 25 N; the flat pin 0.82 x and 0.40 x (docs §8.4).
       tcp_speed_max: 0.010
     conditions:
       # Seated: the TCP within 0.5 mm of the MP's goal height (frame: goal, world axes), the
