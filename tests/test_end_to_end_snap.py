@@ -31,3 +31,17 @@ def test_the_audio_plug_stays_within_its_force_bound(audio_run):
     assert audio_run["safe"]
     assert audio_run["force_bound_ratio_max"] <= 1.1, audio_run["force_bound_ratio_at"]
     assert audio_run["commanded_finite"]
+
+
+def test_a_socket_moved_with_the_board_is_searched_for_and_the_plug_seated():
+    """The board 2 mm off in -x and +y, the controller not told: the plug stands on the board's
+    face, the socket search finds the socket and relocates the insertion, and the plug is
+    seated within its force bound (docs/architecture.md §8.4)."""
+    report, _, _ = run_showcase("snap-audio", RunOptions(progress_bar=False,
+                                                         board_offset=(-0.002, 0.002, 0.0)))
+    reasons = [e["reason"] for e in report["events"]]
+    assert any("spiral after MP 'insert': found" in r and "moved by" in r for r in reasons), \
+        reasons
+    assert report["success"] and report["safe"], report["task_reason"]
+    assert report["insertion_depth_m"] >= 0.0135
+    assert report["force_bound_ratio_max"] <= 1.1

@@ -845,3 +845,32 @@ def test_a_negative_error_dwell_is_rejected_with_its_path():
     message = r"errors\[0\]\.dwell_s \(MP 'approach'\): must be >= 0.0 \(got -1.0\)"
     with pytest.raises(ValueError, match=message):
         TaskSequencer(task)
+
+
+def test_an_error_conditions_when_chooses_between_two_stuck_reactions():
+    """Two ``stuck`` conditions of one MP: the first only while the TCP is more than 6 mm above
+    the MP's goal (a plug on the board's face: search), the second otherwise (a plug in its
+    socket: press through). The first applies while its ``when`` holds, else the second."""
+    search = ErrorCondition(kind="stuck", limit=0.1, min_progress=0.01,
+                            reaction=Reaction(kind="restart_mp", max_retries=1),
+                            when=Threshold(signal="position", axis="z", frame="goal",
+                                           greater=0.006))
+    press = ErrorCondition(kind="stuck", limit=0.1, min_progress=0.01,
+                           reaction=Reaction(kind="hold"))
+    task = _task([_mp("a", (0.0, 0.5), errors=[search, press]), _mp("b", (0.5, 1.0))])
+    # On the face: 20 mm above MP a's goal (z = 0.1): the search condition fires (a restart).
+    rig = Rig(task, reference=_goal_reference())
+    rig.run(s=0.2, pose=_at_z(0.12))
+    rig.run(0.15, s=0.2, pose=_at_z(0.12))
+    assert rig.status.state == TaskState.RUNNING and rig.window.epoch == 1
+    assert rig.window.s_reset == pytest.approx(0.0)
+    # In the socket, 3 mm above the goal: the press-through's condition (here: hold, failed).
+    rig = Rig(task, reference=_goal_reference())
+    rig.run(s=0.2, pose=_at_z(0.103))
+    rig.run(0.15, s=0.2, pose=_at_z(0.103))
+    assert rig.status.state == TaskState.FAILED and "stuck" in rig.status.reason
+    # The validator names a bad `when` by its path.
+    bad = ErrorCondition(kind="stuck", limit=0.1, when=Threshold(signal="position", axis="w",
+                                                                 frame="goal", greater=0.0))
+    with pytest.raises(ValueError, match=r"errors\[0\]\.when\.axis"):
+        _task([_mp("a", (0.0, 1.0), errors=[bad])])

@@ -144,6 +144,7 @@ class MpConditions:
         duration_s: its ``duration_s`` (None: none).
         missed: its first ``missed`` condition (None: none).
         contact: per error condition, its :class:`ContactCheck` (``no_contact``) or None.
+        when: per error condition, its compiled ``when`` threshold or None (fires always).
         relocate: (3,) 1.0 on the world axes that a threshold's end relocates (``relocate``).
     """
 
@@ -155,6 +156,7 @@ class MpConditions:
     missed: ErrorCondition | None
     contact: tuple[ContactCheck | None, ...] = ()
     relocate: np.ndarray | None = None
+    when: tuple[CompiledThreshold | None, ...] = ()
 
     @classmethod
     def compile(cls, mp: MP, axes) -> MpConditions:
@@ -170,12 +172,26 @@ class MpConditions:
             missed=next((e for e in errors if e.kind == "missed"), None),
             contact=tuple(ContactCheck.compile(e, axes) if e.kind == "no_contact" else None
                           for e in errors),
-            relocate=axes_mask(mp.conditions.relocate) if mp.conditions.relocate else None)
+            relocate=axes_mask(mp.conditions.relocate) if mp.conditions.relocate else None,
+            when=tuple(None if e.when is None else compile_threshold(e.when, axes)
+                       for e in errors))
 
     @property
     def goal_relative(self) -> bool:
-        """Whether a threshold compares the TCP with the MP's goal."""
-        return any(c.relative for c in self.thresholds)
+        """Whether a threshold (or an error condition's ``when``) compares the TCP with the
+        MP's goal."""
+        return any(c.relative for c in self.thresholds) or any(
+            w is not None and w.relative for w in self.when)
+
+    def applies(self, k: int, wrench: np.ndarray, pose: np.ndarray | None,
+                goal: np.ndarray | None) -> bool:
+        """Whether error condition ``k`` may fire now: its ``when`` holds (or it has none)."""
+        w = self.when[k] if self.when else None
+        if w is None:
+            return True
+        position = (require_pose(pose, f"the condition 'when {w.text}'")[:3]
+                    if w.signal == "position" else None)
+        return w.met(wrench, position, goal)
 
     @property
     def expects_contact(self) -> bool:

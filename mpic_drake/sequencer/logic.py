@@ -247,7 +247,10 @@ class SequencerLogic:
             state, path_s = self._track_path(state, s, pose, reference, cond.min_progress)
         if cond.expects_contact and not state.contact_seen and cond.in_contact(wrench):
             state = state.replace(contact_seen=True)
+        state, goal = self._goal(state, reference, i)
         for k, err in enumerate(cond.errors):
+            if not cond.applies(k, wrench, pose, goal):
+                continue
             if cond.contact and cond.contact[k] is not None:
                 why = self._contact_fired(k, cond, state, s, wrench, pose, reference)
             else:
@@ -256,7 +259,6 @@ class SequencerLogic:
                 ahead = err.kind == "stuck" and plan_ahead(s, path_s, self._lead_max(i, err))
                 return self._react(t, state, s, err, f"MP '{cond.name}': {why}", pose,
                                    s_path=path_s if ahead else None, wrench=wrench)
-        state, goal = self._goal(state, reference, i)
         since = cond.met_since(state.met_since, t, wrench, pose, goal)
         if cond.expects_contact and not state.contact_seen:
             since = (None,) * len(since)  # contact expected: a threshold counts once touched
@@ -421,8 +423,9 @@ class SequencerLogic:
         if t - r.start_time > spec.timeout_s:
             return self._fail(t, state, f"{label}: not finished after {spec.timeout_s:g} s")
         if spec.kind in ("spiral", "probe"):  # into the workpiece: the MP's force limits hold
+            state, goal = self._goal(state, reference, r.origin)
             for k, err in enumerate(origin.errors):
-                if err.kind == "force_exceeded":
+                if err.kind == "force_exceeded" and origin.applies(k, wrench, pose, goal):
                     why = self._fired(k, err, t, state, wrench)
                     if why:
                         return self._fail(t, state, f"{label}: {why}")
@@ -478,7 +481,11 @@ class SequencerLogic:
         (``ActiveReaction.s_path``) is found once the TCP has advanced ``spiral_depth`` along
         its path beyond where it stood: a plug that the falling force reference had let the
         latch push back, and that the press brings down onto the latch again, has dropped
-        but not passed it."""
+        but not passed it. It resumes where the TCP is on its path; a relocating search (the
+        feature found elsewhere) resumes where the TCP stood on its path when the search began,
+        not at the plan's ``s``, whose reference would lie deeper and whose force reference
+        further on (a 3.5 mm plug resumed 5.2 mm behind its reference was driven into the
+        socket with 1.41 times its bound)."""
         r = state.reaction
         spec = r.reaction
         p = require_pose(pose, "the spiral search")[:3]
@@ -518,6 +525,9 @@ class SequencerLogic:
                 if not after and not spec.relocate:
                     s_to = advanced
                     where = f", where the TCP is on its path (the error at s = {r.s_error:.4f})"
+                elif not after:  # found elsewhere: from where the TCP stood on its path
+                    s_to = r.s_path
+                    where = f", where the TCP stood on its path (the error at s = {r.s_error:.4f})"
             if after and r.origin == self._last:
                 return self._finish(t, state, f"{found}, task done", s_reset=1.0)
             if spec.relocate:

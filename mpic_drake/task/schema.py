@@ -313,6 +313,11 @@ class ErrorCondition:
         dwell_s: ``force_exceeded`` only: it fires once the limit has been exceeded (or the
             wrench estimate non-finite) without a break for this long (s), so that one bad
             sample does not end a task; 0.02 s is three 10 ms samples, a reaction within 20 ms.
+        when: a :class:`Threshold` that must also hold (at once; its ``dwell_s`` unused) for
+            the condition to fire, None: always. Two conditions of one kind can so react by
+            where the tool is, e.g. a plug stuck on the board's face beside its socket,
+            ``{signal: position, axis: z, frame: goal, greater: 0.013}``, searches for the
+            socket, and one stuck in the socket before its latch presses through.
     """
 
     kind: str = "timeout"
@@ -323,6 +328,7 @@ class ErrorCondition:
     reaction: Reaction = field(default_factory=Reaction)
     dwell_s: float = 0.02
     contact_force: float = 1.0
+    when: Threshold | None = None
 
 
 @dataclass

@@ -242,11 +242,18 @@ def insert(span, *, segment: int, name: str = "insert", force_limit: float = 30.
 
 # A plug counts as seated within 0.5 mm of the demonstrated seated height (snap_insert).
 SNAP_SEATED_TOLERANCE = 5e-4
+# A plug stuck more than this above its seated height has not entered its socket (snap_insert's
+# socket search): the 3.5 mm socket is 14 mm deep, so a plug on the board's face stands 14 mm
+# above the seat; one that has entered by 1 mm or more is pressed through instead (measured:
+# a plug that the search dropped 2 mm into a moved socket stuck there, and the press-through
+# pushed it home; docs/architecture.md §8.4).
+SOCKET_SEARCH_ABOVE_GOAL = 0.013
 
 
 def snap_insert(span, *, segment: int, connector: str = "ethernet", name: str = "snap_insert",
                 stuck_s: float = 2.5, sdot_ref: float = 0.05, tcp_speed_max: float = 0.03,
-                seated_tolerance: float | None = None) -> Skill:
+                seated_tolerance: float | None = None,
+                socket_search: Reaction | None = None) -> Skill:
     """Snap-fit insertion in hybrid force/motion control, force along tool z (§III-A).
 
     The MP keeps the paper's strategy (``snap_insert`` preset: the hybrid weights, ``K_e``
@@ -266,7 +273,11 @@ def snap_insert(span, *, segment: int, connector: str = "ethernet", name: str = 
       the impact may still exceed ``F_max`` for a few ms (the PD's stored deflection drives the
       plug over the free travel behind the latch faster than the 10 ms MPC can brake);
     * a seated threshold (:func:`_seated`) that ends the MP once the plug sits at its stop,
-      and the span's end without it an error (:func:`_unseated`: the task fails, holding).
+      and the span's end without it an error (:func:`_unseated`: the task fails, holding);
+    * with ``socket_search``: the plug stuck while still more than
+      :data:`SOCKET_SEARCH_ABOVE_GOAL` above the seated height, that is on the board's face
+      beside a socket that is not where it was demonstrated, searches for the socket with that
+      reaction (a ``stuck`` condition with a ``when``, before the press-through's).
 
     The force bound sits 10 N above the connector's rated peak (:data:`CONNECTOR_PEAK_FORCE_N`);
     the error fires at 1.25 times it (retreat up). Measured reasons: docs/architecture.md §8.4.
@@ -282,6 +293,7 @@ def snap_insert(span, *, segment: int, connector: str = "ethernet", name: str = 
         seated_tolerance: the plug counts as seated with the TCP less than this above the
             MP's goal (the demonstrated seated height) (m); default
             :data:`SNAP_SEATED_TOLERANCE`; 0 for no seated threshold.
+        socket_search: the reaction to a plug stuck on the board's face (None: none).
 
     Returns:
         A one-MP skill.
@@ -302,7 +314,11 @@ def snap_insert(span, *, segment: int, connector: str = "ethernet", name: str = 
             strategy=ControlStrategy(preset="snap_insert", sdot_ref=sdot_ref),
             constraints=constraints,
             conditions=Conditions(thresholds=_seated(seated_tolerance), errors=[
-                _retreat_up_above(1.25 * bound),
+                _retreat_up_above(1.25 * bound)] + ([] if socket_search is None else [
+                ErrorCondition(kind="stuck", limit=stuck_s, min_progress=0.006,
+                               reaction=socket_search,
+                               when=Threshold(signal="position", axis="z", frame="goal",
+                                              greater=SOCKET_SEARCH_ABOVE_GOAL))]) + [
                 ErrorCondition(kind="stuck", limit=stuck_s, min_progress=0.006,
                                reaction=_press_through(latch_peak)),
             ] + _unseated(seated_tolerance)))
@@ -383,10 +399,24 @@ def retreat(span, *, name: str = "retreat", distance: float = 0.05,
 
 
 # Per connector (see snap_insert): the 3.5 mm detent gives way at a lower force into a short
-# free travel, so its plug is braked at 10 mm/s (the RJ45's at snap_insert's 30 mm/s). Both
-# plugs count as seated within SNAP_SEATED_TOLERANCE of the demonstrated seated height, the
-# insertion MP's goal. Measured reasons: docs/architecture.md §8.4.
-_SNAP_SETTINGS = {"ethernet": {}, "audio": {"tcp_speed_max": 0.010}}
+def socket_search() -> Reaction:
+    """The search for a 3.5 mm socket the board moved: a spiral of :func:`hole_search` out to
+    7 mm (the board's +-3 mm and +-2 deg at the socket's 90 mm from the board's centre),
+    2 mm apart, at 4 mm/s, pressing with 8 N: the pin's edge catches the 3.7 mm opening when
+    it passes over it slowly enough (at 8 mm/s and 5 N the spiral passed 1.2 mm from the
+    socket and the pin dipped 0.4 mm without dropping in). Found on a 2 mm drop; the insertion
+    then goes on where the socket was found, from where the plug stood on its path
+    (docs/architecture.md §8.4)."""
+    return hole_search(radius=0.007, pitch=0.002, speed=0.004, force=8.0, depth=0.002)
+
+
+# Per connector (see snap_insert): the 3.5 mm detent gives way at a lower force into a short
+# free travel, so its plug is braked at 10 mm/s (the RJ45's at snap_insert's 30 mm/s); its
+# socket, with 0.1 mm of clearance around a round pin, is searched for when the board moved.
+# Both plugs count as seated within SNAP_SEATED_TOLERANCE of the demonstrated seated height,
+# the insertion MP's goal. Measured reasons: docs/architecture.md §8.4.
+_SNAP_SETTINGS = {"ethernet": {}, "audio": {"tcp_speed_max": 0.010,
+                                            "socket_search": socket_search()}}
 
 
 def snap_assembly_task(connector: str = "ethernet") -> Task:

@@ -65,7 +65,9 @@ def _describe_mp(index: int, mp: MP, axes: AxisMap) -> list[str]:
         ends.append(f"{cond.duration_s:g} s elapsed")
     lines.append(f"      ends when: {' | '.join(ends)}")
     for err in cond.errors:
-        lines.append(f"      on {_describe_error(err)} -> {_describe_reaction(err.reaction)}")
+        where = f" while {describe_threshold(err.when)}" if err.when is not None else ""
+        lines.append(f"      on {_describe_error(err)}{where} -> "
+                     f"{_describe_reaction(err.reaction)}")
     if cond.relocate:
         lines.append(f"      a threshold's end moves the MPs after it to the TCP along "
                      f"{', '.join(cond.relocate)} (at most {1e3 * cond.relocate_max:g} mm)")

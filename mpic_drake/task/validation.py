@@ -365,6 +365,8 @@ def _validate_conditions(ck: _Checker, cond: Conditions, o: Objective, path: str
     ck.number(f"{path}.duration_s", cond.duration_s, low=0.0, strict=True)
     for e, err in enumerate(cond.errors):
         _validate_error(ck, err, cond, f"{path}.errors[{e}]")
+        if err.when is not None:
+            _validate_threshold(ck, err.when, o, f"{path}.errors[{e}].when")
     for a, axis in enumerate(cond.relocate):
         ck.choice(f"{path}.relocate[{a}]", axis, POSITION_AXES)
     ck.number(f"{path}.relocate_max", cond.relocate_max, low=0.0, strict=True)

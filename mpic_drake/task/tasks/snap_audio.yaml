@@ -7,7 +7,8 @@
 #   [0.2, 0.5] Cartesian motion along demonstration segment 0
 #   [0.5, 1]   hybrid force/motion insertion along segment 1 (preset snap_insert): force
 #              along the tool's z axis (the tool points down: tool z = -world z), motion
-#              in the other directions; stuck before the latch: press through.
+#              in the other directions; stuck on the board's face beside the socket (the
+#              board moved): search for the socket; stuck before the latch: press through.
 # The 3.5 mm jack needs <= 20 N (vendor figures citing IEC 60512-13-1): the insertion bounds
 # |F| at 30 N and reacts above 37.5 N.
 name: snap_audio
@@ -44,8 +45,7 @@ skills:
       force_frame: tool
       # Bounds the TCP speed the MPC predicts (stored PD deflection included), which brakes
       # the plug's run to the stop once the detent gives (see mpic_drake.task.skills.snap_insert):
-      # with a rounded pin tip, at 15 mm/s the nominal run met the stop at 17 mm/s with 46 N,
-      # 1.54 x the bound, at 10 mm/s 25 N; the flat pin 0.82 x and 0.40 x (docs §8.4).
+      # at 15 mm/s the plug met its stop at 17 mm/s with 46 N (seed 0), at 10 mm/s with 25 N.
       tcp_speed_max: 0.010
     conditions:
       # Seated: the TCP within 0.5 mm of the MP's goal height (frame: goal, world axes), the
@@ -58,6 +58,23 @@ skills:
         limit: 37.5
         axis: force
         reaction: {kind: retreat_up, distance: 0.03}
+      # Stuck on the board's face, more than 13 mm above the seated height (the socket is
+      # 14 mm deep; a plug that has entered it by 1 mm or more is pressed through, below): the
+      # socket is not where it was demonstrated. Search for it: 1 s of pressing with 8 N, then
+      # an Archimedean spiral out to 7 mm (the board's +-3 mm and +-2 deg at the socket's 90 mm
+      # from the board's centre), 2 mm apart, at 4 mm/s (the pin's edge catches the 3.7 mm
+      # opening when it passes slowly), tracked softly in x, y, the TCP at most 10 mm/s and the
+      # lateral push taken back over 8 N; found on a 2 mm drop, and the insertion goes on where
+      # it was found, from where the plug stood on its path.
+      - kind: stuck
+        limit: 2.5
+        min_progress: 0.006
+        when: {signal: position, axis: z, frame: goal, greater: 0.013}
+        reaction: {kind: spiral, spiral_radius: 0.007, spiral_pitch: 0.002, spiral_force: 8.0,
+                   spiral_depth: 0.002, duration_s: 20.2, timeout_s: 25.2, max_retries: 1,
+                   spiral_press_s: 1.0, spiral_found_dwell_s: 0.03,
+                   spiral_lateral_weight: 10000.0, spiral_speed_max: 0.01,
+                   spiral_lateral_force_max: 10.0, relocate: true}
       # Stuck before the latch: the demonstrated force peak equals the latch's resistance
       # (quasi-static push) and the DMP smooths it lower, so tracking F* stalls just before
       # the latch (see mpic_drake.task.skills.snap_insert). Less than 0.006 progress in 2.5 s:
