@@ -321,8 +321,7 @@ class StructuredNlp:
         self.seed_diagonal: np.ndarray | None = None
         warm_up()
         self.scales = np.ones(qp.n)
-        # x = var_scale * (the program's variables): ones unless scaling_mode is "program".
-        self.var_scale = np.ones(qp.n)
+        self._ones = np.ones(qp.n)
         ng = len(self.groups)
         self.slack_of = {g: (qp.slack_cols[:, j], qp.slack_cols[:, ng + j])
                          for j, g in enumerate(self.groups)}
@@ -343,6 +342,12 @@ class StructuredNlp:
             b.binding = binding
         for c in self.cost_blocks:
             self.prog.AddCost(c.evaluate, self.x[c.cols])
+
+    @property
+    def var_scale(self) -> np.ndarray:
+        """``x = var_scale * (the program's variables)``: the variable scaling in
+        ``scaling_mode`` ``"program"``, ones otherwise (Drake applies SNOPT's)."""
+        return self.scales if self.scaling_mode == "program" else self._ones
 
     # Construction ------------------------------------------------------------------------------
 
@@ -509,8 +514,7 @@ class StructuredNlp:
         elif len(changed):
             # The linear rows in the program's variables: A diag(var_scale) (the boxes and
             # the quadratic costs are written with it every cycle).
-            self.var_scale = self.scales.copy()
-            D = sp.diags(self.var_scale)
+            D = sp.diags(self.scales)
             self._dyn.evaluator().UpdateCoefficients(sp.csc_matrix(self._A_dyn @ D),
                                                      np.zeros(self._A_dyn.shape[0]))
             if self._lin is not None:
@@ -624,7 +628,7 @@ class _Evaluator:
     def evaluate(self, x):
         """The rows at the program's variables ``x`` (``var_scale`` times them are the
         natural ones, :class:`StructuredNlp`)."""
-        scale = self.nlp.var_scale[self.cols] if self.nlp.scaling_mode == "program" else None
+        scale = self.nlp.scales[self.cols] if self.nlp.scaling_mode == "program" else None
         if x.dtype == object:
             self.gradient_calls += 1
             v = ExtractValue(x).ravel()

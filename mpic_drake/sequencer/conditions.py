@@ -107,6 +107,13 @@ class CompiledThreshold:
         return ((self.greater is None or v > self.greater)
                 and (self.smaller is None or v < self.smaller))
 
+    def holds(self, wrench: np.ndarray, pose: np.ndarray | None,
+              goal: np.ndarray | None, what: str) -> bool:
+        """:meth:`met` on a TCP pose (7,) that a position threshold requires (an error naming
+        ``what`` if the pose input is not connected)."""
+        position = require_pose(pose, what)[:3] if self.signal == "position" else None
+        return self.met(wrench, position, goal)
+
 
 def compile_threshold(th: Threshold, axes) -> CompiledThreshold:
     """``th`` as a world-axis check.
@@ -187,11 +194,7 @@ class MpConditions:
                 goal: np.ndarray | None) -> bool:
         """Whether error condition ``k`` may fire now: its ``when`` holds (or it has none)."""
         w = self.when[k] if self.when else None
-        if w is None:
-            return True
-        position = (require_pose(pose, f"the condition 'when {w.text}'")[:3]
-                    if w.signal == "position" else None)
-        return w.met(wrench, position, goal)
+        return w is None or w.holds(wrench, pose, goal, f"the condition 'when {w.text}'")
 
     @property
     def expects_contact(self) -> bool:
@@ -217,9 +220,7 @@ class MpConditions:
         previous = previous or (None,) * len(self.thresholds)
         since = []
         for c, prev in zip(self.thresholds, previous, strict=True):
-            position = (require_pose(pose, f"the threshold '{c.text}'")[:3]
-                        if c.signal == "position" else None)
-            met = c.met(wrench, position, goal)
+            met = c.holds(wrench, pose, goal, f"the threshold '{c.text}'")
             since.append((t if prev is None else prev) if met else None)
         return tuple(since)
 

@@ -304,6 +304,11 @@ def snap_insert(span, *, segment: int, connector: str = "ethernet", name: str = 
     from mpic_drake.station.board import AUDIO_PROFILE, RJ45_PROFILE
 
     latch_peak = {"ethernet": RJ45_PROFILE, "audio": AUDIO_PROFILE}[connector].peak_force
+
+    def stuck(reaction: Reaction, when: Threshold | None = None) -> ErrorCondition:
+        return ErrorCondition(kind="stuck", limit=stuck_s, min_progress=0.006,
+                              reaction=reaction, when=when)
+
     bound = CONNECTOR_PEAK_FORCE_N[connector] + 10.0
     constraints = _tool_force_bound(bound)
     constraints.tcp_speed_max = tcp_speed_max
@@ -315,13 +320,9 @@ def snap_insert(span, *, segment: int, connector: str = "ethernet", name: str = 
             constraints=constraints,
             conditions=Conditions(thresholds=_seated(seated_tolerance), errors=[
                 _retreat_up_above(1.25 * bound)] + ([] if socket_search is None else [
-                ErrorCondition(kind="stuck", limit=stuck_s, min_progress=0.006,
-                               reaction=socket_search,
-                               when=Threshold(signal="position", axis="z", frame="goal",
-                                              greater=SOCKET_SEARCH_ABOVE_GOAL))]) + [
-                ErrorCondition(kind="stuck", limit=stuck_s, min_progress=0.006,
-                               reaction=_press_through(latch_peak)),
-            ] + _unseated(seated_tolerance)))
+                stuck(socket_search, when=Threshold(signal="position", axis="z", frame="goal",
+                                                    greater=SOCKET_SEARCH_ABOVE_GOAL))]) + [
+                stuck(_press_through(latch_peak))] + _unseated(seated_tolerance)))
     return Skill(name=name, mps=[mp])
 
 
