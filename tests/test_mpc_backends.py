@@ -101,6 +101,43 @@ def test_drake_solvers_match_the_osqp_workspace(line_qp, which):
                                atol=1e-4)
 
 
+def test_a_capped_unusable_solve_is_continued_by_the_next_one():
+    """A QP that needs more iterations than one solve's caps is solved over several calls:
+    each continues OSQP's own iterate (the state says the last one is unfinished) instead of
+    restarting from the same warm start, which would stay unusable at every call. The QP: the
+    PD stores a deflection that drives the TCP at 21 mm/s against a 10 mm/s speed bound (a
+    reaction entered at speed); from cold, OSQP needs about 900 iterations."""
+    kin = PandaKinematics()
+    model = MpicModel(kin)
+    ref, win, _ = single_line(kin, pp.Q_HOME, [0.0, 0.05, 0.0], tcp_speed_max=0.01)
+    J_v = kin.evaluate(pp.Q_HOME[None]).J_tcp[0, :3]
+    z, guess = _rest(pp.Q_HOME, model.cfg.N)
+    z[IQD] += np.linalg.pinv(J_v) @ np.array([0.0, 0.0, -0.001])
+    guess.z[:] = z
+    sqp = SqpSolver(model)
+    qp = sqp.qp_for(win)
+    qp.fill(sqp.linearizer.linearize(MpcProblem(z, ref, win), guess), z)
+    x0 = qp.pack(guess)
+    reference = OsqpQpSolver(qp, TIGHT).solve(x0, None)
+    capped = OsqpSettings(max_iter=200)
+
+    def solver():
+        return OsqpQpSolver(qp, capped, cold_max_iter=200, retry_max_iter=0)
+
+    first = solver().solve(x0, None)
+    assert not first.ok and first.state.unfinished and first.iterations == 200
+    continued, state, calls = solver(), None, 0
+    while calls < 10:
+        res = continued.solve(x0, None, state)
+        calls += 1
+        if res.ok:
+            break
+        assert res.state.unfinished and res.iterations == 200
+        state = res.state
+    assert res.ok and not res.state.unfinished and calls > 1
+    assert qp.objective(res.x, 0.0) == pytest.approx(qp.objective(reference.x, 0.0), rel=1e-3)
+
+
 def _full(P):
     """The symmetric matrix of an upper-triangular CSC ``P``."""
     U = P.toarray()

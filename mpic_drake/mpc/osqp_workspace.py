@@ -83,6 +83,8 @@ class WorkspaceState:
         rho: OSQP's ADMM step size after the last solve (adaptive rho moves it).
         reused: cycles of this run solved on factorised matrices (statistics).
         stamp: names the workspace this state was left in (see :class:`OsqpQpSolver`).
+        unfinished: the last solve stopped at its iteration cap with an unusable iterate; the
+            next solve on the same workspace continues OSQP's own iterate.
     """
 
     P_factorised: np.ndarray
@@ -92,6 +94,7 @@ class WorkspaceState:
     rho: float
     reused: int
     stamp: int
+    unfinished: bool = False
 
 
 class OsqpQpSolver:
@@ -116,6 +119,11 @@ class OsqpQpSolver:
             iterate, it continues once from there with this cap (0: no retry). The predicted
             TCP-speed rows (difference of the PD's ``K_D (q_d - q)`` and the force term, which
             nearly cancel in steady contact) occasionally need several hundred iterations.
+            A solve that still ends unusable leaves OSQP's iterate for the next cycle, which
+            continues it (on that cycle's data) instead of warm-starting from the shifted plan
+            and duals: a QP that needs more iterations than one cycle's caps (a reaction's cold
+            start against an active TCP-speed bound took 5310) is then solved over a few cycles
+            of fallback, not retried from the same start at every cycle of a hold.
         reuse_max: at most this many cycles in a row solve on the matrices OSQP has already
             factorised, with exactly corrected vectors (:meth:`corrected_vectors`, when
             :meth:`keeps_factorisation` allows it); 0: refactorise every cycle. A reuse spares
@@ -172,6 +180,7 @@ class OsqpQpSolver:
         # Taken out of the cache while it changes: an exception leaves no stale entry.
         solver = None if state is None else self._workspaces.pop(state.stamp, None)
         reused = 0 if state is None else state.reused
+        continuing = solver is not None and state.unfinished
         if solver is None:
             solver = self._osqp.OSQP()
             kwargs = self.settings.as_kwargs()
@@ -189,17 +198,22 @@ class OsqpQpSolver:
         else:
             solver.update(q=qp.qvec, l=qp.l, u=qp.u, Px=qp.Px, Ax=qp.Ax)
             P_f, A_f, age = qp.Px.copy(), qp.Ax.copy(), 0
-        res, iterations, (x, y, code, converged, ok) = self._run(solver, x0, y0, cold)
+        res, iterations, (x, y, code, converged, ok) = self._run(solver, x0, y0, cold,
+                                                                 continuing)
         new_state = WorkspaceState(P_factorised=P_f, A_factorised=A_f, age=age,
                                    converged=ok and converged, rho=self._rho(solver),
-                                   reused=reused, stamp=next(_STAMPS))
+                                   reused=reused, stamp=next(_STAMPS), unfinished=not ok)
         self._keep(new_state.stamp, solver)
         return QpResult(x=x, y=y, ok=ok, iterations=iterations, status=str(res.info.status),
                         converged=converged, factorised=age == 0, state=new_state)
 
-    def _run(self, solver, x0: np.ndarray, y0: np.ndarray, cold: bool):
-        """Warm-starts and solves; retries once from an unusable iterate at the cap."""
-        solver.warm_start(x=x0, y=y0)
+    def _run(self, solver, x0: np.ndarray, y0: np.ndarray, cold: bool, continuing: bool):
+        """Warm-starts (or, ``continuing``, goes on from the workspace's own iterate with the
+        warm caps) and solves; retries once from an unusable iterate at the cap."""
+        if continuing:
+            cold = False
+        else:
+            solver.warm_start(x=x0, y=y0)
         if cold:
             solver.update_settings(max_iter=self.cold_max_iter)
         res = solver.solve(raise_error=False)
