@@ -533,9 +533,15 @@ def test_the_spirals_speed_bound_is_the_guards_and_a_lift_drops_both_bounds():
 
     slide = MpSpec("slide", 0.5, 0.7, tcp_speed_max=0.05, guard_speed_max=0.02)
     bounded = spiral_spec(slide, Reaction(kind="spiral", spiral_speed_max=0.01))
-    # The search's bound binds the guard, not the plan: no new rows in the MPC's QP.
-    assert bounded.guard_speed_max == 0.01 and bounded.tcp_speed_max == 0.05
-    assert spiral_spec(slide, Reaction(kind="spiral")).guard_speed_max == 0.02
+    # The search's bound binds the guard, not the plan: no rows in the MPC's QP, and the MP's
+    # own rows go to the guard as well (it keeps the smaller bound).
+    assert bounded.guard_speed_max == 0.01 and bounded.tcp_speed_max == np.inf
+    braking = MpSpec("insert", 0.5, 1.0, tcp_speed_max=0.008)
+    searched = spiral_spec(braking, Reaction(kind="spiral", spiral_speed_max=0.01))
+    assert searched.guard_speed_max == 0.008 and searched.tcp_speed_max == np.inf
+    # A spiral without its own bound (a press-through) keeps the MP's rows and guard bound.
+    pressing = spiral_spec(slide, Reaction(kind="spiral"))
+    assert pressing.guard_speed_max == 0.02 and pressing.tcp_speed_max == 0.05
     # Its lateral force bound lowers the MP's in world x and y only (the guard's force part
     # reads it); without one the MP's own holds.
     pressed = slide.replace(F_max=np.array([25.0, 25.0, 25.0, 5.0, 5.0, 5.0]))

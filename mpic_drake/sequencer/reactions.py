@@ -184,19 +184,27 @@ def spiral_spec(spec: MpSpec, r: Reaction) -> MpSpec:
     """The ``spiral`` MP after MP ``spec``: the hybrid preset's numbers taken as world axes,
     force control along world z (the spiral presses along world -z), the path in x and y
     tracked with ``r.spiral_lateral_weight``, the speed guard's bound ``r.spiral_speed_max``
-    (or the MP's own ``guard_speed_max``; the MP's ``tcp_speed_max`` and
-    ``guard_axis_speed_max`` are kept), and the MP's force bound, lowered in x and y to
-    ``r.spiral_lateral_force_max`` if given.
+    (or the MP's own ``guard_speed_max``; the MP's ``guard_axis_speed_max`` is kept), and the
+    MP's force bound, lowered in x and y to ``r.spiral_lateral_force_max`` if given.
 
     ``spiral_speed_max`` binds the guard alone, not the plan: rows on the predicted speed,
     where the peg starts the search caught on a hole's rim (the model holds no contact
     sideways, so it predicts the stored lateral push as speed), made OSQP take thousands of
     iterations in the first cycles and command the joint speed bound (docs/architecture.md
-    §8.5)."""
+    §8.5). So a spiral with its own ``spiral_speed_max`` (a search) also drops the MP's
+    ``tcp_speed_max`` rows, which the guard keeps instead (the smaller of the two bounds it):
+    an insertion's braking bound, inherited by the socket search of a plug stuck on the
+    board's face, gave the search's first, cold QP an optimum with every joint at its speed
+    bound, and the plug was thrown about the socket with 30 N (§8.4). A spiral without one
+    (a press-through) keeps the MP's rows, which brake the latch's release."""
     h = PRESETS["hybrid_force_motion"]
     Q_p = np.array(h["Q_p"], dtype=float)
     Q_p[:2] = r.spiral_lateral_weight
-    guard = spec.guard_speed_max if r.spiral_speed_max is None else float(r.spiral_speed_max)
+    if r.spiral_speed_max is None:
+        guard, tcp_speed_max = spec.guard_speed_max, spec.tcp_speed_max
+    else:
+        guard = min(float(r.spiral_speed_max), spec.tcp_speed_max)
+        tcp_speed_max = float("inf")
     F_max = np.array(spec.F_max, dtype=float)
     if r.spiral_lateral_force_max is not None:
         F_max[:2] = np.minimum(F_max[:2], float(r.spiral_lateral_force_max))
@@ -205,7 +213,7 @@ def spiral_spec(spec: MpSpec, r: Reaction) -> MpSpec:
                         force_axes=np.array([False, False, True, False, False, False]),
                         Q_s=h["Q_s"], sdot_ref=1.0 / r.duration_s, sdot_min=0.0,
                         sdot_max=max(spec.sdot_max, 2.0 / r.duration_s),
-                        guard_speed_max=guard)
+                        tcp_speed_max=tcp_speed_max, guard_speed_max=guard)
 
 
 def reaction_window(r: Reaction, i: int, boundaries, specs: list[MpSpec], epoch: int,
