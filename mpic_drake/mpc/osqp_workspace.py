@@ -83,8 +83,9 @@ class WorkspaceState:
         rho: OSQP's ADMM step size after the last solve (adaptive rho moves it).
         reused: cycles of this run solved on factorised matrices (statistics).
         stamp: names the workspace this state was left in (see :class:`OsqpQpSolver`).
-        unfinished: the last solve stopped at its iteration cap with an unusable iterate; the
-            next solve on the same workspace continues OSQP's own iterate.
+        unfinished: the last solve started cold (or continued such a solve) and stopped at its
+            iteration cap with an unusable iterate; the next solve on the same workspace
+            continues OSQP's own iterate.
     """
 
     P_factorised: np.ndarray
@@ -119,11 +120,14 @@ class OsqpQpSolver:
             iterate, it continues once from there with this cap (0: no retry). The predicted
             TCP-speed rows (difference of the PD's ``K_D (q_d - q)`` and the force term, which
             nearly cancel in steady contact) occasionally need several hundred iterations.
-            A solve that still ends unusable leaves OSQP's iterate for the next cycle, which
-            continues it (on that cycle's data) instead of warm-starting from the shifted plan
-            and duals: a QP that needs more iterations than one cycle's caps (a reaction's cold
-            start against an active TCP-speed bound took 5310) is then solved over a few cycles
-            of fallback, not retried from the same start at every cycle of a hold.
+            A cold solve that ends unusable leaves OSQP's iterate for the next cycle, which
+            continues it (on that cycle's data) instead of starting cold again: a QP that needs
+            more iterations than the cold cap (a reaction's cold start against an active
+            TCP-speed bound took 5310) is then solved over a few cycles of fallback, not
+            retried from the same start at every cycle of a hold. A warm solve that fails is
+            not continued: the next starts from the shifted plan and duals as usual (continuing
+            the failed iterate of a latch's release, where the state jumps, cost the 3.5 mm
+            plug's nominal run its safety: 1.26 x its bound instead of 0.40 x).
         reuse_max: at most this many cycles in a row solve on the matrices OSQP has already
             factorised, with exactly corrected vectors (:meth:`corrected_vectors`, when
             :meth:`keeps_factorisation` allows it); 0: refactorise every cycle. A reuse spares
@@ -202,7 +206,8 @@ class OsqpQpSolver:
                                                                  continuing)
         new_state = WorkspaceState(P_factorised=P_f, A_factorised=A_f, age=age,
                                    converged=ok and converged, rho=self._rho(solver),
-                                   reused=reused, stamp=next(_STAMPS), unfinished=not ok)
+                                   reused=reused, stamp=next(_STAMPS),
+                                   unfinished=not ok and (cold or continuing))
         self._keep(new_state.stamp, solver)
         return QpResult(x=x, y=y, ok=ok, iterations=iterations, status=str(res.info.status),
                         converged=converged, factorised=age == 0, state=new_state)
