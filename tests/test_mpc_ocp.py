@@ -266,7 +266,10 @@ def test_speed_bound_acts_on_the_predicted_tcp_speed_of_a_stored_deflection(kin,
     assert res.ok
     v_pred = _predicted_tcp_velocity(model, kin, res.traj)
     if np.isfinite(vmax):
-        assert np.max(np.abs(v_pred)) < vmax + 1e-3
+        # From knot 1 on: knot 0's speed is mostly the measured state's (qp.soft_bounds),
+        # though the pull-back already brakes it there.
+        assert np.max(np.abs(v_pred[1:])) < vmax + 1e-3
+        assert np.max(np.abs(v_pred[0])) < 0.8 * np.max(np.abs(v_stored))
         assert res.max_slack < 1e-3
         # q_d is pulled back against the stored deflection from the first knot on.
         assert (J_v @ res.traj.w[0, :7]) @ dx < -0.5 * (np.abs(v_stored).max() - vmax) * 0.009

@@ -58,7 +58,8 @@ def constraint_groups(window: MpWindow) -> tuple[int, ...]:
 
 def soft_bounds(g: int, kd, N: int) -> tuple[np.ndarray, np.ndarray]:
     """(N, rows) lower and upper bounds of soft group ``g``'s bounded quantity (knots 1..N;
-    the speed rows' bound is that of knot k = 0..N-1, whose velocity they bound).
+    the speed rows' bound is that of knot k = 0..N-1, whose velocity they bound, and none at
+    knot 0).
 
     Args:
         g: the group. kd: the MP data (``KnotData``) of knots 0..N. N: shooting intervals.
@@ -78,6 +79,12 @@ def soft_bounds(g: int, kd, N: int) -> tuple[np.ndarray, np.ndarray]:
     if g == GROUP_TCP:
         return kd.tcp_lower[nxt], kd.tcp_upper[nxt]
     up = np.repeat(kd.tcp_speed_max[now][:, None], 3, axis=1)
+    # Not at knot 0: its speed is the measured state's (the PD's stored deflection against the
+    # contact force) plus qdot_d_0, which cannot undo a large one within its box; bounded, the
+    # plan put every joint at its speed bound for several knots to shrink the slack (a plug
+    # dropping into its socket with 8 mm of lateral deflection, 0.5 m/s predicted). The plan
+    # bounds the speed from knot 1 on; the speed guard keeps the present one at 1 kHz.
+    up[0] = np.inf
     return -up, up
 
 
