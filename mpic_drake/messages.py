@@ -38,6 +38,7 @@ NQ = panda_params.NUM_JOINTS
 # Port names shared by the systems and the station builder.
 PORT_ROBOT_STATE = "robot_state"  # [q (7), v (7)]
 PORT_DESIRED_STATE = "desired_state"  # [q_d (7), qdot_d (7)]
+PORT_APPLIED_STATE = "applied_desired_state"  # [q_d (7), qdot_d (7)] as the PD receives it
 PORT_WRENCH_ESTIMATE = "wrench_estimate"  # (6,) docs/architecture.md §3 convention
 PORT_PATH_REFERENCE = "path_reference"  # PathReference
 PORT_MP_WINDOW = "mp_window"  # MpWindow
@@ -206,6 +207,9 @@ class MpSpec:
         sdot_min, sdot_max: path speed bounds.
         qdot_d_max (7): input bound |qdot_d|.
         sddot_max: input bound |sddot|.
+        model_wrench: ``all``: the MPC's model starts from the whole measured contact
+            wrench; ``force_axes``: from its components on ``force_axes`` only, zero on the
+            motion axes (the task's ``strategy.model_wrench``).
     """
 
     name: str
@@ -235,6 +239,7 @@ class MpSpec:
     sdot_max: float = 1.0
     qdot_d_max: np.ndarray = field(default_factory=lambda: np.full(NQ, 0.5))
     sddot_max: float = 5.0
+    model_wrench: str = "all"
 
     _VECTORS = {"Q_q": NQ, "Q_p": 6, "Q_F": 6, "R": NQ, "K_e": 6, "q_min": NQ, "q_max": NQ,
                 "tcp_lower": 3, "tcp_upper": 3, "elbow_lower": 3, "elbow_upper": 3,
@@ -258,6 +263,9 @@ class MpSpec:
                 raise ValueError(f"MP '{self.name}': {name} has a negative weight")
         if not self.s_start < self.s_end:
             raise ValueError(f"MP '{self.name}': span [{self.s_start}, {self.s_end}] is empty")
+        if self.model_wrench not in ("all", "force_axes"):
+            raise ValueError(f"MP '{self.name}': model_wrench must be 'all' or 'force_axes', "
+                             f"got {self.model_wrench!r}")
 
     def replace(self, **changes) -> MpSpec:
         """Returns a copy with some fields changed (e.g. an added elbow bound)."""
@@ -301,7 +309,7 @@ class MpWindow:
         self._stack = {
             name: _frozen_array(np.stack([np.asarray(getattr(mp, name)) for mp in mps]), dtype=None)
             for name in [f.name for f in dataclasses.fields(MpSpec)]
-            if name not in ("name",)
+            if name not in ("name", "model_wrench")
         }
 
     def __deepcopy__(self, memo):

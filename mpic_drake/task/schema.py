@@ -62,6 +62,7 @@ THRESHOLD_SIGNALS = ("wrench", "position")
 ERROR_KINDS = ("force_exceeded", "stuck", "timeout", "missed", "no_contact")
 FORCE_LIMIT_AXES = ("force", "torque") + WRENCH_AXES
 FORCE_ENTRIES = ("step", "blend")
+MODEL_WRENCHES = ("all", "force_axes")
 REACTION_KINDS = ("hold", "retreat_path", "retreat_up", "restart_mp", "restart_skill", "spiral",
                   "probe")
 
@@ -115,6 +116,13 @@ class ControlStrategy:
             force-controlled axes from the contact force measured then, joining the
             demonstrated one over the entry blend; docs/architecture.md §4.2, "Bumpless
             entry").
+        model_wrench: which components of the measured contact wrench the MPC's model
+            carries (the force state of eq. (8b), docs/architecture.md §4.3): ``all`` or
+            ``force_axes`` (only the MP's force-controlled axes; on its motion axes a contact
+            force is left to the PD's stiffness). With ``all`` the plan pushes harder each
+            cycle against a contact force on a motion axis, which is right for friction along
+            a slide and winds up against a wall: a plug held against its socket's side (0.1 mm
+            of clearance) was pushed with 5 N, then 17 N within 1.5 s, and popped out.
     """
 
     preset: str = "cartesian_motion"
@@ -130,6 +138,7 @@ class ControlStrategy:
     K_e: list[float] | None = None
     force_axes: list[str] | None = None
     force_entry: str = "step"
+    model_wrench: str = "all"
 
 
 @dataclass

@@ -253,7 +253,7 @@ SOCKET_SEARCH_ABOVE_GOAL = 0.013
 def snap_insert(span, *, segment: int, connector: str = "ethernet", name: str = "snap_insert",
                 stuck_s: float = 2.5, sdot_ref: float = 0.05, tcp_speed_max: float = 0.03,
                 seated_tolerance: float | None = None,
-                socket_search: Reaction | None = None) -> Skill:
+                socket_search: Reaction | None = None, model_wrench: str = "all") -> Skill:
     """Snap-fit insertion in hybrid force/motion control, force along tool z (§III-A).
 
     The MP keeps the paper's strategy (``snap_insert`` preset: the hybrid weights, ``K_e``
@@ -294,6 +294,8 @@ def snap_insert(span, *, segment: int, connector: str = "ethernet", name: str = 
             MP's goal (the demonstrated seated height) (m); default
             :data:`SNAP_SEATED_TOLERANCE`; 0 for no seated threshold.
         socket_search: the reaction to a plug stuck on the board's face (None: none).
+        model_wrench: the strategy's ``model_wrench`` (``force_axes``: the MPC does not push
+            against a contact force on the lateral axes, the socket's walls).
 
     Returns:
         A one-MP skill.
@@ -316,7 +318,8 @@ def snap_insert(span, *, segment: int, connector: str = "ethernet", name: str = 
         seated_tolerance = SNAP_SEATED_TOLERANCE
     mp = MP(name=name, span=_span(span),
             objective=Objective(segment=segment, pose=True, wrench=True),
-            strategy=ControlStrategy(preset="snap_insert", sdot_ref=sdot_ref),
+            strategy=ControlStrategy(preset="snap_insert", sdot_ref=sdot_ref,
+                                     model_wrench=model_wrench),
             constraints=constraints,
             conditions=Conditions(thresholds=_seated(seated_tolerance), errors=[
                 _retreat_up_above(1.25 * bound)] + ([] if socket_search is None else [
@@ -413,11 +416,13 @@ def socket_search() -> Reaction:
 
 # Per connector (see snap_insert): the 3.5 mm detent gives way at a lower force into a short
 # free travel, so its plug is braked at 10 mm/s (the RJ45's at snap_insert's 30 mm/s); its
-# socket, with 0.1 mm of clearance around a round pin, is searched for when the board moved.
+# socket, with 0.1 mm of clearance around a round pin, is searched for when the board moved,
+# and the MPC's model leaves the socket walls' lateral force to the PD (model_wrench).
 # Both plugs count as seated within SNAP_SEATED_TOLERANCE of the demonstrated seated height,
 # the insertion MP's goal. Measured reasons: docs/architecture.md §8.4.
 _SNAP_SETTINGS = {"ethernet": {}, "audio": {"tcp_speed_max": 0.010,
-                                            "socket_search": socket_search()}}
+                                            "socket_search": socket_search(),
+                                            "model_wrench": "force_axes"}}
 
 
 def snap_assembly_task(connector: str = "ethernet") -> Task:

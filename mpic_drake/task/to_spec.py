@@ -122,7 +122,8 @@ def mp_to_spec(mp: MP, axes: AxisMap) -> MpSpec:
     """
     q = resolve_strategy(mp.strategy, axes)
     c = mp.constraints
-    kw = dict(name=mp.name, s_start=float(mp.span[0]), s_end=float(mp.span[1]), **q)
+    kw = dict(name=mp.name, s_start=float(mp.span[0]), s_end=float(mp.span[1]),
+              model_wrench=mp.strategy.model_wrench, **q)
     for name in ("q_min", "q_max", "qdot_d_max", "guard_axis_speed_max"):
         if getattr(c, name) is not None:
             kw[name] = np.array(getattr(c, name), dtype=float)

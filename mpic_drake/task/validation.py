@@ -43,6 +43,7 @@ from mpic_drake.task.schema import (
     FORCE_LIMIT_AXES,
     FRAMES,
     GENERATED_PATHS,
+    MODEL_WRENCHES,
     MP,
     POSITION_AXES,
     REACTION_KINDS,
@@ -267,6 +268,7 @@ def _validate_strategy(ck: _Checker, s: ControlStrategy, o: Objective, path: str
     ck.choice(f"{path}.preset", s.preset, tuple(PRESETS))
     ck.choice(f"{path}.frame", s.frame, FRAMES)
     ck.choice(f"{path}.force_entry", s.force_entry, FORCE_ENTRIES)
+    ck.choice(f"{path}.model_wrench", s.model_wrench, MODEL_WRENCHES)
     too_large = "larger weights make the QP ill-conditioned, see mpic_drake.task.validation"
     for name, n in (("Q_q", NQ), ("Q_p", 6), ("Q_F", 6), ("R", NQ)):
         ck.vector(f"{path}.{name}", getattr(s, name), n, low=0.0)

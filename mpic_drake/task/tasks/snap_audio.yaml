@@ -39,7 +39,11 @@ skills:
   - name: insert
     span: [0.5, 1.0]
     objective: {segment: 1, pose: true, wrench: true}
-    strategy: {preset: snap_insert, sdot_ref: 0.05}
+    # The MPC's model carries the measured wrench along tool z only: a plug in its socket
+    # (0.1 mm of clearance) whose path is a little off the socket's axis meets the wall, and a
+    # model that carried the wall's lateral force pushed harder each cycle to overcome it
+    # (5 N, then 17 N within 1.5 s) until the plug popped out (see docs/architecture.md §8.4).
+    strategy: {preset: snap_insert, sdot_ref: 0.05, model_wrench: force_axes}
     constraints:
       F_max: [30.0, 30.0, 30.0, 5.0, 5.0, 5.0]
       force_frame: tool
