@@ -38,7 +38,6 @@ NQ = panda_params.NUM_JOINTS
 # Port names shared by the systems and the station builder.
 PORT_ROBOT_STATE = "robot_state"  # [q (7), v (7)]
 PORT_DESIRED_STATE = "desired_state"  # [q_d (7), qdot_d (7)]
-PORT_APPLIED_STATE = "applied_desired_state"  # [q_d (7), qdot_d (7)] as the PD receives it
 PORT_WRENCH_ESTIMATE = "wrench_estimate"  # (6,) docs/architecture.md §3 convention
 PORT_PATH_REFERENCE = "path_reference"  # PathReference
 PORT_MP_WINDOW = "mp_window"  # MpWindow

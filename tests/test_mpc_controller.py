@@ -620,9 +620,9 @@ def test_the_cycle_runs_with_the_garbage_collector_paused():
         gc.enable()
 
 
-def _bare_controller(window, wrench, applied=None):
+def _bare_controller(window, wrench):
     """A controller alone, its inputs fixed: at rest at Q_HOME on a line's reference, reading
-    ``wrench`` (and ``applied`` as the PD's command, if given); the Simulator and Context."""
+    ``wrench``; the controller and its Simulator."""
     kin = PandaKinematics()
     ref, _, _ = single_line(kin, pp.Q_HOME, [0.0, 0.05, 0.0])
     ctrl = MpicPfController(kin)
@@ -631,8 +631,6 @@ def _bare_controller(window, wrench, applied=None):
     ctrl.get_wrench_estimate_input_port().FixValue(context, np.asarray(wrench, dtype=float))
     ctrl.get_path_reference_input_port().FixValue(context, AbstractValue.Make(ref))
     ctrl.get_mp_window_input_port().FixValue(context, AbstractValue.Make(window))
-    if applied is not None:
-        ctrl.GetInputPort("applied_desired_state").FixValue(context, applied)
     sim = Simulator(ctrl, context)
     sim.Initialize()
     return ctrl, sim
@@ -654,28 +652,3 @@ def test_the_model_carries_the_wrench_on_the_mps_force_axes_only_when_asked(mode
         np.testing.assert_allclose(F0[:2], [6.0, -4.0], atol=0.05)
     else:
         np.testing.assert_allclose(F0[:2], [0.0, 0.0], atol=1e-5)  # the last plan's, inexact
-
-
-def test_a_new_epoch_takes_over_the_q_d_the_pd_applies():
-    """What the speed guard took back of the push (``applied_desired_state`` differs from the
-    controller's own ``q_d``) is adopted at the sequencer's next event, not released by it;
-    between events the controller keeps its own ``q_d``."""
-    window = MpWindow([0.0, 1.0], [hybrid_mp("press", 0.0, 1.0)])
-    first = np.concatenate([pp.Q_HOME + 0.01, np.zeros(7)])
-    ctrl, sim = _bare_controller(window, np.zeros(6), first)
-    context = sim.get_mutable_context()
-    applied = ctrl.GetInputPort("applied_desired_state")
-
-    def q_d():
-        return np.array(ctrl.get_desired_state_output_port().Eval(context))[:7]
-
-    sim.AdvanceTo(0.0001)  # just after the first update, an epoch: the applied q_d taken over
-    np.testing.assert_allclose(q_d(), first[:7], atol=1e-4)  # 0.1 ms at its qdot_d
-    later = pp.Q_HOME - 0.02
-    applied.FixValue(context, np.concatenate([later, np.zeros(7)]))
-    sim.AdvanceTo(0.1)
-    assert np.min(np.abs(q_d() - later)) > 0.015  # its own plan between events
-    ctrl.get_mp_window_input_port().FixValue(context, AbstractValue.Make(
-        window.with_changes(epoch=window.epoch + 1)))
-    sim.AdvanceTo(0.1001)  # just after the update at 0.1 s, the next event
-    np.testing.assert_allclose(q_d(), later, atol=1e-4)

@@ -57,7 +57,6 @@ from mpic_drake.execution.planning import (
 )
 from mpic_drake.execution.run_log import RunLog, RunLogger
 from mpic_drake.messages import (
-    PORT_APPLIED_STATE,
     PORT_DESIRED_STATE,
     PORT_ELBOW_POSITION,
     PORT_GOAL,
@@ -329,7 +328,6 @@ def _connect(builder: DiagramBuilder, st, goal_source, reference, sequencer, con
         c(measured_wrench, guard.GetInputPort(PORT_WRENCH_ESTIMATE))
         c(command, guard.GetInputPort(PORT_DESIRED_STATE))
         command = guard.GetOutputPort(PORT_DESIRED_STATE)
-        c(command, controller.GetInputPort(PORT_APPLIED_STATE))
     c(_delayed(builder, command, options.command_delay_s, "command_delay"),
       st.GetInputPort(PORT_DESIRED_STATE))
     c(controller.GetOutputPort(PORT_PROGRESS), sequencer.GetInputPort(PORT_PROGRESS))

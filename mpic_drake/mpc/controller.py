@@ -18,7 +18,6 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from mpic_drake.messages import (
     NQ,
-    PORT_APPLIED_STATE,
     PORT_DESIRED_STATE,
     PORT_MP_WINDOW,
     PORT_PATH_REFERENCE,
@@ -136,9 +135,7 @@ class MpicPfController(LeafSystem):
     The ``mp_window`` carries the sequencer's discrete events: on a new ``epoch`` with
     ``s_reset`` set, ``s`` jumps to ``s_reset`` (the plan's progress moves with it); a
     ``reference`` replaces the ``path_reference`` input while it is set; ``hold`` holds position
-    without solving. On a new epoch the controller also takes over the ``q_d`` the PD applies
-    (the optional ``applied_desired_state`` input, wired from the speed guard's output): what
-    the guard took back of its push is not released by the next MP.
+    without solving.
 
     All of a run's state is in the Context: ``q_d``, ``s`` and the active MP's joint box in the
     discrete state; the plan, the solver's warm start (duals, factorisation:
@@ -148,10 +145,8 @@ class MpicPfController(LeafSystem):
 
     Inputs: ``robot_state`` (14: q, v), ``wrench_estimate`` (6, docs/architecture.md §3),
     ``path_reference`` (abstract :class:`PathReference`), ``mp_window`` (abstract
-    :class:`MpWindow`), optionally ``applied_desired_state`` (14: the command as the PD
-    receives it; unconnected: the controller's own). Outputs: ``desired_state`` (14: q_d,
-    qdot_d), ``progress`` (3: s, sdot, sddot), ``solver_stats`` (abstract
-    :class:`SolverStats`).
+    :class:`MpWindow`). Outputs: ``desired_state`` (14: q_d, qdot_d), ``progress`` (3: s, sdot,
+    sddot), ``solver_stats`` (abstract :class:`SolverStats`).
 
     Args:
         kinematics: vectorised kinematics of the arm with the tool's TCP
@@ -242,7 +237,6 @@ class MpicPfController(LeafSystem):
             PORT_PATH_REFERENCE, AbstractValue.Make(PathReference()))
         self._window_port = self.DeclareAbstractInputPort(
             PORT_MP_WINDOW, AbstractValue.Make(_placeholder_window()))
-        self._applied_port = self.DeclareVectorInputPort(PORT_APPLIED_STATE, 2 * NQ)
 
         x0 = np.zeros(_NXD)
         x0[_S] = self._s0
@@ -325,10 +319,7 @@ class MpicPfController(LeafSystem):
         s = xd_old[_S] + dt * xd_old[_SD] + 0.5 * dt * dt * xd_old[_SDD]
         sdot = xd_old[_SD] + dt * xd_old[_SDD]
         plan = None if mem.plan is None else mem.plan.shifted(dt, self.model.h)
-        epoch = mem.epoch
         s = float(np.clip(self._sequencer_event(mem, window, s, plan), 0.0, 1.0))
-        if mem.epoch != epoch:
-            q_d = self._applied_q_d(context, q_d)
         limits = _MpLimits.at(window, s)
         sdot = float(np.clip(sdot, limits.sdot_min, limits.sdot_max))
         q_d = np.clip(q_d, limits.q_min, limits.q_max)
@@ -413,19 +404,6 @@ class MpicPfController(LeafSystem):
         while first + 1 < len(commands) and commands[first + 1][0] <= horizon:
             first += 1
         return commands[first:]
-
-    def _applied_q_d(self, context, q_d: np.ndarray) -> np.ndarray:
-        """``q_d`` as the PD receives it (the ``applied_desired_state`` input, after the speed
-        guard), or the controller's own ``q_d`` where that input is unconnected or not
-        finite. Taken over at a new epoch of the sequencer: while the guard takes back a push
-        the controller's ``q_d`` runs on ahead of what the PD applies (a search pressing a
-        plug against a socket's rim wound up 29 mm), and the next MP, with other bounds, would
-        release it. In 20 randomised 3.5 mm trials 17 ended safely with it, 11 without
-        (docs/architecture.md §8.4)."""
-        if not self._applied_port.HasValue(context):
-            return q_d
-        applied = np.asarray(self._applied_port.Eval(context))[:NQ]
-        return applied.copy() if np.all(np.isfinite(applied)) else q_d
 
     @staticmethod
     def _modelled_wrench(F: np.ndarray, window: MpWindow, s: float) -> np.ndarray:
