@@ -234,6 +234,8 @@ def test_window_maps_progress_at_below_and_above_every_boundary():
      "skills[0].mps[0].conditions.errors[0].reaction.spiral_lateral_force_max", 0.0),
     ("{preset: joint_motion}", "{preset: joint_motion, force_entry: ramp}",
      "skills[0].mps[0].strategy.force_entry", "ramp"),
+    ("{preset: joint_motion}", "{preset: joint_motion, model_wrench: lateral}",
+     "skills[0].mps[0].strategy.model_wrench", "lateral"),
     ("{preset: joint_motion}",
      "{preset: joint_motion}\n    constraints: {guard_speed_max: 0.0}",
      "skills[0].mps[0].constraints.guard_speed_max", 0.0),
