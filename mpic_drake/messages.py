@@ -176,6 +176,10 @@ class GoalOffset:
 INF = float("inf")
 
 
+#: The choices of ``MpSpec.model_wrench`` (and of a task's ``strategy.model_wrench``).
+MODEL_WRENCHES = ("all", "force_axes")
+
+
 @dataclass(frozen=True)
 class MpSpec:
     """One MP as the MPC needs it: strategy Q and constraints B as numbers (paper eq. (3)).
@@ -262,8 +266,8 @@ class MpSpec:
                 raise ValueError(f"MP '{self.name}': {name} has a negative weight")
         if not self.s_start < self.s_end:
             raise ValueError(f"MP '{self.name}': span [{self.s_start}, {self.s_end}] is empty")
-        if self.model_wrench not in ("all", "force_axes"):
-            raise ValueError(f"MP '{self.name}': model_wrench must be 'all' or 'force_axes', "
+        if self.model_wrench not in MODEL_WRENCHES:
+            raise ValueError(f"MP '{self.name}': model_wrench must be one of {MODEL_WRENCHES}, "
                              f"got {self.model_wrench!r}")
 
     def replace(self, **changes) -> MpSpec:

@@ -334,7 +334,7 @@ class MpicPfController(LeafSystem):
             mem.fault_cycles += 1
         else:
             q, F = self._compensated(x[:NQ], F, q_d, t, s, window, mem.commands)
-            F = self._modelled_wrench(F, window, s)
+            F = self._modelled_wrench(F, limits.mp)
             z_init = self._initial_state(q, F, q_d, s, sdot, plan)
             plan, status, solve_ms, iterations, cost = self._plan(mem, plan, z_init, reference,
                                                                   window)
@@ -406,11 +406,10 @@ class MpicPfController(LeafSystem):
         return commands[first:]
 
     @staticmethod
-    def _modelled_wrench(F: np.ndarray, window: MpWindow, s: float) -> np.ndarray:
-        """The wrench the OCP starts from: the measured ``F``, or for an MP whose
-        ``model_wrench`` is ``force_axes`` its components on the MP's force axes only
-        (:class:`~mpic_drake.messages.MpSpec`)."""
-        mp = window.mps[int(window.index(np.array([s]))[0])]
+    def _modelled_wrench(F: np.ndarray, mp: MpSpec) -> np.ndarray:
+        """The wrench the OCP starts from: the measured ``F``, or for an MP ``mp`` (the one at
+        the current progress) whose ``model_wrench`` is ``force_axes`` its components on the
+        MP's force axes only (:class:`~mpic_drake.messages.MpSpec`)."""
         if mp.model_wrench == "force_axes":
             return np.where(mp.force_axes, F, 0.0)
         return F
@@ -609,8 +608,9 @@ def gc_paused():
 
 @dataclass(frozen=True)
 class _MpLimits:
-    """The bounds of the MP that contains the current progress (outputs are clipped to them)."""
+    """The MP that contains the current progress and its bounds (outputs are clipped to them)."""
 
+    mp: MpSpec
     q_min: np.ndarray
     q_max: np.ndarray
     v_max: np.ndarray
@@ -622,7 +622,8 @@ class _MpLimits:
     def at(window: MpWindow, s: float) -> _MpLimits:
         idx = window.index(np.array([s]))
         names = ("q_min", "q_max", "qdot_d_max", "sddot_max", "sdot_min", "sdot_max")
-        return _MpLimits(*(window.stacked(name, idx)[0] for name in names))
+        return _MpLimits(window.mps[int(idx[0])],
+                         *(window.stacked(name, idx)[0] for name in names))
 
 
 def _rest_plan(z: np.ndarray, N: int) -> Trajectory:

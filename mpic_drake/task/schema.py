@@ -62,7 +62,6 @@ THRESHOLD_SIGNALS = ("wrench", "position")
 ERROR_KINDS = ("force_exceeded", "stuck", "timeout", "missed", "no_contact")
 FORCE_LIMIT_AXES = ("force", "torque") + WRENCH_AXES
 FORCE_ENTRIES = ("step", "blend")
-MODEL_WRENCHES = ("all", "force_axes")
 REACTION_KINDS = ("hold", "retreat_path", "retreat_up", "restart_mp", "restart_skill", "spiral",
                   "probe")
 

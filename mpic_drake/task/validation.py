@@ -33,7 +33,7 @@ import math
 
 import numpy as np
 
-from mpic_drake.messages import NQ
+from mpic_drake.messages import MODEL_WRENCHES, NQ
 from mpic_drake.robot import panda_params
 from mpic_drake.task.presets import PRESETS
 from mpic_drake.task.schema import (
@@ -43,7 +43,6 @@ from mpic_drake.task.schema import (
     FORCE_LIMIT_AXES,
     FRAMES,
     GENERATED_PATHS,
-    MODEL_WRENCHES,
     MP,
     POSITION_AXES,
     REACTION_KINDS,
